@@ -1,0 +1,83 @@
+/* voxao_cl shared header: camera convention, grid transform, voxel storage access.
+ *
+ * Portable OpenCL C 1.2, no extensions. Every constant a kernel needs arrives as a -D define
+ * from the host (voxao_cl/runtime.py); the defaults below only keep a file compilable alone.
+ */
+#ifndef VOXAO_COMMON_H
+#define VOXAO_COMMON_H
+
+/* Voxel storage, chosen on the host (voxao_cl/voxels.py):
+ *   0: image3d_t          (the GPU's texture path, 3D)
+ *   1: image2d_array_t    (one layer per z slice; the layered-texture path)
+ *   2: __global buffer    (x fastest, then y, then z; for devices without images) */
+#define VOXAO_STORAGE_IMAGE3D 0
+#define VOXAO_STORAGE_IMAGE2D_ARRAY 1
+#define VOXAO_STORAGE_BUFFER 2
+#ifndef VOXAO_STORAGE
+#define VOXAO_STORAGE VOXAO_STORAGE_BUFFER
+#endif
+
+#if VOXAO_STORAGE == VOXAO_STORAGE_IMAGE3D
+#define VOXAO_U8_VOLUME __read_only image3d_t
+#define VOXAO_H4_VOLUME __read_only image3d_t
+#elif VOXAO_STORAGE == VOXAO_STORAGE_IMAGE2D_ARRAY
+#define VOXAO_U8_VOLUME __read_only image2d_array_t
+#define VOXAO_H4_VOLUME __read_only image2d_array_t
+#else
+#define VOXAO_U8_VOLUME __global const uchar *
+#define VOXAO_H4_VOLUME __global const half *
+#endif
+
+/* Unnormalised integer coordinates, no filtering: one texel per voxel. Bounds are checked
+ * in code, not by the sampler, because image2d_array_t clamps the layer index. */
+__constant sampler_t voxao_sampler =
+    CLK_NORMALIZED_COORDS_FALSE | CLK_ADDRESS_CLAMP_TO_EDGE | CLK_FILTER_NEAREST;
+
+inline int voxao_inside(int4 v, int4 dims) {
+    return v.x >= 0 && v.y >= 0 && v.z >= 0 && v.x < dims.x && v.y < dims.y && v.z < dims.z;
+}
+
+inline size_t voxao_linear(int4 v, int4 dims) {
+    return (size_t)v.x + (size_t)dims.x * ((size_t)v.y + (size_t)dims.y * (size_t)v.z);
+}
+
+/* Occupancy (0 or 1) of voxel v; 0 outside the grid. */
+inline uint voxao_read_u8(VOXAO_U8_VOLUME vol, int4 v, int4 dims) {
+    if (!voxao_inside(v, dims)) return 0u;
+#if VOXAO_STORAGE == VOXAO_STORAGE_BUFFER
+    return (uint)vol[voxao_linear(v, dims)];
+#else
+    return read_imageui(vol, voxao_sampler, (int4)(v.x, v.y, v.z, 0)).x;
+#endif
+}
+
+/* A four-channel half-float voxel (surface element); zero outside the grid. */
+inline float4 voxao_read_h4(VOXAO_H4_VOLUME vol, int4 v, int4 dims) {
+    if (!voxao_inside(v, dims)) return (float4)(0.0f);
+#if VOXAO_STORAGE == VOXAO_STORAGE_BUFFER
+    return vload_half4(voxao_linear(v, dims), vol);
+#else
+    return read_imagef(vol, voxao_sampler, (int4)(v.x, v.y, v.z, 0));
+#endif
+}
+
+/* Camera convention of voxao_cl/camera.py: pixel (i, j), row 0 at the top.
+ * right_s = r tan(fov/2) W/H, up_s = u tan(fov/2), forward = f. */
+inline float3 voxao_ray_dir(int i, int j, int width, int height,
+                            float4 right_s, float4 up_s, float4 forward) {
+    float sx = 2.0f * ((float)i + 0.5f) / (float)width - 1.0f;
+    float sy = 1.0f - 2.0f * ((float)j + 0.5f) / (float)height;
+    return normalize(forward.xyz + sx * right_s.xyz + sy * up_s.xyz);
+}
+
+/* World <-> continuous voxel coordinates: grid.xyz = world position of voxel (0,0,0)'s
+ * corner, grid.w = voxel size. Voxel (i,j,k) covers [i, i+1) x [j, j+1) x [k, k+1). */
+inline float3 voxao_world_to_voxel(float3 p_world, float4 grid) {
+    return (p_world - grid.xyz) / grid.w;
+}
+
+inline float3 voxao_voxel_to_world(float3 p_voxel, float4 grid) {
+    return grid.xyz + p_voxel * grid.w;
+}
+
+#endif /* VOXAO_COMMON_H */

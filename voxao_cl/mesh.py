@@ -1,0 +1,118 @@
+"""Load, flatten and validate triangle meshes (numpy in, numpy out, world units kept)."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import VoxaoError
+
+SUPPORTED = ('.obj', '.ply', '.stl', '.off', '.glb', '.gltf')
+
+
+@dataclass
+class Mesh:
+    """A triangle soup in the mesh's own world units.
+
+    vertices: (V, 3) float64; faces: (F, 3) int64 indices into vertices.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str = 'mesh'
+
+    def __post_init__(self):
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        validate(self)
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) float64 corner positions."""
+        return self.vertices[self.faces]
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) float64 min and max corner of the used vertices."""
+        used = self.vertices[np.unique(self.faces)]
+        return np.stack([used.min(axis=0), used.max(axis=0)])
+
+    @property
+    def diagonal(self) -> float:
+        b = self.bounds
+        return float(np.linalg.norm(b[1] - b[0]))
+
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) unit geometric normals (zero for degenerate triangles)."""
+        t = self.triangles
+        n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+    def to_trimesh(self):
+        import trimesh
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+    @classmethod
+    def from_trimesh(cls, geometry, name='mesh') -> 'Mesh':
+        """From a ``trimesh.Trimesh`` or a ``trimesh.Scene`` (flattened with its transforms)."""
+        import trimesh
+        if isinstance(geometry, trimesh.Scene):
+            parts = geometry.dump()
+            parts = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces)]
+            if not parts:
+                raise VoxaoError(f'{name}: the scene holds no triangles; give a mesh with faces')
+            geometry = trimesh.util.concatenate(parts)
+        if not isinstance(geometry, trimesh.Trimesh):
+            raise VoxaoError(f'{name}: not a triangle mesh ({type(geometry).__name__}); '
+                             'give a file with faces (OBJ, PLY, STL, OFF, GLB)')
+        return cls(np.asarray(geometry.vertices), np.asarray(geometry.faces), name=name)
+
+
+def validate(mesh: Mesh) -> None:
+    """Refuse what no stage can use: no faces, bad indices, non-finite coordinates, zero size."""
+    name = mesh.name
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise VoxaoError(f'{name}: the mesh is empty (no triangles); give a mesh with faces')
+    if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices):
+        raise VoxaoError(f'{name}: face indices point outside the vertex list; repair the file')
+    used = mesh.vertices[np.unique(mesh.faces)]
+    if not np.all(np.isfinite(used)):
+        bad = int((~np.isfinite(used)).any(axis=1).sum())
+        raise VoxaoError(f'{name}: {bad} vertices are NaN or infinite; repair or remove them')
+    extent = used.max(axis=0) - used.min(axis=0)
+    if extent.max() <= 0:
+        raise VoxaoError(f'{name}: all vertices coincide (zero-size mesh); nothing to shade')
+
+
+def load_mesh(path) -> Mesh:
+    """Read OBJ, PLY, STL, OFF, GLB/GLTF through trimesh; scenes are flattened."""
+    import trimesh
+    path = os.fspath(path)
+    name = os.path.basename(path)
+    if not os.path.exists(path):
+        raise VoxaoError(f'mesh file not found: {path}')
+    if os.path.isdir(path):
+        raise VoxaoError(f'{path} is a folder; give a mesh file')
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in SUPPORTED:
+        raise VoxaoError(f'{name}: unsupported mesh format {ext or "(none)"}; '
+                         f'use one of {", ".join(SUPPORTED)}')
+    try:
+        geometry = trimesh.load(path, process=False)
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise VoxaoError(f'{name}: cannot read the mesh ({type(exc).__name__}: '
+                         f'{str(exc).splitlines()[0] if str(exc) else "no detail"})') from None
+    return Mesh.from_trimesh(geometry, name=name)
+
+
+def as_mesh(obj, name='mesh') -> Mesh:
+    """Accept a Mesh, a trimesh object, a path, or a (vertices, faces) pair."""
+    if isinstance(obj, Mesh):
+        return obj
+    if isinstance(obj, (str, os.PathLike)):
+        return load_mesh(obj)
+    if isinstance(obj, tuple) and len(obj) == 2:
+        return Mesh(obj[0], obj[1], name=name)
+    return Mesh.from_trimesh(obj, name=name)
