@@ -1,0 +1,256 @@
+/* voxao_cl BVH traversal: closest hit and any hit against the layout of voxao_cl/bvh.py.
+ *
+ * Portable OpenCL C 1.2, no extensions. Include after nothing in particular; kernels pass
+ *   __global const float4 *nodes  : 4 float4 per inner node, (min, as_float(ref)) and
+ *                                   (max, as_float(count)) of the left then the right child;
+ *                                   count > 0 leaf [ref, ref+count) of triangles,
+ *                                   count == 0 inner node ref, count < 0 empty.
+ *   __global const float4 *tris   : 3 float4 per triangle (v0, v1, v2) in the BVH's local
+ *                                   frame; v0.w = as_float(original face index).
+ * Ray origins must be in the same local frame (world minus the BVH origin, in float64 on the
+ * host). Directions need not be unit: t is in units of the direction's length.
+ *
+ * Ray/triangle: the watertight test of Woop, Benthin & Wald (JCGT 2013): shear and scale so
+ * the ray is the +z axis, then exact 2D edge functions; a shared edge gives the same edge
+ * function with opposite sign in its two triangles, so no ray passes between them. Without
+ * fp64 (an extension) there is no double-precision fallback for edge functions that are
+ * exactly zero; such rays hit both triangles (no crack), which is all watertightness needs.
+ * Contraction to FMA is switched off inside the test: it would break that antisymmetry.
+ *
+ * Boxes: slab test with the conservative far bound of Ize 2013 (tfar *= 1 + 2 gamma(3)) so
+ * float rounding never culls a box the watertight triangle test would hit.
+ */
+#ifndef VOXAO_BVH_H
+#define VOXAO_BVH_H
+
+/* Fixed private stack; the host (voxao_cl/bvh.py STACK_SIZE) guarantees the tree fits. */
+#ifndef VOXAO_BVH_STACK_SIZE
+#define VOXAO_BVH_STACK_SIZE 64
+#endif
+
+#define VOXAO_BVH_BOX_SLACK 1.00000036f /* 1 + 2 gamma(3), gamma(n) = n eps / (1 - n eps) */
+
+typedef struct {
+    float3 org;
+    float3 dir;
+    float3 inv;     /* 1 / dir with zero components replaced by a tiny signed value */
+    float sx, sy, sz;
+    int kx, ky, kz;
+} voxao_ray;
+
+inline float voxao_comp(float3 v, int k) {
+    return k == 0 ? v.x : (k == 1 ? v.y : v.z);
+}
+
+inline voxao_ray voxao_make_ray(float3 org, float3 dir) {
+    voxao_ray r;
+    r.org = org;
+    r.dir = dir;
+    float3 a = fabs(dir);
+    int kz = (a.x > a.y) ? ((a.x > a.z) ? 0 : 2) : ((a.y > a.z) ? 1 : 2);
+    int kx = kz + 1; if (kx == 3) kx = 0;
+    int ky = kx + 1; if (ky == 3) ky = 0;
+    float dz = voxao_comp(dir, kz);
+    if (dz < 0.0f) { int tmp = kx; kx = ky; ky = tmp; }
+    r.kx = kx; r.ky = ky; r.kz = kz;
+    r.sx = voxao_comp(dir, kx) / dz;
+    r.sy = voxao_comp(dir, ky) / dz;
+    r.sz = 1.0f / dz;
+    float3 d = dir;
+    const float tiny = 1e-30f;
+    d.x = fabs(d.x) < tiny ? copysign(tiny, d.x) : d.x;
+    d.y = fabs(d.y) < tiny ? copysign(tiny, d.y) : d.y;
+    d.z = fabs(d.z) < tiny ? copysign(tiny, d.z) : d.z;
+    r.inv = (float3)(1.0f) / d;
+    return r;
+}
+
+/* Does the ray meet box [bmin, bmax] within [tmin, tmax]? Writes the entry distance. */
+inline int voxao_box_hit(const voxao_ray *r, float3 bmin, float3 bmax, float tmin, float tmax,
+                         float *t_enter) {
+    float3 t0 = (bmin - r->org) * r->inv;
+    float3 t1 = (bmax - r->org) * r->inv;
+    float3 tn = fmin(t0, t1);
+    float3 tf = fmax(t0, t1);
+    float tnear = fmax(fmax(tn.x, tn.y), fmax(tn.z, tmin));
+    float tfar = fmin(fmin(tf.x, tf.y), tf.z) * VOXAO_BVH_BOX_SLACK;
+    tfar = fmin(tfar, tmax);
+    *t_enter = tnear;
+    return tnear <= tfar;
+}
+
+/* Watertight ray/triangle test. On a hit with tmin < t < *t_best, updates *t_best and the
+ * barycentrics (u of v1, v of v2) and returns 1. */
+inline int voxao_tri_hit(const voxao_ray *r, float4 v0, float4 v1, float4 v2,
+                         float tmin, float *t_best, float *bu, float *bv) {
+#pragma OPENCL FP_CONTRACT OFF
+    float3 A = v0.xyz - r->org;
+    float3 B = v1.xyz - r->org;
+    float3 C = v2.xyz - r->org;
+    float Akz = voxao_comp(A, r->kz), Bkz = voxao_comp(B, r->kz), Ckz = voxao_comp(C, r->kz);
+    float Ax = voxao_comp(A, r->kx) - r->sx * Akz;
+    float Ay = voxao_comp(A, r->ky) - r->sy * Akz;
+    float Bx = voxao_comp(B, r->kx) - r->sx * Bkz;
+    float By = voxao_comp(B, r->ky) - r->sy * Bkz;
+    float Cx = voxao_comp(C, r->kx) - r->sx * Ckz;
+    float Cy = voxao_comp(C, r->ky) - r->sy * Ckz;
+    float U = Cx * By - Cy * Bx;
+    float V = Ax * Cy - Ay * Cx;
+    float W = Bx * Ay - By * Ax;
+    if ((U < 0.0f || V < 0.0f || W < 0.0f) && (U > 0.0f || V > 0.0f || W > 0.0f)) return 0;
+    float det = U + V + W;
+    if (det == 0.0f) return 0;
+    float Az = r->sz * Akz, Bz = r->sz * Bkz, Cz = r->sz * Ckz;
+    float T = U * Az + V * Bz + W * Cz;
+    /* tmin < T / det < t_best, without dividing (det may be negative) */
+    if (det > 0.0f) {
+        if (T <= tmin * det || T >= *t_best * det) return 0;
+    } else {
+        if (T >= tmin * det || T <= *t_best * det) return 0;
+    }
+    float inv_det = 1.0f / det;
+    float t = T * inv_det;
+    if (!(t > tmin && t < *t_best)) return 0;  /* rounding of the division */
+    *t_best = t;
+    *bu = V * inv_det;
+    *bv = W * inv_det;
+    return 1;
+}
+
+/* Closest hit with tmin < t < *t_inout. Returns the STORED triangle slot (or -1; see
+ * voxao_bvh_closest for the original face index) and on a hit lowers *t_inout to the hit
+ * distance; bary (may be 0) receives (u, v), the weights of v1 and v2 (v0's is 1 - u - v). */
+inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const float4 *tris,
+                             float3 org, float3 dir, float tmin, float *t_inout,
+                             float2 *bary) {
+    voxao_ray r = voxao_make_ray(org, dir);
+    int stack[VOXAO_BVH_STACK_SIZE];
+    float stack_t[VOXAO_BVH_STACK_SIZE];
+    int sp = 0;
+    int node = 0;
+    float t = *t_inout;
+    int hit = -1;
+    float bu = 0.0f, bv = 0.0f;
+    for (;;) {
+        float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
+        float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
+        int lref = as_int(l0.w), lcnt = as_int(l1.w);
+        int rref = as_int(r0.w), rcnt = as_int(r1.w);
+        float tl, tr;
+        int hl = lcnt >= 0 && voxao_box_hit(&r, l0.xyz, l1.xyz, tmin, t, &tl);
+        int hr = rcnt >= 0 && voxao_box_hit(&r, r0.xyz, r1.xyz, tmin, t, &tr);
+        if (hl && lcnt > 0) {
+            for (int k = lref; k < lref + lcnt; ++k) {
+                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
+                                  &t, &bu, &bv))
+                    hit = k;
+            }
+            hl = 0;
+        }
+        if (hr && rcnt > 0 && tr <= t) {
+            for (int k = rref; k < rref + rcnt; ++k) {
+                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
+                                  &t, &bu, &bv))
+                    hit = k;
+            }
+            hr = 0;
+        }
+        /* inner children still worth visiting (t may have shrunk on a leaf) */
+        int gl = hl && lcnt == 0 && tl <= t;
+        int gr = hr && rcnt == 0 && tr <= t;
+        if (gl && gr) {
+            int left_first = tl <= tr;
+            stack[sp] = left_first ? rref : lref;
+            stack_t[sp] = left_first ? tr : tl;
+            ++sp;
+            node = left_first ? lref : rref;
+        } else if (gl) {
+            node = lref;
+        } else if (gr) {
+            node = rref;
+        } else {
+            node = -1;
+            while (sp > 0) {
+                --sp;
+                if (stack_t[sp] <= t) { node = stack[sp]; break; }
+            }
+            if (node < 0) break;
+        }
+    }
+    if (hit >= 0) {
+        *t_inout = t;
+        if (bary) *bary = (float2)(bu, bv);
+    }
+    return hit;
+}
+
+/* Original face index of a stored triangle slot. */
+inline int voxao_bvh_face(__global const float4 *tris, int slot) {
+    return as_int(tris[3 * slot].w);
+}
+
+/* Unit geometric normal (v1 - v0) x (v2 - v0) of a stored triangle slot. */
+inline float3 voxao_bvh_normal(__global const float4 *tris, int slot) {
+    float3 v0 = tris[3 * slot].xyz;
+    return normalize(cross(tris[3 * slot + 1].xyz - v0, tris[3 * slot + 2].xyz - v0));
+}
+
+/* As voxao_bvh_closest_slot, returning the original face index (or -1). */
+inline int voxao_bvh_closest(__global const float4 *nodes, __global const float4 *tris,
+                             float3 org, float3 dir, float tmin, float *t_inout,
+                             float2 *bary) {
+    int slot = voxao_bvh_closest_slot(nodes, tris, org, dir, tmin, t_inout, bary);
+    return slot >= 0 ? voxao_bvh_face(tris, slot) : -1;
+}
+
+/* Any hit with tmin < t < tmax: 1 or 0, leaving at the first hit found. */
+inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tris,
+                         float3 org, float3 dir, float tmin, float tmax) {
+    voxao_ray r = voxao_make_ray(org, dir);
+    int stack[VOXAO_BVH_STACK_SIZE];
+    int sp = 0;
+    int node = 0;
+    float bu, bv;
+    for (;;) {
+        float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
+        float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
+        int lref = as_int(l0.w), lcnt = as_int(l1.w);
+        int rref = as_int(r0.w), rcnt = as_int(r1.w);
+        float tl, tr;
+        int hl = lcnt >= 0 && voxao_box_hit(&r, l0.xyz, l1.xyz, tmin, tmax, &tl);
+        int hr = rcnt >= 0 && voxao_box_hit(&r, r0.xyz, r1.xyz, tmin, tmax, &tr);
+        if (hl && lcnt > 0) {
+            for (int k = lref; k < lref + lcnt; ++k) {
+                float tt = tmax;
+                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
+                                  &tt, &bu, &bv))
+                    return 1;
+            }
+            hl = 0;
+        }
+        if (hr && rcnt > 0) {
+            for (int k = rref; k < rref + rcnt; ++k) {
+                float tt = tmax;
+                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
+                                  &tt, &bu, &bv))
+                    return 1;
+            }
+            hr = 0;
+        }
+        if (hl && hr) {
+            int left_first = tl <= tr;
+            stack[sp++] = left_first ? rref : lref;
+            node = left_first ? lref : rref;
+        } else if (hl) {
+            node = lref;
+        } else if (hr) {
+            node = rref;
+        } else {
+            if (sp == 0) break;
+            node = stack[--sp];
+        }
+    }
+    return 0;
+}
+
+#endif /* VOXAO_BVH_H */

@@ -1,0 +1,98 @@
+/* Visible pixels -> world -> continuous voxel coordinates.
+ *
+ * Two kernels: compaction of the foreground pixels into a list (so every later stage runs on
+ * visible pixels only) and unprojection of each listed pixel. Sub-voxel precision is kept:
+ * every pixel gets its own continuous voxel coordinate, never the centre of its voxel (the
+ * blocky images of the original report came from snapping to voxel centres).
+ *
+ * All positions are relative to the grid origin: the host subtracts the origin from the eye in
+ * float64, so a scene far from the world origin loses no float32 precision here.
+ */
+#include "common.h"
+
+/* Depth kinds (voxao_cl/camera.py, DEPTH_KINDS): what the per-pixel depth value means. */
+#define VOXAO_DEPTH_DISTANCE 0 /* distance along the unit ray from the eye */
+#define VOXAO_DEPTH_WINDOW 1   /* OpenGL window depth in [0, 1] */
+#define VOXAO_DEPTH_REVERSE 2  /* reverse-Z: near (far - z) / (z (far - near)); far may be inf */
+#define VOXAO_DEPTH_LINEAR 3   /* eye-space z along the forward axis */
+#ifndef VOXAO_DEPTH_KIND
+#define VOXAO_DEPTH_KIND VOXAO_DEPTH_DISTANCE
+#endif
+#ifndef VOXAO_LOCAL_SIZE
+#define VOXAO_LOCAL_SIZE 64
+#endif
+
+/* Is this depth a surface (and not background)? Mirrors gbuffer_from_depth. */
+inline int voxao_depth_is_surface(float d) {
+    if (!isfinite(d)) return 0;
+#if VOXAO_DEPTH_KIND == VOXAO_DEPTH_WINDOW
+    return d >= 0.0f && d < 1.0f;
+#elif VOXAO_DEPTH_KIND == VOXAO_DEPTH_REVERSE
+    return d > 0.0f && d <= 1.0f;
+#else
+    return d > 0.0f;
+#endif
+}
+
+/* Order-preserving within a work-group (local prefix sum), groups appended atomically: every
+ * pixel's result is independent of its slot, so the output stays deterministic. */
+__kernel __attribute__((reqd_work_group_size(VOXAO_LOCAL_SIZE, 1, 1)))
+void voxao_compact_pixels(__global const float *depth, const int n_pixels,
+                          __global int *pixel_list, __global int *count) {
+    __local int flags[VOXAO_LOCAL_SIZE];
+    __local int base;
+    const int gid = get_global_id(0);
+    const int lid = get_local_id(0);
+    const int keep = gid < n_pixels && voxao_depth_is_surface(depth[gid]);
+    flags[lid] = keep;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    /* Hillis-Steele inclusive scan; barriers stay in uniform control flow. */
+    for (int offset = 1; offset < VOXAO_LOCAL_SIZE; offset <<= 1) {
+        int add = lid >= offset ? flags[lid - offset] : 0;
+        barrier(CLK_LOCAL_MEM_FENCE);
+        flags[lid] += add;
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    if (lid == VOXAO_LOCAL_SIZE - 1) base = atomic_add(count, flags[lid]);
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (keep) pixel_list[base + flags[lid] - 1] = gid;
+}
+
+/* Eye-space z along the forward axis from the stored depth (VOXAO_DEPTH_WINDOW/REVERSE/LINEAR). */
+inline float voxao_view_z(float d, float near, float far) {
+#if VOXAO_DEPTH_KIND == VOXAO_DEPTH_WINDOW
+    float ndc = 2.0f * d - 1.0f;
+    return 2.0f * far * near / ((far + near) - ndc * (far - near));
+#elif VOXAO_DEPTH_KIND == VOXAO_DEPTH_REVERSE
+    return isinf(far) ? near / d : near * far / (d * (far - near) + near);
+#else
+    return d;
+#endif
+}
+
+/* One work-item per listed pixel: continuous voxel coordinate (xyz) of its surface point, and
+ * its unit normal gathered from the per-pixel normal image (normals are the same in world and
+ * voxel space: voxels are cubes). */
+__kernel void voxao_unproject(__global const int *pixel_list, const int n_list,
+                              __global const float *depth, __global const float4 *normal_image,
+                              const int width, const int height, const float4 eye_grid,
+                              const float4 right_s, const float4 up_s, const float4 forward,
+                              const float voxel_size, const float near, const float far,
+                              __global float4 *pos_voxel, __global float4 *normal_list) {
+    const int k = get_global_id(0);
+    if (k >= n_list) return;
+    const int pixel = pixel_list[k];
+    const float3 dir = voxao_ray_dir(pixel % width, pixel / width, width, height,
+                                     right_s, up_s, forward);
+    const float d = depth[pixel];
+#if VOXAO_DEPTH_KIND == VOXAO_DEPTH_DISTANCE
+    const float t = d;
+#else
+    /* z is measured along forward; the unit ray covers dot(dir, forward) of it per unit. */
+    const float t = voxao_view_z(d, near, far) / dot(dir, forward.xyz);
+#endif
+    const float3 p_rel = eye_grid.xyz + t * dir; /* world position minus grid origin */
+    pos_voxel[k] = (float4)(p_rel / voxel_size, 0.0f);
+    const float3 n = normal_image[pixel].xyz;
+    normal_list[k] = (float4)(n * rsqrt(dot(n, n)), 0.0f);
+}

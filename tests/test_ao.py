@@ -1,0 +1,211 @@
+"""The AO core: every kernel against its numpy reference, schedules/storages/work-group sizes
+against each other, closed-form scenes, and defined output on bad input."""
+import numpy as np
+import pytest
+
+from voxao_cl import numpy_ref
+from voxao_cl.ao import AOEstimator, AOSettings, GradientVolume, Unprojector
+from voxao_cl.camera import Camera, depth_from_view_z
+from voxao_cl.scene import Scene
+from voxao_cl.scenes import plane, sphere, sphere_over_plane, sphere_over_plane_visibility
+from voxao_cl.voxels import VoxelGrid
+
+STORAGES = ('image3d', 'image2d_array', 'buffer')
+
+
+def blob_grid(shape=(14, 12, 16), seed=3):
+    """A lumpy solid with a one-voxel sheet attached, in a grid with an empty border."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.indices(shape)
+    c = np.array(shape) / 2.0
+    r = np.sqrt(((z - c[0]) / 4.5) ** 2 + ((y - c[1]) / 3.5) ** 2 + ((x - c[2]) / 5.0) ** 2)
+    occ = (r + 0.15 * rng.standard_normal(shape) < 1.0).astype(np.uint8)
+    occ[2, 2:-2, 2:-2] = 1  # a one-voxel-thick sheet
+    occ[[0, -1]] = 0
+    occ[:, [0, -1]] = 0
+    occ[:, :, [0, -1]] = 0
+    return VoxelGrid(occ, np.array([0.1, -0.2, 0.3]), 0.05)
+
+
+def receivers(grid, n=40, seed=5):
+    """Receivers on and near the blob's surface, normals roughly outward (voxel coordinates)."""
+    rng = np.random.default_rng(seed)
+    nx, ny, nz = grid.dims
+    centre = np.array([nx, ny, nz]) / 2.0
+    dirs = rng.standard_normal((n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pos = centre + dirs * rng.uniform(3.0, 6.0, (n, 1))
+    normals = dirs + 0.3 * rng.standard_normal((n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return pos, normals
+
+
+def device_occlusion(runtime, volume, settings, pos, normals):
+    import pyopencl.array as cla
+    p4 = np.zeros((len(pos), 4), np.float32)
+    p4[:, :3] = pos
+    n4 = np.zeros((len(pos), 4), np.float32)
+    n4[:, :3] = normals
+    est = AOEstimator(runtime, volume, settings)
+    occ, stats = est.run(cla.to_device(runtime.queue, p4), cla.to_device(runtime.queue, n4),
+                         len(pos))
+    return occ.get()[:len(pos)], stats
+
+
+@pytest.mark.parametrize('storage', STORAGES)
+@pytest.mark.parametrize('stencil', ['central', 'sobel'])
+def test_gradient_volume_matches_numpy(runtime, storage, stencil):
+    grid = blob_grid()
+    volume = GradientVolume(runtime, grid, storage, stencil)
+    ref = numpy_ref.gradient_volume(grid.occupancy, stencil)
+    got = volume.elements_host[..., :3].astype(np.float64)
+    assert np.abs(got - ref).max() < 2e-3  # half-float rounding of values <= 2
+    assert np.array_equal(volume.elements_host[..., 3], grid.occupancy)
+    assert volume.storage.kind == storage or volume.storage.fallback_reason
+
+
+def test_gradient_area_is_surface_area(runtime):
+    """The elements are area-weighted normals: over a box, the positive part of each component
+    sums to the box's face area across that axis, exactly; the vectors sum to zero; and a
+    one-voxel sheet carries its full area on both sides (the two-sided rule)."""
+    occ = np.zeros((12, 14, 16), np.uint8)
+    occ[3:9, 4:10, 5:12] = 1  # x 7, y 6, z 6 voxels
+    volume = GradientVolume(runtime, VoxelGrid(occ, np.zeros(3), 1.0), 'buffer')
+    e = volume.elements_host[..., :3].astype(np.float64).reshape(-1, 3)
+    assert np.allclose(np.maximum(e, 0).sum(axis=0), [6 * 6, 7 * 6, 7 * 6])
+    assert np.allclose(e.sum(axis=0), 0.0)
+    sheet = np.zeros((10, 10, 10), np.uint8)
+    sheet[5, 2:8, 2:8] = 1  # normal along z (array axis 0)
+    elements = GradientVolume(runtime, VoxelGrid(sheet, np.zeros(3), 1.0), 'buffer').elements_host
+    up = elements[6, 2:8, 2:8, 2].astype(np.float64)
+    down = elements[4, 2:8, 2:8, 2].astype(np.float64)
+    assert np.allclose(up, 1.0) and np.allclose(down, -1.0)
+
+
+@pytest.mark.parametrize('method', ['binned', 'formfactor'])
+@pytest.mark.parametrize('schedule', ['item', 'group'])
+def test_ao_kernel_matches_numpy(runtime, method, schedule):
+    grid = blob_grid()
+    volume = GradientVolume(runtime, grid, 'buffer')
+    pos, normals = receivers(grid)
+    settings = AOSettings(radius_world=0.4, method=method, schedule=schedule)
+    got, stats = device_occlusion(runtime, volume, settings, pos, normals)
+    assert stats['schedule'] == schedule
+    elements = volume.elements_host[..., :3].astype(np.float64)
+    ref = numpy_ref.occlusion(pos, normals, elements, 0.4 / grid.voxel_size, method=method)
+    assert ref.max() > 0.05, 'the test scene must occlude something'
+    assert np.abs(got - ref).max() < 1e-4
+
+
+def test_schedules_storages_and_group_sizes_agree(runtime):
+    """Every schedule, storage and work-group size gives the same sums to 1e-5 (relative to
+    the occlusion sum)."""
+    grid = blob_grid()
+    pos, normals = receivers(grid, n=24)
+    results = {}
+    for storage in STORAGES:
+        volume = GradientVolume(runtime, grid, storage)
+        for method in ('formfactor', 'binned'):
+            base = AOSettings(radius_world=0.5, method=method, schedule='item')
+            results[storage, method, 'item'] = device_occlusion(runtime, volume, base, pos,
+                                                                normals)[0]
+            for size in (16, 64, 256):
+                s = base.replace(schedule='group', group_size=size)
+                results[storage, method, size] = device_occlusion(runtime, volume, s, pos,
+                                                                  normals)[0]
+    for method in ('formfactor', 'binned'):
+        ref = results['buffer', method, 'item']
+        assert ref.max() > 0.05
+        for key, value in results.items():
+            if key[1] == method:
+                assert np.abs(value - ref).max() <= 1e-5 * max(ref.max(), 1e-3), key
+
+
+def test_unprojection_matches_numpy_for_every_depth_kind(runtime):
+    cam = Camera((0.4, 0.9, 2.5), (0.0, 0.1, 0.0), fov_deg=50, width=24, height=16)
+    rng = np.random.default_rng(1)
+    dist = rng.uniform(1.5, 3.0, (16, 24))
+    dist[rng.random((16, 24)) < 0.3] = np.inf  # background
+    _, _, f = cam.basis()
+    view_z = dist * (cam.ray_directions() @ f)
+    near, far = 0.5, 10.0
+    grid = VoxelGrid(np.zeros((4, 4, 4), np.uint8), np.array([-1.0, -1.0, -1.0]), 0.02)
+    normals = np.tile([0.0, 0.0, 1.0], (16, 24, 1))
+    fg = np.flatnonzero(np.isfinite(dist))
+    for kind in ('distance', 'window', 'reverse', 'linear'):
+        depth = dist if kind == 'distance' else depth_from_view_z(view_z, kind, near, far)
+        if kind == 'window':
+            depth = np.where(np.isfinite(dist), depth, 1.0)
+        if kind == 'reverse':
+            depth = np.where(np.isfinite(dist), depth, 0.0)
+        plist, pos, nrm, n, stats = Unprojector(runtime).run(cam, depth.astype(np.float32),
+                                                             normals, grid, kind, near, far)
+        assert n == len(fg) and stats['pixels_skipped_background'] == dist.size - len(fg)
+        order = np.argsort(plist.get()[:n])
+        pixels = plist.get()[:n][order]
+        assert np.array_equal(pixels, fg)
+        got = pos.get().reshape(-1, 4)[:n][order, :3]
+        ref = numpy_ref.unproject(pixels, dist.ravel()[pixels], cam, grid.origin_world,
+                                  grid.voxel_size)
+        tol = 2e-2 if kind == 'window' else 2e-3  # voxels; float32 window depth is coarse
+        assert np.abs(got - ref).max() < tol, kind
+        assert np.allclose(nrm.get().reshape(-1, 4)[:n, :3], [0, 0, 1])
+
+
+@pytest.mark.parametrize('resolution', [32, 64, 128])
+def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
+    for mesh, name in ((plane(1.0, thickness=0.04), 'plane'), (sphere(0.5), 'sphere')):
+        scene = Scene(mesh, resolution=resolution, radius=0.3, device=runtime)
+        cam = Camera((0.4, 2.0, 1.2), (0.0, 0.0, 0.0), fov_deg=35, width=48, height=48)
+        result = scene.render(cam)
+        v = result.visibility
+        fg = np.isfinite(v)
+        assert fg.sum() > 200
+        if name == 'plane':  # away from the edges (the slab's rim is a real occluder)
+            inner = fg.copy()
+            inner[:8] = inner[-8:] = False
+            inner[:, :8] = inner[:, -8:] = False
+            assert inner.sum() > 100
+            assert np.nanmin(v[inner]) >= 0.99, (name, resolution, np.nanmin(v[inner]))
+        else:
+            assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
+
+
+def _sphere_over_plane_errors(runtime, resolution, method='binned'):
+    a, h = 0.3, 0.6
+    mesh = sphere_over_plane(a, h, half_size=0.8, thickness=0.05, subdivisions=5)
+    d = np.linspace(0.0, 0.7, 15)
+    radius = 1.0  # exceeds every distance from these points to the sphere
+    scene = Scene(mesh, resolution=resolution, radius=radius, device=runtime, method=method,
+                  schedule='group', group_size=64)
+    pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
+    occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
+    return np.abs((1.0 - occ) - sphere_over_plane_visibility(d, a, h))
+
+
+# Measured max errors over d in [0, 0.7]: 0.079 (64), 0.049 (128), 0.034 (256). Too dark: a
+# curved voxel staircase is entered more than once by grazing rays (overcount ~ h / a), and the
+# 1.5-voxel lift brings the receiver closer to the sphere. Both shrink with resolution.
+@pytest.mark.parametrize('resolution,bound', [(64, 0.085), (128, 0.055), (256, 0.04)])
+def test_sphere_over_plane_closed_form(runtime, resolution, bound):
+    err = _sphere_over_plane_errors(runtime, resolution)
+    assert err.max() < bound, (resolution, err.max())
+
+
+def test_bad_input_gives_defined_output(runtime):
+    # an empty grid: everything visible
+    empty = VoxelGrid(np.zeros((8, 8, 8), np.uint8), np.zeros(3), 0.1)
+    volume = GradientVolume(runtime, empty, 'buffer')
+    pos = np.array([[4.0, 4.0, 4.0], [np.nan, 1.0, 1.0], [-50.0, 4.0, 4.0], [1e9, 0.0, 0.0],
+                    [4.0, 4.0, 4.0]])
+    normals = np.array([[0, 1.0, 0], [0, 1.0, 0], [1.0, 0, 0], [0, 1.0, 0], [np.nan] * 3])
+    for radius in (0.01, 0.1, 50.0):  # below a voxel, normal, beyond the grid
+        occ, _ = device_occlusion(runtime, volume, AOSettings(radius), pos, normals)
+        assert np.array_equal(occ, np.zeros(len(pos)))
+    # one voxel
+    one = np.zeros((5, 5, 5), np.uint8)
+    one[2, 2, 2] = 1
+    volume = GradientVolume(runtime, VoxelGrid(one, np.zeros(3), 1.0), 'buffer')
+    for radius in (0.3, 3.0, 100.0):
+        occ, _ = device_occlusion(runtime, volume, AOSettings(radius), pos, normals)
+        assert np.all(np.isfinite(occ)) and np.all((occ >= 0) & (occ <= 1))

@@ -1,0 +1,263 @@
+"""The AO core: visible-pixel compaction, unprojection, gradient volume, analytic AO.
+
+Three stages, each a small class owning its kernels and buffers (silx/pyFAI style):
+
+* :class:`GradientVolume` - central-difference surface elements of a voxel grid (normals.cl),
+  kept on the device in the chosen storage (image3d, image2d_array or buffer);
+* :class:`Unprojector` - foreground compaction and pixel -> voxel coordinates (unproject.cl);
+* :class:`AOEstimator` - the form-factor sum over the neighbourhood (ao.cl), one work-item or
+  one work-group per pixel.
+
+:class:`voxao_cl.scene.Scene` strings them together per frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import VoxaoError
+from .runtime import event_ms, round_up
+
+try:
+    import pyopencl as cl
+    import pyopencl.array as cla
+except Exception:  # pragma: no cover - reported by runtime.get_runtime
+    cl = cla = None
+
+METHODS = ('binned', 'formfactor')
+METHOD_IDS = {'formfactor': 0, 'binned': 1}  # VOXAO_METHOD in cl/ao.cl
+SCHEDULES = ('auto', 'item', 'group')
+STENCILS = ('central', 'sobel')
+DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
+ITEM_LOCAL_SIZE = 64
+COMPACT_LOCAL_SIZE = 64
+
+
+@dataclass(frozen=True)
+class AOSettings:
+    """What the estimator computes. Lengths in world units unless the name says voxels.
+
+    radius_world: AO radius R. method: 'binned' (occlusion-aware, default) or 'formfactor'
+    (plain sum of the report). rings x sectors: the binned method's direction bins of equal
+    cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels.
+    tangent_slab_vox: elements closer than this to the receiver's tangent plane are ignored.
+    stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume.
+    schedule: 'auto', 'item' (work-item per pixel) or 'group' (work-group per pixel).
+    group_size: work-items per pixel in the group schedule (power of two).
+    """
+
+    radius_world: float
+    method: str = 'binned'
+    rings: int = 4
+    sectors: int = 8
+    lift_vox: float = 1.5
+    tangent_slab_vox: float = 0.5
+    stencil: str = 'central'
+    schedule: str = 'auto'
+    group_size: int = 64
+
+    def __post_init__(self):
+        r = self.radius_world
+        if not (isinstance(r, (int, float, np.floating)) and np.isfinite(r) and r > 0):
+            raise VoxaoError(f'AO radius must be a positive number, got {r!r}')
+        for name, value, allowed in (('method', self.method, METHODS),
+                                     ('schedule', self.schedule, SCHEDULES),
+                                     ('stencil', self.stencil, STENCILS)):
+            if value not in allowed:
+                raise VoxaoError(f'unknown {name} {value!r}; use one of {", ".join(allowed)}')
+        if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:
+            raise VoxaoError('bins must be at least 1x1 and at most 256 in all')
+        if self.group_size < 1 or self.group_size & (self.group_size - 1):
+            raise VoxaoError(f'group size must be a power of two, got {self.group_size}')
+        if not (self.lift_vox >= 0 and self.tangent_slab_vox >= 0):
+            raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
+
+    def replace(self, **changes) -> 'AOSettings':
+        return dataclasses.replace(self, **changes)
+
+
+class GradientVolume:
+    """Surface elements of a voxel grid on the device (see cl/normals.cl).
+
+    ``elements_host`` (nz, ny, nx, 4) float16: outward normal times area in h^2, occupancy.
+    ``storage``: the :class:`voxao_cl.voxels.VolumeStorage` the AO kernels read.
+    """
+
+    LOCAL = (8, 4, 2)
+
+    def __init__(self, runtime, grid, storage='auto', stencil='central'):
+        from .voxels import VolumeStorage
+        self.runtime = runtime
+        self.grid = grid
+        occupancy = VolumeStorage.upload(runtime, grid.occupancy, storage)
+        nx, ny, nz = grid.dims
+        out = cla.empty(runtime.queue, nx * ny * nz * 4, np.float16)
+        kern = runtime.kernel('normals.cl', 'voxao_gradient_volume',
+                              VOXAO_STORAGE=occupancy.define,
+                              VOXAO_NORMAL_STENCIL=STENCILS.index(stencil))
+        global_size = tuple(round_up(n, l) for n, l in zip((nx, ny, nz), self.LOCAL))
+        evt = kern(runtime.queue, global_size, self.LOCAL, occupancy.mem,
+                   np.asarray(occupancy.dims4, np.int32), out.data)
+        self.normals_ms = event_ms(evt)
+        self.elements_host = out.get().reshape(nz, ny, nx, 4)
+        self.storage = VolumeStorage.upload(runtime, self.elements_host, storage)
+        area = np.abs(self.elements_host[..., :3].astype(np.float32)).sum(axis=-1)
+        self.element_count = int((area >= 1e-4).sum())
+
+    @property
+    def stats(self) -> dict:
+        return {'normals_ms': self.normals_ms, 'surface_elements': self.element_count,
+                'storage': self.storage.kind, 'storage_fallback': self.storage.fallback_reason,
+                'elements_bytes': int(self.storage.nbytes)}
+
+
+class Unprojector:
+    """Foreground compaction and unprojection of a depth buffer (see cl/unproject.cl)."""
+
+    def __init__(self, runtime):
+        self.runtime = runtime
+
+    def run(self, camera, depth, normals, grid, kind='distance', near=1.0, far=2.0):
+        """Device arrays (pixel_list, pos_voxel, normal_list), count and timings.
+
+        depth: (H, W) float32 in the meaning of ``kind``; normals: (H, W, 3) unit, facing the
+        camera. Positions are computed relative to the grid origin.
+        """
+        rt, queue = self.runtime, self.runtime.queue
+        if kind not in DEPTH_KIND_IDS:
+            raise VoxaoError(f'unknown depth kind {kind!r}; use one of '
+                             f'{", ".join(DEPTH_KIND_IDS)}')
+        n_pix = camera.width * camera.height
+        defines = dict(VOXAO_DEPTH_KIND=DEPTH_KIND_IDS[kind], VOXAO_LOCAL_SIZE=COMPACT_LOCAL_SIZE)
+        depth_dev = cla.to_device(queue, np.ascontiguousarray(depth, np.float32).ravel())
+        normal4 = np.zeros((n_pix, 4), np.float32)
+        normal4[:, :3] = np.asarray(normals, np.float32).reshape(-1, 3)
+        normal_dev = cla.to_device(queue, normal4)
+        pixel_list = cla.empty(queue, n_pix, np.int32)
+        count = cla.zeros(queue, 1, np.int32)
+        compact = rt.kernel('unproject.cl', 'voxao_compact_pixels', **defines)
+        e1 = compact(queue, (round_up(n_pix, COMPACT_LOCAL_SIZE),), (COMPACT_LOCAL_SIZE,),
+                     depth_dev.data, np.int32(n_pix), pixel_list.data, count.data)
+        n = int(count.get()[0])
+        stats = {'compact_ms': event_ms(e1), 'pixels_shaded': n,
+                 'pixels_skipped_background': n_pix - n}
+        pos = cla.empty(queue, max(n, 1) * 4, np.float32)
+        nrm = cla.empty(queue, max(n, 1) * 4, np.float32)
+        stats['unproject_ms'] = 0.0
+        if n:
+            eye, right_s, up_s, forward = camera.kernel_frame()
+            eye_grid = np.zeros(4, np.float32)
+            eye_grid[:3] = camera.eye - grid.origin_world  # in float64, then float32
+            unproject = rt.kernel('unproject.cl', 'voxao_unproject', **defines)
+            e2 = unproject(queue, (round_up(n, ITEM_LOCAL_SIZE),), (ITEM_LOCAL_SIZE,),
+                           pixel_list.data, np.int32(n), depth_dev.data, normal_dev.data,
+                           np.int32(camera.width), np.int32(camera.height), eye_grid, right_s,
+                           up_s, forward, np.float32(grid.voxel_size), np.float32(near),
+                           np.float32(far), pos.data, nrm.data)
+            stats['unproject_ms'] = event_ms(e2)
+        return pixel_list, pos, nrm, n, stats
+
+
+class AOEstimator:
+    """The analytic AO kernels over a :class:`GradientVolume` (see cl/ao.cl)."""
+
+    def __init__(self, runtime, volume: GradientVolume, settings: AOSettings):
+        self.runtime = runtime
+        self.volume = volume
+        self.settings = settings
+        self.radius_vox = settings.radius_world / volume.grid.voxel_size
+
+    def choose_schedule(self, n_pixels: int) -> str:
+        """'item' unless the device cannot be filled by one item per pixel.
+
+        On a CPU device one item per pixel always wins (measured: groups 1.2-2.6x slower).
+        On a GPU a work-group per pixel pays off when there are too few pixels to occupy the
+        compute units, or when each neighbourhood is large enough to amortise the reduction.
+        """
+        s = self.settings.schedule
+        if s != 'auto':
+            return s
+        if self.runtime.is_cpu:
+            return 'item'
+        units = int(self.runtime.properties['compute_units'])
+        lookups = (4.0 / 3.0) * np.pi * self.radius_vox ** 3 / 2.0
+        if n_pixels < 16 * units * ITEM_LOCAL_SIZE or lookups > 2.0 ** 17:
+            return 'group'
+        return 'item'
+
+    def _defines(self, local_size):
+        s = self.settings
+        return dict(VOXAO_STORAGE=self.volume.storage.define,
+            VOXAO_METHOD=METHOD_IDS[s.method], VOXAO_BIN_RINGS=s.rings, VOXAO_BIN_SECTORS=s.sectors,
+            VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
+            VOXAO_LOCAL_SIZE=local_size)
+
+    def run(self, pos_voxel, normal_list, n):
+        """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats."""
+        rt, queue = self.runtime, self.runtime.queue
+        schedule = self.choose_schedule(n)
+        occlusion = cla.zeros(queue, max(n, 1), np.float32)
+        stats = {'schedule': schedule, 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0}
+        if n == 0:
+            return occlusion, stats
+        storage = self.volume.storage
+        args = (pos_voxel.data, normal_list.data, np.int32(n), storage.mem,
+                np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox), occlusion.data)
+        if schedule == 'item':
+            kern = rt.kernel('ao.cl', 'voxao_ao_item', **self._defines(ITEM_LOCAL_SIZE))
+            evt = kern(queue, (round_up(n, ITEM_LOCAL_SIZE),), (ITEM_LOCAL_SIZE,), *args)
+        else:
+            local = rt.local_size(self.settings.group_size)
+            kern = rt.kernel('ao.cl', 'voxao_ao_group', **self._defines(local))
+            evt = kern(queue, (n * local,), (local,), *args)
+            stats['group_size'] = local
+        stats['ao_ms'] = event_ms(evt)
+        return occlusion, stats
+
+
+    def occlusion_at(self, points_world, normals_world) -> np.ndarray:
+        """Occlusion sums (N,) float32 at arbitrary world points (N, 3) with unit normals (N, 3):
+        object-space AO, and the way tests probe closed-form scenes."""
+        grid = self.volume.grid
+        pts = np.asarray(points_world, np.float64).reshape(-1, 3)
+        nrm = np.asarray(normals_world, np.float64).reshape(-1, 3)
+        p4 = np.zeros((len(pts), 4), np.float32)
+        p4[:, :3] = grid.world_to_voxel(pts)
+        n4 = np.zeros((len(pts), 4), np.float32)
+        n4[:, :3] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        queue = self.runtime.queue
+        occ, self.last_stats = self.run(cla.to_device(queue, p4), cla.to_device(queue, n4),
+                                        len(pts))
+        return occ.get()[:len(pts)]
+
+
+def normals_from_positions(pos_world, eye) -> np.ndarray:
+    """Per-pixel unit normals (H, W, 3) from a position buffer by depth derivatives.
+
+    For a user depth buffer without normals: the cross product of the smaller of the forward
+    and backward differences along each image axis (the smaller one stays on the same surface
+    at depth edges), flipped to face the camera. NaN where no neighbour is valid.
+    """
+    p = np.asarray(pos_world, np.float64)
+
+    def one_sided(axis):
+        fwd = np.roll(p, -1, axis=axis) - p
+        bwd = p - np.roll(p, 1, axis=axis)
+        edge = [slice(None)] * 3
+        edge[axis] = -1
+        fwd[tuple(edge)] = np.nan
+        edge[axis] = 0
+        bwd[tuple(edge)] = np.nan
+        fwd_len = np.where(np.isfinite(fwd).all(-1), np.linalg.norm(fwd, axis=-1), np.inf)
+        bwd_len = np.where(np.isfinite(bwd).all(-1), np.linalg.norm(bwd, axis=-1), np.inf)
+        return np.where((fwd_len <= bwd_len)[..., None], fwd, bwd)
+
+    with np.errstate(invalid='ignore'):
+        n = np.cross(one_sided(1), one_sided(0))
+        length = np.linalg.norm(n, axis=-1, keepdims=True)
+        n = n / length
+        facing = ((np.asarray(eye) - p) * n).sum(-1, keepdims=True)
+        n = np.where(facing < 0, -n, n)
+    return n

@@ -1,0 +1,307 @@
+"""A bounding volume hierarchy over a triangle mesh, built on the host with numpy (LBVH).
+
+Build (Karras 2012 style, vectorised level by level): triangles are sorted by the 30-bit Morton
+code of their centroid (10 bits per axis over the centroid box); a node covering the sorted
+range [lo, hi) splits where the highest differing Morton bit of its range changes (at the
+middle when all codes are equal); ranges of at most ``LEAF_SIZE`` triangles become leaves.
+
+Precision: vertices are stored relative to ``origin_world`` (float64 centre of the mesh box),
+subtracted in float64 and only then rounded to float32; rays are converted the same way, so
+scenes far from the world origin keep their precision. Bounds are exact float32 min/max of the
+stored vertices.
+
+Device layout (``cl/bvh.h`` reads it):
+
+* ``nodes``: 4 float4 per inner node; node i holds its two children c = 0 (left), 1 (right):
+  ``nodes[4i + 2c]   = (min.x, min.y, min.z, as_float(ref))``
+  ``nodes[4i + 2c+1] = (max.x, max.y, max.z, as_float(count))``
+  count > 0: a leaf of ``count`` triangles starting at stored triangle ``ref``;
+  count == 0: an inner node with index ``ref``; count < 0: empty (only in one-triangle trees).
+  Node 0 is the root.
+* ``tris``: 3 float4 per stored triangle (corners v0, v1, v2 relative to the origin);
+  ``v0.w = as_float(original face index)``.
+"""
+from __future__ import annotations
+
+import time
+import weakref
+
+import numpy as np
+
+from .errors import VoxaoError
+from .mesh import Mesh, as_mesh
+
+LEAF_SIZE = 4
+#: Depth of the private traversal stack in cl/bvh.h (VOXAO_BVH_STACK_SIZE); the builder
+#: guarantees every root-to-leaf path has fewer inner nodes than this.
+STACK_SIZE = 64
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Spread the low 10 bits of v so that two zero bits separate each (for Morton codes)."""
+    v = v.astype(np.uint32) & np.uint32(0x3FF)
+    v = (v | (v << np.uint32(16))) & np.uint32(0x030000FF)
+    v = (v | (v << np.uint32(8))) & np.uint32(0x0300F00F)
+    v = (v | (v << np.uint32(4))) & np.uint32(0x030C30C3)
+    v = (v | (v << np.uint32(2))) & np.uint32(0x09249249)
+    return v
+
+
+def morton_codes(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """30-bit Morton codes (uint32) of (N, 3) points quantised to 1024 cells per axis of [lo, hi]."""
+    extent = np.where(hi - lo > 0, hi - lo, 1.0)
+    q = np.clip(((points - lo) / extent * 1024.0).astype(np.int64), 0, 1023)
+    return (_spread_bits(q[:, 0]) << np.uint32(2)) | (_spread_bits(q[:, 1]) << np.uint32(1)) \
+        | _spread_bits(q[:, 2])
+
+
+def _range_reduce(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, ufunc) -> np.ndarray:
+    """ufunc-reduce of values[lo_k:hi_k] for sorted, disjoint, non-empty ranges."""
+    padded = np.concatenate([values, values[:1]])
+    idx = np.empty(2 * len(lo), np.int64)
+    idx[0::2] = lo
+    idx[1::2] = hi
+    return ufunc.reduceat(padded, idx, axis=0)[0::2]
+
+
+class BVH:
+    """A binary BVH over a mesh, with leaves of at most ``LEAF_SIZE`` triangles.
+
+    Host-side arrays (all in the local frame, i.e. world minus ``origin_world``):
+
+    * ``origin_world`` (3,) float64: the local origin (centre of the mesh box).
+    * ``tri_order`` (F,) int64: original face index of each stored triangle.
+    * ``tri_vertices`` (F, 3, 3) float32: stored triangle corners, local frame.
+    * ``child_bounds`` (M, 2, 2, 3) float32: [node, child, min/max, xyz].
+    * ``child_ref`` / ``child_count`` (M, 2) int32: see the module docstring.
+    * ``depth``: inner nodes on the longest root-to-leaf path.
+    * ``build_ms``: host build time in milliseconds.
+    """
+
+    def __init__(self, mesh, name: str = 'mesh'):
+        t0 = time.perf_counter()
+        mesh = as_mesh(mesh, name=name)
+        self.mesh = mesh
+        self.bounds_world = mesh.bounds
+        self.diagonal = float(np.linalg.norm(self.bounds_world[1] - self.bounds_world[0]))
+        self.origin_world = self.bounds_world.mean(axis=0)
+        tris64 = mesh.triangles - self.origin_world            # float64 subtraction first
+        tris = tris64.astype(np.float32)
+        n = len(tris)
+        if n >= 2 ** 31 - 1:
+            raise VoxaoError(f'{mesh.name}: {n} triangles is too many for the BVH (< 2^31)')
+        tmin = tris.min(axis=1)
+        tmax = tris.max(axis=1)
+        centroid = tris64.mean(axis=1)
+        codes = morton_codes(centroid, centroid.min(axis=0), centroid.max(axis=0))
+        order = np.argsort(codes, kind='stable')
+        codes = codes[order].astype(np.int64)
+        tmin, tmax = tmin[order], tmax[order]
+        self.tri_order = order.astype(np.int64)
+        self.tri_vertices = np.ascontiguousarray(tris[order])
+        self._build(codes, tmin, tmax)
+        self.build_ms = (time.perf_counter() - t0) * 1e3
+        self._device = weakref.WeakKeyDictionary()
+
+    # -- build ---------------------------------------------------------------------------
+    def _build(self, codes, tmin, tmax):
+        n = len(codes)
+        refs, counts, bounds = [], [], []
+        f_lo = np.array([0], np.int64)
+        f_hi = np.array([n], np.int64)
+        next_id = 1
+        depth = 0
+        while len(f_lo):
+            depth += 1
+            if depth >= STACK_SIZE:  # cannot happen for < 2^31 triangles; keep the promise
+                raise VoxaoError('BVH build exceeded the traversal stack depth '
+                                 f'({STACK_SIZE}); report this mesh as a bug')
+            c_lo, c_hi = codes[f_lo], codes[f_hi - 1]
+            diff = c_lo ^ c_hi
+            _, exp = np.frexp(diff.astype(np.float64))
+            bit = np.maximum(exp.astype(np.int64) - 1, 0)
+            prefix = (c_hi >> bit) << bit
+            split = np.searchsorted(codes, prefix, side='left')
+            mid = (f_lo + f_hi) // 2
+            split = np.where(diff == 0, mid, split)
+            split = np.clip(split, f_lo + 1, np.maximum(f_hi - 1, f_lo + 1))
+            m = len(f_lo)
+            lo = np.stack([f_lo, split], axis=1)                  # (m, 2)
+            hi = np.stack([split, f_hi], axis=1)
+            empty = lo >= hi                                      # only for a 1-triangle root
+            size = hi - lo
+            inner = (size > LEAF_SIZE) & ~empty
+            ref = np.where(inner, 0, lo)
+            ids = next_id + np.cumsum(inner.ravel()) - 1
+            ref = np.where(inner, ids.reshape(m, 2), ref)
+            next_id += int(inner.sum())
+            cnt = np.where(inner, 0, np.where(empty, -1, size))
+            flat_lo, flat_hi = lo.ravel(), hi.ravel()
+            ok = ~empty.ravel()
+            b = np.zeros((m * 2, 2, 3), np.float32)
+            if ok.any():
+                b[ok, 0] = _range_reduce(tmin, flat_lo[ok], flat_hi[ok], np.minimum)
+                b[ok, 1] = _range_reduce(tmax, flat_lo[ok], flat_hi[ok], np.maximum)
+            b[~ok, 0] = np.inf
+            b[~ok, 1] = -np.inf
+            refs.append(ref.astype(np.int32))
+            counts.append(cnt.astype(np.int32))
+            bounds.append(b.reshape(m, 2, 2, 3))
+            sel = inner.ravel()
+            f_lo, f_hi = flat_lo[sel], flat_hi[sel]
+        self.child_ref = np.concatenate(refs)
+        self.child_count = np.concatenate(counts)
+        self.child_bounds = np.concatenate(bounds)
+        self.depth = depth
+        node_count = len(self.child_ref)
+        assert node_count == next_id
+
+    # -- facts ---------------------------------------------------------------------------
+    @property
+    def triangle_count(self) -> int:
+        return len(self.tri_order)
+
+    @property
+    def node_count(self) -> int:
+        return len(self.child_ref)
+
+    def leaves(self):
+        """(first, count) int arrays of every leaf's stored-triangle range."""
+        leaf = self.child_count > 0
+        return self.child_ref[leaf].astype(np.int64), self.child_count[leaf].astype(np.int64)
+
+    def device_arrays(self):
+        """(nodes (4M, 4) float32, tris (3F, 4) float32) in the layout of cl/bvh.h."""
+        m = self.node_count
+        nodes = np.zeros((m, 2, 2, 4), np.float32)
+        nodes[..., :3] = self.child_bounds
+        iview = nodes.view(np.int32)
+        iview[:, :, 0, 3] = self.child_ref
+        iview[:, :, 1, 3] = self.child_count
+        # empty children: a box no ray enters
+        empty = self.child_count < 0
+        nodes[empty, 0, :3] = 1e30
+        nodes[empty, 1, :3] = -1e30
+        tris = np.zeros((self.triangle_count, 3, 4), np.float32)
+        tris[..., :3] = self.tri_vertices
+        tris.view(np.int32)[:, 0, 3] = self.tri_order.astype(np.int32)
+        return nodes.reshape(-1, 4), tris.reshape(-1, 4)
+
+    def to_device(self, runtime):
+        """``(nodes, tris)`` pyopencl buffers on ``runtime``'s context, cached per runtime."""
+        import pyopencl as cl
+        bufs = self._device.get(runtime)
+        if bufs is None:
+            nodes, tris = self.device_arrays()
+            mf = cl.mem_flags
+            bufs = (cl.Buffer(runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nodes),
+                    cl.Buffer(runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tris))
+            self._device[runtime] = bufs
+        return bufs
+
+    def to_local(self, points_world) -> np.ndarray:
+        """World points (..., 3) to the float32 local frame (subtracting in float64)."""
+        return (np.asarray(points_world, np.float64) - self.origin_world).astype(np.float32)
+
+    def program_defines(self) -> dict:
+        return {'VOXAO_BVH_STACK_SIZE': STACK_SIZE}
+
+    def __repr__(self):
+        return (f'BVH({self.mesh.name!r}: {self.triangle_count} triangles, {self.node_count} '
+                f'inner nodes, depth {self.depth}, built in {self.build_ms:.0f} ms)')
+
+
+def as_bvh(obj, name: str = 'mesh') -> BVH:
+    """A BVH as is, else a BVH built from anything :func:`voxao_cl.mesh.as_mesh` accepts."""
+    return obj if isinstance(obj, BVH) else BVH(obj, name=name)
+
+
+TRACE_FILE = 'trace.cl'
+TRACE_LOCAL = 64
+TRACE_CHUNK = 1 << 20
+
+
+def _per_ray(value, n, name) -> np.ndarray:
+    a = np.asarray(value, np.float64)
+    if a.ndim == 0:
+        return np.full(n, float(a))
+    a = a.reshape(-1)
+    if len(a) != n:
+        raise VoxaoError(f'{name} must be one number or one per ray ({n}), got {len(a)}')
+    return a
+
+
+class Tracer:
+    """Trace numpy ray batches against a BVH on one OpenCL runtime.
+
+    ``origins`` (N, 3) are WORLD positions (float64 welcome; converted to the BVH's local
+    frame in float64 first), ``dirs`` (N, 3) need not be unit (t is in units of their
+    length), ``tmin``/``tmax`` are one number or (N,). Batches are cut into chunks of
+    ``chunk`` rays. ``last_ms`` holds the summed kernel time of the latest call.
+    """
+
+    def __init__(self, bvh, runtime=None, chunk: int = TRACE_CHUNK):
+        from .runtime import get_runtime
+        self.bvh = as_bvh(bvh)
+        self.runtime = get_runtime(runtime)
+        self.chunk = int(chunk)
+        self.last_ms = 0.0
+
+    def _rays(self, origins, dirs, tmin, tmax):
+        o = np.asarray(origins, np.float64).reshape(-1, 3)
+        d = np.asarray(dirs, np.float64).reshape(-1, 3)
+        if len(o) != len(d):
+            raise VoxaoError(f'{len(o)} ray origins but {len(d)} directions; give one each')
+        n = len(o)
+        ro = np.empty((n, 4), np.float32)
+        rd = np.empty((n, 4), np.float32)
+        ro[:, :3] = self.bvh.to_local(o)
+        ro[:, 3] = _per_ray(tmin, n, 'tmin')
+        rd[:, :3] = d
+        rd[:, 3] = _per_ray(tmax, n, 'tmax')
+        return ro, rd
+
+    def _run(self, name, ro, rd, outputs):
+        import pyopencl as cl
+        rt = self.runtime
+        nodes, tris = self.bvh.to_device(rt)
+        kern = rt.kernel(TRACE_FILE, name, **self.bvh.program_defines())
+        local = rt.local_size(TRACE_LOCAL)
+        mf = cl.mem_flags
+        n = len(ro)
+        self.last_ms = 0.0
+        for start in range(0, n, self.chunk):
+            stop = min(n, start + self.chunk)
+            m = stop - start
+            b_o = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=ro[start:stop])
+            b_d = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rd[start:stop])
+            bufs = [cl.Buffer(rt.context, mf.WRITE_ONLY, max(4, out[start:stop].nbytes))
+                    if out is not None else None for out in outputs]
+            kern.set_args(nodes, tris, b_o, b_d, np.int32(m), *bufs)
+            from .runtime import event_ms, round_up
+            ev = cl.enqueue_nd_range_kernel(rt.queue, kern, (round_up(m, local),), (local,))
+            self.last_ms += event_ms(ev)
+            for out, buf in zip(outputs, bufs):
+                if out is not None:
+                    cl.enqueue_copy(rt.queue, out[start:stop], buf)
+        rt.queue.finish()
+
+    def closest(self, origins, dirs, tmax=np.inf, tmin=0.0, return_bary=False):
+        """Nearest hit per ray: (t float32 (N,) [+inf on a miss], tri int32 (N,) [-1])
+        and, with ``return_bary``, (N, 2) float32 weights of each face's corners 1 and 2."""
+        ro, rd = self._rays(origins, dirs, tmin, tmax)
+        n = len(ro)
+        t = np.empty(n, np.float32)
+        tri = np.empty(n, np.int32)
+        bary = np.empty((n, 2), np.float32) if return_bary else None
+        if n:
+            self._run('voxao_trace_closest', ro, rd, [t, tri, bary])
+        return (t, tri, bary) if return_bary else (t, tri)
+
+    def any_hit(self, origins, dirs, tmax=np.inf, tmin=0.0) -> np.ndarray:
+        """True per ray where anything is hit with tmin < t < tmax, bool (N,)."""
+        ro, rd = self._rays(origins, dirs, tmin, tmax)
+        hit = np.zeros(len(ro), np.uint8)
+        if len(ro):
+            self._run('voxao_trace_any', ro, rd, [hit])
+        return hit.astype(bool)

@@ -1,0 +1,69 @@
+"""Writing AO buffers: PNG (8/16-bit grayscale, background white), .npy, composites.
+
+Every writer goes through a temporary file in the destination folder and ``os.replace``, so
+a failed run never leaves an existing output truncated.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+
+import numpy as np
+
+from .errors import VoxaoError
+
+
+@contextlib.contextmanager
+def atomic_path(path, suffix=''):
+    """Yield a temporary path beside ``path``; move it over ``path`` only on success."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise VoxaoError(f'output folder {folder} does not exist; create it first')
+    fd, tmp = tempfile.mkstemp(prefix='.voxao-', suffix=suffix or os.path.splitext(path)[1],
+                               dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise VoxaoError(f'cannot write {path}: {exc.strerror or exc}') from None
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def to_gray(visibility, bits=8) -> np.ndarray:
+    """(H, W) float visibility in [0, 1], NaN background -> uint8/uint16 with background white."""
+    v = np.asarray(visibility, np.float64)
+    v = np.where(np.isfinite(v), np.clip(v, 0.0, 1.0), 1.0)
+    top = 255 if bits == 8 else 65535
+    return np.round(v * top).astype(np.uint8 if bits == 8 else np.uint16)
+
+
+def save_png(path, visibility, bits=8) -> None:
+    """Write an AO buffer as a grayscale PNG (bits 8 or 16)."""
+    import imageio.v3 as iio
+    if bits not in (8, 16):
+        raise VoxaoError(f'PNG depth must be 8 or 16 bits, got {bits}')
+    with atomic_path(path, '.png') as tmp:
+        iio.imwrite(tmp, to_gray(visibility, bits), extension='.png')
+
+
+def save_npy(path, array) -> None:
+    """Write an array as .npy atomically."""
+    with atomic_path(path, '.npy') as tmp:
+        with open(tmp, 'wb') as fh:
+            np.save(fh, np.asarray(array))
+
+
+def composite(visibility, normals, light_dir=(0.3, 0.8, 0.5), ambient=0.6) -> np.ndarray:
+    """AO times a simple diffuse shading, (H, W) float in [0, 1], NaN background.
+
+    shade = AO * (ambient + (1 - ambient) * max(0, n . l)) with l a fixed world direction.
+    """
+    l = np.asarray(light_dir, np.float64)
+    l = l / np.linalg.norm(l)
+    n_dot_l = np.clip(np.nan_to_num(np.asarray(normals, np.float64) @ l), 0.0, 1.0)
+    return np.asarray(visibility) * (ambient + (1.0 - ambient) * n_dot_l)

@@ -1,0 +1,146 @@
+"""`Scene`: a mesh's voxel grid, gradient volume and BVH kept on the device across frames.
+
+A new camera costs only the per-pixel work (G-buffer, compaction, unprojection, AO)::
+
+    scene = Scene(load_mesh('bunny.obj'), resolution=128)
+    result = scene.render(scene.default_camera())
+    result.visibility   # (H, W) float32, NaN on background
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
+from .camera import Camera, view_z_from_depth
+from .errors import VoxaoError
+from .mesh import as_mesh
+from .runtime import get_runtime
+
+DEFAULT_RESOLUTION = 128
+DEFAULT_RADIUS_FRACTION = 0.1  # of the bounding-box diagonal
+
+
+@dataclass
+class AOResult:
+    """One frame. visibility: (H, W) float32 in [0, 1], NaN on background.
+    stats: grid size, pixels shaded, per-stage milliseconds (OpenCL profiling events)."""
+
+    visibility: np.ndarray
+    camera: Camera
+    stats: dict = field(default_factory=dict)
+    normals: np.ndarray = None
+
+    @property
+    def mask(self) -> np.ndarray:
+        return np.isfinite(self.visibility)
+
+
+class Scene:
+    """Voxelize once, shade many views.
+
+    mesh: a :class:`voxao_cl.mesh.Mesh`, a trimesh object or a path. resolution: voxels along
+    the bounding box's longest axis. radius: AO radius in world units (default 0.1 x the
+    bounding-box diagonal). storage: 'auto', 'image3d', 'image2d_array' or 'buffer'. Other
+    keywords go to :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
+    """
+
+    def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
+                 solid=True, device=None, **settings):
+        from .bvh import BVH
+        from .voxels import voxelize
+        self.runtime = get_runtime(device)
+        self.mesh = as_mesh(mesh)
+        self.radius = (DEFAULT_RADIUS_FRACTION * self.mesh.diagonal if radius is None
+                       else radius)
+        self.settings = AOSettings(radius_world=self.radius, **settings)
+        t0 = time.perf_counter()
+        self.grid = voxelize(self.mesh, resolution, margin_world=self.radius, solid=solid,
+                             runtime=self.runtime)
+        t1 = time.perf_counter()
+        self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
+        t2 = time.perf_counter()
+        self.bvh = BVH(self.mesh)
+        t3 = time.perf_counter()
+        self.estimator = AOEstimator(self.runtime, self.volume, self.settings)
+        self.unprojector = Unprojector(self.runtime)
+        self.setup_stats = {
+            'device': self.runtime.name, 'grid_dims': list(map(int, self.grid.dims)),
+            'voxel_size': float(self.grid.voxel_size), 'resolution': int(resolution),
+            'occupied_voxels': int(self.grid.occupancy.sum()),
+            'voxelize_wall_ms': 1e3 * (t1 - t0), 'normals_wall_ms': 1e3 * (t2 - t1),
+            'bvh_build_ms': 1e3 * (t3 - t2), **{f'voxelize_{k}': v for k, v in
+                                                 getattr(self.grid, 'stats', {}).items()},
+            **self.volume.stats}
+
+    def default_camera(self, width=512, height=512) -> Camera:
+        return Camera.default_for_bounds(self.mesh.bounds, width, height)
+
+    def with_settings(self, **changes) -> 'AOEstimator':
+        """An estimator with other settings over the same gradient volume (no re-voxelizing)."""
+        return AOEstimator(self.runtime, self.volume, self.settings.replace(**changes))
+
+    def render(self, camera=None, estimator=None) -> AOResult:
+        """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
+        from .gbuffer import render_gbuffer
+        camera = camera or self.default_camera()
+        t0 = time.perf_counter()
+        gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
+        stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
+        result = self._shade(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
+                             gbuf.normal_world, estimator)
+        result.stats.update(stats)
+        result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
+        return result
+
+    def shade_depth(self, camera, depth, kind='window', near=None, far=None, normals=None,
+                    estimator=None) -> AOResult:
+        """AO for a depth buffer from the user's own renderer (kinds: window, reverse,
+        linear, distance). Without ``normals`` (H, W, 3) they come from depth derivatives."""
+        depth = np.asarray(depth, np.float32)
+        if depth.shape != (camera.height, camera.width):
+            raise VoxaoError(f'depth buffer is {depth.shape[::-1] if depth.ndim == 2 else depth.shape}'
+                             f' but the camera is {camera.width}x{camera.height}; '
+                             'pass a depth of shape (height, width)')
+        if kind in ('window', 'reverse') and (near is None or far is None):
+            raise VoxaoError(f'{kind} depth needs the near and far planes of its projection')
+        if normals is None:
+            normals = normals_from_positions(_positions(camera, depth, kind, near, far),
+                                             camera.eye)
+        return self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
+
+    def _shade(self, camera, depth, kind, near, far, normals, estimator) -> AOResult:
+        estimator = estimator or self.estimator
+        normals = np.asarray(normals, np.float32)
+        bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
+        if bad.any():  # a pixel without a usable normal faces the camera
+            normals = normals.copy()
+            normals[bad] = -camera.ray_directions()[bad]
+        pixel_list, pos, nrm, n, stats = self.unprojector.run(camera, depth, normals, self.grid,
+                                                              kind, near, far)
+        occlusion, ao_stats = estimator.run(pos, nrm, n)
+        stats.update(ao_stats)
+        visibility = np.full(camera.width * camera.height, np.nan, np.float32)
+        if n:
+            visibility[pixel_list.get()[:n]] = 1.0 - np.clip(occlusion.get()[:n], 0.0, 1.0)
+        stats.update(method=estimator.settings.method, radius_world=float(self.radius),
+                     **self.setup_stats)
+        return AOResult(visibility.reshape(camera.height, camera.width), camera, stats, normals)
+
+
+def _positions(camera, depth, kind, near, far):
+    dirs = camera.ray_directions()
+    if kind == 'distance':
+        t = depth.astype(np.float64)
+    else:
+        _, _, f = camera.basis()
+        t = view_z_from_depth(depth, kind, near, far) / (dirs @ f)
+    return camera.eye + t[..., None] * dirs
+
+
+def render_ao(mesh, camera=None, resolution=DEFAULT_RESOLUTION, radius=None, **kwargs):
+    """One call: voxelize ``mesh``, render ``camera`` (default view) and return an AOResult."""
+    scene = Scene(mesh, resolution=resolution, radius=radius, **kwargs)
+    return scene.render(camera)

@@ -1,0 +1,82 @@
+"""Scenes the project generates itself (trimesh.creation): the built-in demo and the
+analytic test scenes with closed-form AO. All in arbitrary world units, y up."""
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh import Mesh
+
+
+def _concat(parts, name) -> Mesh:
+    import trimesh
+    merged = trimesh.util.concatenate(parts)
+    return Mesh(np.asarray(merged.vertices), np.asarray(merged.faces), name=name)
+
+
+def _at(geometry, offset):
+    geometry.apply_translation(offset)
+    return geometry
+
+
+def demo_scene() -> Mesh:
+    """Objects resting on a floor in an inner corner: contact shadows, a concave corner,
+    a torus hole and a box edge, the places where AO shows."""
+    import trimesh.creation as tc
+    floor = _at(tc.box((2.4, 0.05, 2.4)), (0.0, -0.025, 0.0))
+    wall_back = _at(tc.box((2.4, 1.0, 0.05)), (0.0, 0.5, -1.225))
+    wall_left = _at(tc.box((0.05, 1.0, 2.4)), (-1.225, 0.5, 0.0))
+    sphere = _at(tc.icosphere(subdivisions=4, radius=0.32), (-0.55, 0.32, -0.15))
+    cube = _at(tc.box((0.45, 0.45, 0.45)), (0.45, 0.225, -0.45))
+    torus = tc.torus(major_radius=0.3, minor_radius=0.1, major_sections=64, minor_sections=24)
+    torus.apply_transform(_rot_x(np.pi / 2))
+    torus = _at(torus, (0.35, 0.1, 0.55))
+    column = tc.cylinder(radius=0.12, height=0.8, sections=48)
+    column.apply_transform(_rot_x(np.pi / 2))
+    column = _at(column, (-0.9, 0.4, -0.9))
+    return _concat([floor, wall_back, wall_left, sphere, cube, torus, column], 'demo')
+
+
+def _rot_x(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    m = np.eye(4)
+    m[1, 1], m[1, 2], m[2, 1], m[2, 2] = c, -s, s, c
+    return m
+
+
+def plane(half_size=1.0, thickness=0.0) -> Mesh:
+    """A square in y = 0 (two triangles) or, with thickness, a slab whose top is y = 0."""
+    import trimesh.creation as tc
+    if thickness > 0:
+        return _concat([_at(tc.box((2 * half_size, thickness, 2 * half_size)),
+                            (0.0, -thickness / 2, 0.0))], 'plane')
+    s = half_size
+    v = np.array([[-s, 0, -s], [s, 0, -s], [s, 0, s], [-s, 0, s]], np.float64)
+    return Mesh(v, np.array([[0, 2, 1], [0, 3, 2]]), name='plane')
+
+
+def sphere(radius=1.0, subdivisions=5, centre=(0.0, 0.0, 0.0)) -> Mesh:
+    import trimesh.creation as tc
+    return _concat([_at(tc.icosphere(subdivisions=subdivisions, radius=radius), centre)],
+                   'sphere')
+
+
+def sphere_over_plane(a=0.3, h=0.6, half_size=3.0, thickness=0.05, subdivisions=5) -> Mesh:
+    """Sphere of radius ``a``, centre at height ``h`` above a slab whose top is y = 0.
+
+    A point on the plane at horizontal distance d from the foot of the centre has
+    V = 1 - a^2 h / (h^2 + d^2)^(3/2) (see :func:`sphere_over_plane_visibility`).
+    """
+    import trimesh.creation as tc
+    slab = _at(tc.box((2 * half_size, thickness, 2 * half_size)), (0.0, -thickness / 2, 0.0))
+    ball = _at(tc.icosphere(subdivisions=subdivisions, radius=a), (0.0, h, 0.0))
+    return _concat([slab, ball], 'sphere_over_plane')
+
+
+def sphere_over_plane_visibility(d, a=0.3, h=0.6):
+    """Closed-form cosine-weighted visibility on the plane under a sphere (no radius cutoff)."""
+    d = np.asarray(d, np.float64)
+    return 1.0 - a * a * h / (h * h + d * d) ** 1.5
+
+
+BUILTIN = {'demo': demo_scene, 'plane': plane, 'sphere': sphere,
+           'sphere_over_plane': sphere_over_plane}

@@ -1,0 +1,589 @@
+"""Voxel grids: placement, OpenCL voxelization (surface + solid fill), device storages, binvox.
+
+Conventions (shared with ``cl/common.h``):
+
+* A grid has ``dims = (nx, ny, nz)`` cubic voxels of edge ``voxel_size`` (world units).
+  ``origin_world`` is the world position of the *corner* of voxel (0, 0, 0); voxel (i, j, k)
+  covers ``origin + [i, i+1) x [j, j+1) x [k, k+1) * voxel_size``.
+* Host arrays are shaped ``(nz, ny, nx)`` in C order, so x varies fastest, exactly the
+  linear layout of OpenCL buffers and images (``voxao_linear`` in ``common.h``).
+* Kernels take ``grid_params`` = float32 (ox, oy, oz, voxel_size) and ``dims4`` = int32
+  (nx, ny, nz, 0).
+
+The device voxelizer works in grid-relative voxel units: the host subtracts the origin and
+divides by the voxel size in float64, then converts to float32, so meshes far from the world
+origin keep full precision.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import VoxaoError
+from .mesh import as_mesh
+from .runtime import cl, event_ms, get_runtime, round_up
+
+MAX_RESOLUTION = 2048
+#: Half edge of the box the triangle/box test uses, in voxels: 0.5 plus a 2^-10 voxel
+#: dilation (exact in float32) so float32 vertex rounding never drops a touched voxel.
+BOX_HALF = 0.5 + 2.0 ** -10
+#: Fraction of physical host memory one grid (plus its working copies) may use.
+HOST_MEMORY_FRACTION = 0.5
+#: Work-group size of every 1D kernel here (PoCL recompiles per local size: keep it fixed).
+LOCAL_SIZE = 64
+
+STORAGE_DEFINES = {'image3d': 0, 'image2d_array': 1, 'buffer': 2}
+
+
+# -- grid placement ----------------------------------------------------------------------------
+def grid_for_bounds(bounds, resolution, margin_world=0.0):
+    """Place a grid around an axis-aligned box.
+
+    bounds: (2, 3) world min and max corners. resolution: voxels along the longest extent
+    (1..2048). margin_world: empty space to keep around the box, world units (e.g. the AO
+    radius, so occluders just outside the object are not lost).
+
+    Returns ``(origin_world (3,) float64, voxel_size float, dims (nx, ny, nz) tuple of int)``.
+    voxel_size = longest extent / resolution. Each side gets ceil(margin / voxel_size) + 1
+    voxels of padding, and the origin is shifted by half a voxel more, so that faces lying on
+    the bounding box (a floor at bbox min, the far face of the longest axis) pass through
+    voxel *centres* rather than along voxel boundaries.
+    """
+    try:
+        res_f = float(resolution)
+    except (TypeError, ValueError):
+        raise VoxaoError(f'voxel resolution must be an integer, got {resolution!r}') from None
+    if not np.isfinite(res_f) or res_f != int(res_f):
+        raise VoxaoError(f'voxel resolution must be an integer, got {resolution!r}')
+    res = int(res_f)
+    if res < 1 or res > MAX_RESOLUTION:
+        raise VoxaoError(f'voxel resolution {res} is out of range; choose 1 to '
+                         f'{MAX_RESOLUTION} voxels along the longest side')
+    b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+    if not np.all(np.isfinite(b)) or np.any(b[1] < b[0]):
+        raise VoxaoError(f'bounds must be finite (min, max) corners, got {b.tolist()}')
+    try:
+        margin = float(margin_world)
+    except (TypeError, ValueError):
+        raise VoxaoError(f'grid margin must be a number, got {margin_world!r}') from None
+    if not np.isfinite(margin) or margin < 0:
+        raise VoxaoError(f'grid margin must be finite and >= 0, got {margin_world!r}')
+    extent = b[1] - b[0]
+    longest = float(extent.max())
+    if longest <= 0:
+        raise VoxaoError('the bounds have zero size; nothing to voxelize')
+    h = longest / res
+    pad = int(np.ceil(margin / h - 1e-9)) + 1
+    origin = b[0] - (pad + 0.5) * h
+    dims = tuple(int(np.floor(pad + 0.5 + e / h + 1e-9)) + 1 + pad for e in extent)
+    return origin, h, dims
+
+
+def estimate_bytes(dims, solid=True, triangles=0) -> dict:
+    """Memory a voxelization needs, in bytes: ``{'occupancy', 'parity', 'triangles',
+    'device_total', 'host'}`` (occupancy uint8 per voxel; parity one bit per voxel for the
+    largest axis pass, word-padded; triangles 48 bytes each)."""
+    nx, ny, nz = (int(d) for d in dims)
+    occ = nx * ny * nz
+    parity = 0
+    if solid:
+        parity = max(nb * nc * 4 * ((na + 1 + 31) // 32)
+                     for na, nb, nc in ((nx, ny, nz), (ny, nx, nz), (nz, nx, ny)))
+    tri = 48 * int(triangles)
+    return {'occupancy': occ, 'parity': parity, 'triangles': tri,
+            'device_total': occ + parity + tri, 'host': 2 * occ}
+
+
+def _physical_memory():
+    try:
+        return os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES')
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        return None
+
+
+def check_memory(dims, solid=True, triangles=0, runtime=None) -> dict:
+    """Refuse (VoxaoError) a grid that cannot fit the device's largest allocation, its global
+    memory, or half the host's physical memory. Returns :func:`estimate_bytes`."""
+    est = estimate_bytes(dims, solid, triangles)
+    shape = 'x'.join(str(int(d)) for d in dims)
+    gib = 2.0 ** 30
+    hint = 'choose a lower --resolution (or a smaller --margin)'
+    phys = _physical_memory()
+    if phys and est['host'] > HOST_MEMORY_FRACTION * phys:
+        raise VoxaoError(f'a {shape} grid needs {est["host"] / gib:.1f} GiB of host memory, more '
+                         f'than half of this machine\'s {phys / gib:.1f} GiB; {hint}')
+    if runtime is not None:
+        props = runtime.properties
+        biggest = max(est['occupancy'], est['parity'], est['triangles'])
+        if biggest > props['max_alloc_bytes']:
+            raise VoxaoError(f'a {shape} grid needs a {biggest / gib:.2f} GiB buffer but '
+                             f'{runtime.name} allocates at most '
+                             f'{props["max_alloc_bytes"] / gib:.2f} GiB at once; {hint}')
+        if est['device_total'] > 0.9 * props['global_mem_bytes']:
+            raise VoxaoError(f'a {shape} grid needs {est["device_total"] / gib:.2f} GiB of device '
+                             f'memory, more than {runtime.name} has; {hint}')
+    return est
+
+
+# -- the grid ----------------------------------------------------------------------------------
+@dataclass
+class VoxelGrid:
+    """An occupancy grid on the host.
+
+    occupancy: (nz, ny, nx) uint8, values 0/1, C order (x fastest).
+    origin_world: (3,) float64, world position of voxel (0,0,0)'s corner.
+    voxel_size: edge of the cubic voxels, world units.
+    solid: True when the interior is filled, False for a surface shell.
+    stats: timings (ms, from OpenCL profiling events) and counts of the voxelization.
+    """
+
+    occupancy: np.ndarray
+    origin_world: np.ndarray
+    voxel_size: float
+    solid: bool = True
+    stats: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        occ = np.asarray(self.occupancy)
+        if occ.ndim != 3:
+            raise VoxaoError(f'occupancy must be a (nz, ny, nx) array, got shape {occ.shape}')
+        self.occupancy = np.ascontiguousarray(occ, dtype=np.uint8)
+        self.origin_world = np.asarray(self.origin_world, dtype=np.float64).reshape(3)
+        self.voxel_size = float(self.voxel_size)
+        if not (np.isfinite(self.voxel_size) and self.voxel_size > 0):
+            raise VoxaoError(f'voxel size must be positive, got {self.voxel_size}')
+        if not np.all(np.isfinite(self.origin_world)):
+            raise VoxaoError('grid origin must be finite')
+
+    # -- geometry ------------------------------------------------------------------------
+    @property
+    def dims(self):
+        """(nx, ny, nz) voxel counts."""
+        nz, ny, nx = self.occupancy.shape
+        return (nx, ny, nz)
+
+    @property
+    def shape(self):
+        """(nz, ny, nx), the numpy shape."""
+        return self.occupancy.shape
+
+    def world_to_voxel(self, p) -> np.ndarray:
+        """(..., 3) world points -> (..., 3) continuous voxel coordinates (x, y, z order);
+        floor() of them is the index (i, j, k) of the containing voxel."""
+        return (np.asarray(p, dtype=np.float64) - self.origin_world) / self.voxel_size
+
+    def voxel_to_world(self, v) -> np.ndarray:
+        """(..., 3) continuous voxel coordinates -> (..., 3) world points."""
+        return self.origin_world + np.asarray(v, dtype=np.float64) * self.voxel_size
+
+    def voxel_index(self, p) -> np.ndarray:
+        """(..., 3) world points -> (..., 3) int64 (i, j, k) voxel indices (may be outside)."""
+        return np.floor(self.world_to_voxel(p)).astype(np.int64)
+
+    def occupied(self, p) -> np.ndarray:
+        """(...,) bool: is the voxel holding each world point (..., 3) set (False outside)."""
+        idx = self.voxel_index(p)
+        nx, ny, nz = self.dims
+        ok = np.all((idx >= 0) & (idx < np.array([nx, ny, nz])), axis=-1)
+        out = np.zeros(ok.shape, bool)
+        i = idx[ok]
+        out[ok] = self.occupancy[i[:, 2], i[:, 1], i[:, 0]] != 0
+        return out
+
+    def centers_world(self) -> np.ndarray:
+        """(N, 3) float64 world centres of the set voxels, x-fastest order."""
+        k, j, i = np.nonzero(self.occupancy)
+        return self.voxel_to_world(np.stack([i, j, k], axis=1) + 0.5)
+
+    @property
+    def bounds_world(self) -> np.ndarray:
+        """(2, 3) world corners of the whole grid."""
+        return np.stack([self.origin_world,
+                         self.origin_world + np.array(self.dims) * self.voxel_size])
+
+    @property
+    def count(self) -> int:
+        """Number of set voxels."""
+        return int(np.count_nonzero(self.occupancy))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the host occupancy array (one per voxel)."""
+        return int(self.occupancy.nbytes)
+
+    @property
+    def volume_world(self) -> float:
+        """Set voxels times voxel_size^3 (world units cubed)."""
+        return self.count * self.voxel_size ** 3
+
+    @property
+    def grid_params(self) -> np.ndarray:
+        """float32 (4,): origin xyz and voxel size, the ``float4 grid`` of common.h."""
+        return np.array([*self.origin_world, self.voxel_size], dtype=np.float32)
+
+    @property
+    def dims4(self) -> np.ndarray:
+        """int32 (4,): nx, ny, nz, 0, the ``int4 dims`` of common.h."""
+        return np.array([*self.dims, 0], dtype=np.int32)
+
+    # -- binvox --------------------------------------------------------------------------
+    def save_binvox(self, path) -> None:
+        """Write a binvox file (https://www.patrickmin.com/binvox/binvox.html).
+
+        Header ``dim nx ny nz`` (trimesh's reading of the dim line), ``translate`` = world
+        corner of voxel 0 (origin_world), ``scale`` = voxel_size * max(dims) (binvox: the length
+        the longest axis's voxels span). Data: run-length (value, count) byte pairs with y
+        varying fastest, then z, then x (the spec's index = x*d*d + z*d + y). Written to a
+        temporary file then moved into place, so a failed write leaves an old file intact.
+        Non-cubic grids are written as is; other binvox readers may only accept cubes.
+        """
+        from trimesh.exchange.binvox import binvox_bytes
+        from trimesh.voxel.runlength import dense_to_rle
+        path = os.fspath(path)
+        xzy = np.ascontiguousarray(self.occupancy.transpose(2, 0, 1)).ravel()
+        rle = dense_to_rle((xzy != 0).astype(np.uint8), dtype=np.uint8)
+        scale = self.voxel_size * max(self.dims)
+        data = binvox_bytes(rle, shape=self.dims, translate=tuple(float(t) for t in
+                                                                 self.origin_world),
+                            scale=repr(float(scale)))
+        folder = os.path.dirname(os.path.abspath(path))
+        try:
+            fd, tmp = tempfile.mkstemp(prefix='.voxao-', suffix='.binvox.tmp', dir=folder)
+        except OSError as exc:
+            raise VoxaoError(f'cannot write {path}: {exc.strerror or exc}') from None
+        try:
+            with os.fdopen(fd, 'wb') as f:
+                f.write(data)
+            os.replace(tmp, path)
+        except OSError as exc:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise VoxaoError(f'cannot write {path}: {exc.strerror or exc}') from None
+
+    @classmethod
+    def load_binvox(cls, path, solid=True) -> 'VoxelGrid':
+        """Read a binvox file written by :meth:`save_binvox` or the binvox tool (see there for
+        the header and axis conventions). voxel_size = scale / max(dims)."""
+        from trimesh.exchange.binvox import parse_binvox
+        from trimesh.voxel.runlength import rle_to_dense
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise VoxaoError(f'binvox file not found: {path}')
+        try:
+            with open(path, 'rb') as f:
+                parsed = parse_binvox(f)
+        except (ValueError, OSError, UnicodeDecodeError) as exc:
+            raise VoxaoError(f'{os.path.basename(path)}: not a readable binvox file '
+                             f'({exc})') from None
+        shape = tuple(int(s) for s in np.asarray(parsed.shape).ravel())
+        if len(shape) != 3 or min(shape) < 1:
+            raise VoxaoError(f'{os.path.basename(path)}: bad binvox dim {shape}')
+        rle = np.asarray(parsed.rle_data, dtype=np.uint8)
+        if rle.size % 2:
+            rle = rle[:-1] if rle[-1] in (10, 13) else rle  # tolerate a trailing newline
+        if rle.size % 2:
+            raise VoxaoError(f'{os.path.basename(path)}: truncated binvox data')
+        dense = rle_to_dense(rle, dtype=np.uint8)
+        nx, ny, nz = shape
+        if dense.size != nx * ny * nz:
+            raise VoxaoError(f'{os.path.basename(path)}: binvox data holds {dense.size} voxels, '
+                             f'the header says {nx}x{ny}x{nz}; the file is damaged')
+        occ = (dense.reshape(nx, nz, ny).transpose(1, 2, 0) != 0).astype(np.uint8)
+        scale = float(parsed.scale)
+        if not (np.isfinite(scale) and scale > 0):
+            raise VoxaoError(f'{os.path.basename(path)}: binvox scale must be positive')
+        return cls(np.ascontiguousarray(occ), np.asarray(parsed.translate, np.float64),
+                   scale / max(shape), solid=solid)
+
+
+# -- host side of the voxelizer ----------------------------------------------------------------
+def triangles_voxel(mesh, origin_world, voxel_size) -> np.ndarray:
+    """(F, 3, 3) float32 triangle corners in grid-relative voxel units (float64 arithmetic,
+    one final rounding), the exact input the device kernels see."""
+    tris = as_mesh(mesh).triangles
+    return ((tris - np.asarray(origin_world, np.float64)) / float(voxel_size)).astype(np.float32)
+
+
+def voxelize_surface_numpy(tri_vox, dims) -> np.ndarray:
+    """Numpy reference of the conservative surface voxelizer (slow; for tests).
+
+    tri_vox: (F, 3, 3) float32 corners in voxel units (:func:`triangles_voxel`); dims:
+    (nx, ny, nz). Returns (nz, ny, nx) uint8. Performs the same float32 operations in the same
+    order as ``voxao_surface`` in cl/voxelize.cl, so the results are identical bit for bit.
+    """
+    f32 = np.float32
+    hs = f32(BOX_HALF)
+    nx, ny, nz = (int(d) for d in dims)
+    dim = (nx, ny, nz)
+    occ = np.zeros((nz, ny, nx), np.uint8)
+    tri_vox = np.asarray(tri_vox, dtype=f32)
+    for v in tri_vox:
+        e = np.stack([v[1] - v[0], v[2] - v[1], v[0] - v[2]])
+        n = np.array([e[0, 1] * e[1, 2] - e[0, 2] * e[1, 1],
+                      e[0, 2] * e[1, 0] - e[0, 0] * e[1, 2],
+                      e[0, 0] * e[1, 1] - e[0, 1] * e[1, 0]], dtype=f32)
+        mn, mx = v.min(axis=0), v.max(axis=0)
+        lo = [min(max(int(np.floor(mn[q])) - 1, 0), dim[q] - 1) for q in range(3)]
+        hi = [min(max(int(np.floor(mx[q])) + 1, 0), dim[q] - 1) for q in range(3)]
+        axes = [np.arange(lo[q], hi[q] + 1, dtype=f32) + f32(0.5) for q in range(3)]
+        cz, cy, cx = np.meshgrid(axes[2], axes[1], axes[0], indexing='ij')
+        centre = (cx, cy, cz)
+        rel = [[v[k, q] - centre[q] for q in range(3)] for k in range(3)]  # rel[k][q]
+        ok = np.ones(cx.shape, bool)
+        for q in range(3):
+            lo_q = np.minimum(rel[0][q], np.minimum(rel[1][q], rel[2][q]))
+            hi_q = np.maximum(rel[0][q], np.maximum(rel[1][q], rel[2][q]))
+            ok &= ~((lo_q > hs) | (hi_q < -hs))
+        for k in range(3):
+            for q in range(3):
+                s1, s2 = (q + 1) % 3, (q + 2) % 3
+                p = [e[k, s1] * rel[c][s2] - e[k, s2] * rel[c][s1] for c in range(3)]
+                r = hs * (abs(e[k, s1]) + abs(e[k, s2]))
+                p_lo = np.minimum(p[0], np.minimum(p[1], p[2]))
+                p_hi = np.maximum(p[0], np.maximum(p[1], p[2]))
+                ok &= ~((p_lo > r) | (p_hi < -r))
+        s = (n[0] * rel[0][0] + n[1] * rel[0][1]) + n[2] * rel[0][2]
+        r = hs * ((abs(n[0]) + abs(n[1])) + abs(n[2]))
+        ok &= ~((s > r) | (s < -r))
+        occ[lo[2]:hi[2] + 1, lo[1]:hi[1] + 1, lo[0]:hi[0] + 1] |= ok.astype(np.uint8)
+    return occ
+
+
+def _launch(runtime, kernel, n_items, *args):
+    local = runtime.local_size(LOCAL_SIZE)
+    return kernel(runtime.queue, (round_up(max(n_items, 1), local),), (local,), *args)
+
+
+def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None) -> VoxelGrid:
+    """Voxelize a triangle mesh on the OpenCL device.
+
+    mesh: a :class:`voxao_cl.mesh.Mesh` or anything ``mesh.as_mesh`` accepts. resolution:
+    voxels along the longest bbox side (1..2048); margin_world: padding in world units (see
+    :func:`grid_for_bounds`). solid=False keeps only the surface shell.
+
+    Surface: a voxel is set when a triangle overlaps its closed box (Akenine-Moller 13-axis
+    separating-axis test, box dilated by 2^-10 voxel). Degenerate triangles are tested as the
+    segment or point they are.
+    Solid: ray parity along x, y and z through the voxel centres, with a watertight edge rule
+    so each crossing of a closed mesh counts once; a column crossing the surface an odd
+    number of times (it went through a hole) is ignored for that axis. A voxel is solid if it
+    is a surface voxel or if a strict majority of its valid axes say its centre is inside
+    (ties, e.g. one of two valid axes, and voxels with no valid axis count as outside).
+    Overlapping closed parts cancel (parity), so self-intersecting meshes fill as their XOR.
+
+    Returns a :class:`VoxelGrid` whose ``stats`` holds ``surface_ms``, ``fill_ms``,
+    ``upload_ms``, ``download_ms`` (OpenCL profiling, ms), ``triangles``, ``voxels_set``,
+    and for solid grids ``inside_voxels`` (voxels whose centre the vote puts inside, a volume
+    estimate: inside_voxels * voxel_size^3) and ``odd_columns`` (columns per axis x, y, z that
+    crossed the surface an odd number of times, i.e. passed through a hole; 0 when closed).
+    """
+    rt = get_runtime(runtime)
+    m = as_mesh(mesh)
+    origin, h, dims = grid_for_bounds(m.bounds, resolution, margin_world)
+    tri = triangles_voxel(m, origin, h)
+    ntri = len(tri)
+    check_memory(dims, solid, ntri, rt)
+    nx, ny, nz = dims
+    dims4 = np.array([nx, ny, nz, 0], np.int32)
+    ctx, queue = rt.context, rt.queue
+    mf = cl.mem_flags
+    tri4 = np.zeros((ntri, 3, 4), np.float32)
+    tri4[:, :, :3] = tri
+    d_tri = cl.Buffer(ctx, mf.READ_ONLY, size=max(tri4.nbytes, 16))
+    ev_up = cl.enqueue_copy(queue, d_tri, tri4, is_blocking=False)
+    n_vox = nx * ny * nz
+    d_occ = cl.Buffer(ctx, mf.READ_WRITE, size=n_vox)
+    ev_clear = cl.enqueue_fill_buffer(queue, d_occ, np.uint8(0), 0, n_vox)
+    defines = {'VOXAO_BOX_HALF': float(BOX_HALF)}
+    k_surf = rt.kernel('voxelize.cl', 'voxao_surface', **defines)
+    ev_surf = _launch(rt, k_surf, ntri, d_tri, np.int32(ntri), dims4, d_occ)
+    stats = {'triangles': ntri, 'dims': dims, 'resolution': int(resolution),
+             'voxel_size': h, 'grid_bytes': n_vox}
+    fill_events = []
+    counts = None
+    if solid:
+        k_flip = rt.kernel('voxelize.cl', 'voxao_parity_flip', **defines)
+        k_scan = rt.kernel('voxelize.cl', 'voxao_parity_scan', **defines)
+        k_comb = rt.kernel('voxelize.cl', 'voxao_fill_combine', **defines)
+        est = estimate_bytes(dims, True)
+        d_par = cl.Buffer(ctx, mf.READ_WRITE, size=est['parity'])
+        odd = np.zeros(3, np.uint32)
+        d_odd = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=odd)
+        for axis, (na, nb, nc) in enumerate(((nx, ny, nz), (ny, nx, nz), (nz, nx, ny))):
+            nwords = (na + 1 + 31) // 32
+            size = nb * nc * nwords * 4
+            fill_events.append(cl.enqueue_fill_buffer(queue, d_par, np.uint32(0), 0, size))
+            fill_events.append(_launch(rt, k_flip, ntri, d_tri, np.int32(ntri), dims4,
+                                       np.int32(axis), d_par))
+            fill_events.append(_launch(rt, k_scan, nb * nc, d_par, dims4, np.int32(axis),
+                                       np.int32(nwords), d_occ, d_odd))
+        counts = np.zeros(2, np.uint32)
+        d_counts = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=counts)
+        fill_events.append(_launch(rt, k_comb, ny * nz, dims4, d_occ, d_counts))
+        cl.enqueue_copy(queue, counts, d_counts)
+        cl.enqueue_copy(queue, odd, d_odd)
+        stats['odd_columns'] = tuple(int(c) for c in odd)
+    occ = np.empty((nz, ny, nx), np.uint8)
+    ev_down = cl.enqueue_copy(queue, occ, d_occ)
+    stats['upload_ms'] = event_ms(ev_up)
+    stats['surface_ms'] = event_ms(ev_clear) + event_ms(ev_surf)
+    stats['fill_ms'] = sum(event_ms(e) for e in fill_events)
+    stats['download_ms'] = event_ms(ev_down)
+    grid = VoxelGrid(occ, origin, h, solid=bool(solid), stats=stats)
+    stats['voxels_set'] = grid.count
+    if counts is not None:
+        stats['inside_voxels'] = int(counts[1])
+        if int(counts[0]) != stats['voxels_set']:  # pragma: no cover - would be a kernel bug
+            raise VoxaoError('voxelizer counts disagree; please report this as a bug')
+    stats['triangles_per_s'] = ntri / max(stats['surface_ms'] * 1e-3, 1e-9)
+    return grid
+
+
+# -- device storage ----------------------------------------------------------------------------
+class VolumeStorage:
+    """A volume on the device as a 3D image, a 2D image array (one layer per z) or a buffer.
+
+    Attributes: ``kind`` ('image3d' | 'image2d_array' | 'buffer'), ``mem`` (the cl.Image or
+    cl.Buffer), ``define`` (VOXAO_STORAGE value for common.h: 0, 1, 2), ``dims4`` int32 (4,)
+    (nx, ny, nz, 0), ``nbytes``, ``channels`` (1 for uint8 occupancy, 4 for float16x4),
+    ``fallback_reason`` (why a requested image kind became a buffer, else None).
+    Kernels read it with common.h's ``voxao_read_u8`` / ``voxao_read_h4``.
+    """
+
+    KINDS = ('image3d', 'image2d_array', 'buffer')
+
+    def __init__(self, kind, mem, dims4, nbytes, channels, fallback_reason=None):
+        self.kind = kind
+        self.mem = mem
+        self.dims4 = np.asarray(dims4, np.int32)
+        self.nbytes = int(nbytes)
+        self.channels = int(channels)
+        self.fallback_reason = fallback_reason
+
+    @property
+    def define(self) -> int:
+        return STORAGE_DEFINES[self.kind]
+
+    @property
+    def dims(self):
+        return tuple(int(d) for d in self.dims4[:3])
+
+    @staticmethod
+    def _image_problem(runtime, kind, dims, channels, nbytes):
+        """None when ``kind`` can hold this volume on the device, else the reason why not."""
+        props = runtime.properties
+        nx, ny, nz = dims
+        if not props['image_support']:
+            return f'{runtime.name} has no image support'
+        if nbytes > props['max_alloc_bytes']:
+            return f'{nbytes} bytes exceed the device\'s max allocation'
+        if channels == 1:
+            fmt = (cl.channel_order.R, cl.channel_type.UNSIGNED_INT8)
+        else:
+            fmt = (cl.channel_order.RGBA, cl.channel_type.HALF_FLOAT)
+        if kind == 'image3d':
+            mw, mh, md = props['max_image3d']
+            if nx > mw or ny > mh or nz > md:
+                return f'{nx}x{ny}x{nz} exceeds the max 3D image size {mw}x{mh}x{md}'
+            mtype = cl.mem_object_type.IMAGE3D
+        else:
+            dev = runtime.device
+            mw, mh = dev.image2d_max_width, dev.image2d_max_height
+            layers = props['max_image_array_layers'] or 0
+            if nx > mw or ny > mh:
+                return f'{nx}x{ny} slices exceed the max 2D image size {mw}x{mh}'
+            if nz > layers:
+                return f'{nz} slices exceed the max image array size ({layers} layers)'
+            mtype = cl.mem_object_type.IMAGE2D_ARRAY
+        try:
+            ok = runtime.supports_image_format(fmt[0], fmt[1], mtype)
+        except cl.Error as exc:
+            return f'image formats cannot be queried ({exc})'
+        if not ok:
+            name = 'CL_R/CL_UNSIGNED_INT8' if channels == 1 else 'CL_RGBA/CL_HALF_FLOAT'
+            return f'{name} is not a supported {kind} format'
+        return None
+
+    @classmethod
+    def upload(cls, runtime, array, kind='auto') -> 'VolumeStorage':
+        """Copy a host volume to the device.
+
+        array: (nz, ny, nx) uint8 occupancy, or (nz, ny, nx, 4) float16 (four half channels
+        per voxel). kind: 'image3d', 'image2d_array', 'buffer' or 'auto' (image3d on GPUs,
+        buffer on CPU devices, where buffers are several times faster). A forced image kind
+        the device cannot hold falls back to 'buffer', with ``fallback_reason`` set.
+        """
+        rt = get_runtime(runtime)
+        arr = np.asarray(array)
+        if arr.ndim == 3 and arr.dtype == np.uint8:
+            channels = 1
+        elif arr.ndim == 4 and arr.shape[3] == 4 and arr.dtype == np.float16:
+            channels = 4
+        else:
+            raise VoxaoError(f'a volume must be (nz, ny, nx) uint8 or (nz, ny, nx, 4) float16, '
+                             f'got {arr.dtype} {arr.shape}')
+        if min(arr.shape[:3]) < 1:
+            raise VoxaoError(f'the volume is empty (shape {arr.shape})')
+        arr = np.ascontiguousarray(arr)
+        nz, ny, nx = arr.shape[:3]
+        dims4 = np.array([nx, ny, nz, 0], np.int32)
+        if kind not in cls.KINDS + ('auto',):
+            raise VoxaoError(f'unknown volume storage {kind!r}; use one of '
+                             'image3d, image2d_array, buffer, auto')
+        if kind == 'auto':
+            kind = 'buffer' if rt.is_cpu else 'image3d'
+            if kind == 'image3d' and cls._image_problem(rt, kind, (nx, ny, nz), channels,
+                                                        arr.nbytes):
+                kind = 'buffer'
+        reason = None
+        if kind != 'buffer':
+            reason = cls._image_problem(rt, kind, (nx, ny, nz), channels, arr.nbytes)
+            if reason is not None:
+                kind = 'buffer'
+        if arr.nbytes > rt.properties['max_alloc_bytes']:
+            raise VoxaoError(f'the volume needs {arr.nbytes} bytes, more than {rt.name} '
+                             'allocates at once; use a lower resolution')
+        mf = cl.mem_flags
+        flags = mf.READ_ONLY | mf.COPY_HOST_PTR
+        if kind == 'buffer':
+            mem = cl.Buffer(rt.context, flags, hostbuf=arr)
+        else:
+            if channels == 1:
+                fmt = cl.ImageFormat(cl.channel_order.R, cl.channel_type.UNSIGNED_INT8)
+            else:
+                fmt = cl.ImageFormat(cl.channel_order.RGBA, cl.channel_type.HALF_FLOAT)
+            mem = cl.create_image(rt.context, flags, fmt, shape=(nx, ny, nz),
+                                  hostbuf=arr, is_array=(kind == 'image2d_array'))
+        return cls(kind, mem, dims4, arr.nbytes, channels, reason)
+
+    def read_back(self, runtime=None) -> np.ndarray:
+        """Every voxel read on the device through voxao_read_u8 / voxao_read_h4: (nz, ny, nx)
+        uint8, or (nz, ny, nx, 4) float32 (exact widening of the halves)."""
+        rt = get_runtime(runtime)
+        nx, ny, nz = self.dims
+        name = 'voxao_copy_u8' if self.channels == 1 else 'voxao_copy_h4'
+        kern = rt.kernel('voxelize.cl', name, VOXAO_STORAGE=self.define,
+                         VOXAO_BOX_HALF=float(BOX_HALF))
+        out = np.empty((nz, ny, nx) if self.channels == 1 else (nz, ny, nx, 4),
+                       np.uint8 if self.channels == 1 else np.float32)
+        d_out = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
+        local = (16, 4, 1) if rt.local_size(64) >= 64 else (rt.local_size(64), 1, 1)
+        glob = tuple(round_up(d, lsz) for d, lsz in zip((nx, ny, nz), local))
+        kern(rt.queue, glob, local, self.mem, self.dims4, d_out)
+        cl.enqueue_copy(rt.queue, out, d_out)
+        return out
+
+    def release(self):
+        if self.mem is not None:
+            self.mem.release()
+            self.mem = None
+
+    def __repr__(self):
+        nx, ny, nz = self.dims
+        extra = f', fallback: {self.fallback_reason}' if self.fallback_reason else ''
+        return f'VolumeStorage({self.kind}, {nx}x{ny}x{nz}x{self.channels}{extra})'
