@@ -1,9 +1,21 @@
-"""voxao_cl: voxel-based screen-space ambient occlusion in OpenCL."""
+"""voxao_cl: voxel-based screen-space ambient occlusion in OpenCL.
+
+The public API: load a mesh, build a :class:`Scene` (voxel grid, gradient volume and BVH on
+the device), render cameras. numpy in, numpy out; lengths in the mesh's own units.
+"""
 from .errors import VoxaoError
 from .camera import Camera
 from .mesh import Mesh, load_mesh
 from .runtime import Runtime, get_runtime, list_devices
+from .voxels import VoxelGrid, voxelize
+from .bvh import BVH, Tracer
+from .gbuffer import GBuffer, gbuffer_from_depth, render_gbuffer
+from .ao import AOSettings
+from .scene import AOResult, Scene, render_ao
+from .images import composite, save_npy, save_png
 
 __version__ = '0.1.0'
 __all__ = ['VoxaoError', 'Camera', 'Mesh', 'load_mesh', 'Runtime', 'get_runtime',
-           'list_devices']
+           'list_devices', 'VoxelGrid', 'voxelize', 'BVH', 'Tracer', 'GBuffer',
+           'gbuffer_from_depth', 'render_gbuffer', 'AOSettings', 'AOResult', 'Scene',
+           'render_ao', 'composite', 'save_npy', 'save_png']

@@ -186,8 +186,9 @@ def view_z_from_depth(depth, kind: str, near: float = None, far: float = None) -
 
     ``window``: OpenGL window depth in [0, 1] (glDepthRange 0..1);
     ``reverse``: reverse-Z, depth = near (far - z) / (z (far - near)) (far may be inf);
-    ``linear``: z itself. (``distance``, along the ray, needs the ray: see
-    :func:`positions_from_depth`.) Non-finite depths stay non-finite.
+    ``linear``: z itself. (``distance`` is measured along each pixel's ray, not along
+    ``forward``; :func:`voxao_cl.gbuffer.gbuffer_from_depth` handles it.) Non-finite depths
+    stay non-finite.
     """
     d = np.asarray(depth, np.float64)
     if kind == 'linear':

@@ -80,3 +80,13 @@ def sphere_over_plane_visibility(d, a=0.3, h=0.6):
 
 BUILTIN = {'demo': demo_scene, 'plane': plane, 'sphere': sphere,
            'sphere_over_plane': sphere_over_plane}
+
+
+def write_demo(path) -> None:
+    """Write the built-in demo scene as a mesh file (the copy shipped in data/)."""
+    demo_scene().to_trimesh().export(path)
+
+
+if __name__ == '__main__':  # python -m voxao_cl.scenes data/demo_scene.obj
+    import sys
+    write_demo(sys.argv[1] if len(sys.argv) > 1 else 'demo_scene.obj')
