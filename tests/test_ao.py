@@ -209,3 +209,33 @@ def test_bad_input_gives_defined_output(runtime):
     for radius in (0.3, 3.0, 100.0):
         occ, _ = device_occlusion(runtime, volume, AOSettings(radius), pos, normals)
         assert np.all(np.isfinite(occ)) and np.all((occ >= 0) & (occ <= 1))
+
+
+def test_user_depth_buffer_gives_the_same_ao(runtime):
+    """A depth buffer from another renderer (window depth, reverse-Z, linear) shades like the
+    built-in G-buffer; without normals they come from depth derivatives."""
+    from voxao_cl.gbuffer import render_gbuffer
+    from voxao_cl.scenes import demo_scene
+    scene = Scene(demo_scene(), resolution=48, device=runtime)
+    cam = scene.default_camera(64, 64)
+    ref = scene.render(cam)
+    gbuf = render_gbuffer(scene.bvh, cam, runtime=runtime)
+    near, far = gbuf.near, gbuf.far
+    fg = np.isfinite(ref.visibility)
+    for kind in ('window', 'reverse', 'linear', 'distance'):
+        z = gbuf.view_z
+        if kind == 'distance':
+            depth = gbuf.distance
+        else:
+            depth = depth_from_view_z(z, kind, near, far)
+            if kind == 'window':
+                depth = np.where(fg, depth, 1.0)
+        got = scene.shade_depth(cam, depth.astype(np.float32), kind, near, far,
+                                normals=gbuf.normal_world)
+        assert np.array_equal(np.isfinite(got.visibility), fg), kind
+        assert np.nanmax(np.abs(got.visibility - ref.visibility)) < 0.02, kind
+    derived = scene.shade_depth(cam, gbuf.view_z.astype(np.float32), 'linear')
+    err = np.abs(derived.visibility - ref.visibility)[fg]
+    assert np.median(err) < 0.01 and np.mean(err) < 0.03
+    with pytest.raises(Exception, match='camera is 64x64'):
+        scene.shade_depth(cam, np.zeros((10, 10), np.float32), 'linear')
