@@ -1,37 +1,14 @@
 """Writing AO buffers: PNG (8/16-bit grayscale, background white), .npy, composites.
 
-Every writer goes through a temporary file in the destination folder and ``os.replace``, so
-a failed run never leaves an existing output truncated.
+Every writer goes through :func:`voxao_cl.files.atomic_path`, so a failed run never leaves
+an existing output truncated.
 """
 from __future__ import annotations
-
-import contextlib
-import os
-import tempfile
 
 import numpy as np
 
 from .errors import VoxaoError
-
-
-@contextlib.contextmanager
-def atomic_path(path, suffix=''):
-    """Yield a temporary path beside ``path``; move it over ``path`` only on success."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise VoxaoError(f'output folder {folder} does not exist; create it first')
-    fd, tmp = tempfile.mkstemp(prefix='.voxao-', suffix=suffix or os.path.splitext(path)[1],
-                               dir=folder)
-    os.close(fd)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise VoxaoError(f'cannot write {path}: {exc.strerror or exc}') from None
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+from .files import atomic_path
 
 
 def to_gray(visibility, bits=8) -> np.ndarray:

@@ -17,12 +17,12 @@ origin keep full precision.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import VoxaoError
+from .files import atomic_path
 from .mesh import as_mesh
 from .runtime import cl, event_ms, get_runtime, round_up
 
@@ -249,21 +249,9 @@ class VoxelGrid:
         data = binvox_bytes(rle, shape=self.dims, translate=tuple(float(t) for t in
                                                                  self.origin_world),
                             scale=repr(float(scale)))
-        folder = os.path.dirname(os.path.abspath(path))
-        try:
-            fd, tmp = tempfile.mkstemp(prefix='.voxao-', suffix='.binvox.tmp', dir=folder)
-        except OSError as exc:
-            raise VoxaoError(f'cannot write {path}: {exc.strerror or exc}') from None
-        try:
-            with os.fdopen(fd, 'wb') as f:
+        with atomic_path(path, '.binvox') as tmp:
+            with open(tmp, 'wb') as f:
                 f.write(data)
-            os.replace(tmp, path)
-        except OSError as exc:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise VoxaoError(f'cannot write {path}: {exc.strerror or exc}') from None
 
     @classmethod
     def load_binvox(cls, path, solid=True) -> 'VoxelGrid':
