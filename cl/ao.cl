@@ -71,15 +71,31 @@ inline void voxao_tangent_frame(float3 n, float3 *t, float3 *b) {
     *b = (float3)(c, sign + n.y * n.y * a, -n.y);
 }
 
+/* Azimuth sector of (u, v) among VOXAO_BIN_SECTORS equal sectors starting at angle -pi. With
+ * 1, 2, 4 or 8 sectors every boundary is an axis or a diagonal, so sign and magnitude tests
+ * give the exact sector without atan2 (the inner loop's most expensive call). */
+inline int voxao_sector(float u, float v) {
+#if VOXAO_BIN_SECTORS == 1
+    return 0;
+#elif VOXAO_BIN_SECTORS == 2 || VOXAO_BIN_SECTORS == 4 || VOXAO_BIN_SECTORS == 8
+    /* octant counted from angle -pi: 0..3 for v < 0, 4..7 for v >= 0 */
+    int octant;
+    if (v < 0.0f) octant = u < 0.0f ? (-u >= -v ? 0 : 1) : (u < -v ? 2 : 3);
+    else octant = u >= 0.0f ? (u > v ? 4 : 5) : (-u <= v ? 6 : 7);
+    return octant / (8 / VOXAO_BIN_SECTORS);
+#else
+    const float phi = atan2(v, u); /* [-pi, pi] */
+    return clamp((int)((phi + VOXAO_PI) * (VOXAO_BIN_SECTORS / (2.0f * VOXAO_PI))), 0,
+                 VOXAO_BIN_SECTORS - 1);
+#endif
+}
+
 /* Equal-measure direction bin of psi: rings in rho^2 = 1 - (n.psi)^2, sectors in azimuth. */
 inline int voxao_bin(float3 psi, float cos_x, float3 t, float3 b) {
 #if VOXAO_METHOD == VOXAO_METHOD_BINNED
     const float rho2 = max(0.0f, 1.0f - cos_x * cos_x);
     const int ring = min((int)(rho2 * VOXAO_BIN_RINGS), VOXAO_BIN_RINGS - 1);
-    const float phi = atan2(dot(psi, b), dot(psi, t)); /* [-pi, pi] */
-    const int sector =
-        min((int)((phi + VOXAO_PI) * (VOXAO_BIN_SECTORS / (2.0f * VOXAO_PI))), VOXAO_BIN_SECTORS - 1);
-    return ring * VOXAO_BIN_SECTORS + max(sector, 0);
+    return ring * VOXAO_BIN_SECTORS + voxao_sector(dot(psi, t), dot(psi, b));
 #else
     return 0;
 #endif
@@ -132,23 +148,44 @@ inline int voxao_row_range(float3 x, float3 n, float radius, int y, int z, int4 
     return *i0 <= *i1;
 }
 
-/* Add the form factors of one row to the bins. */
-inline void voxao_sum_row(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 n, float3 t,
+/* Add the form factor of one element (area-weighted outward normal e, in h^2) seen along d. */
+inline void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b, float *sum,
+                              float *comp) {
+    const float r2 = dot(d, d);
+    const float3 psi = d * rsqrt(r2);
+    const float cos_x = dot(n, psi);
+    const float cos_p_area = -dot(e, psi); /* cos(theta_P) * A_P */
+    if (cos_x <= 0.0f || cos_p_area <= 0.0f) return;
+    const int k = voxao_bin(psi, cos_x, t, b);
+    voxao_kahan_add(&sum[k], &comp[k], cos_x * cos_p_area / (VOXAO_PI * r2));
+}
+
+/* Add the form factors of one row of voxels [i0, i1] to the bins; returns the lookups made. */
+inline uint voxao_sum_row(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 n, float3 t,
                           float3 b, int y, int z, int i0, int i1, float *sum, float *comp) {
     for (int i = i0; i <= i1; ++i) {
         const float4 e = voxao_read_h4(elements, (int4)(i, y, z, 0), dims);
         if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
         const float3 d = (float3)((float)i + 0.5f, (float)y + 0.5f, (float)z + 0.5f) - x;
-        const float r2 = dot(d, d);
-        const float inv_r = rsqrt(r2);
-        const float3 psi = d * inv_r;
-        const float cos_x = dot(n, psi);
-        const float cos_p_area = -dot(e.xyz, psi); /* cos(theta_P) * A_P, A_P in h^2 */
-        if (cos_x <= 0.0f || cos_p_area <= 0.0f) continue;
-        const float f = cos_x * cos_p_area / (VOXAO_PI * r2);
-        const int k = voxao_bin(psi, cos_x, t, b);
-        voxao_kahan_add(&sum[k], &comp[k], f);
+        voxao_add_element(d, e.xyz, n, t, b, sum, comp);
     }
+    return (uint)(i1 - i0 + 1);
+}
+
+/* All rows of the inclusive box [lo, hi] inside the sphere and above the tangent slab. */
+inline uint voxao_sum_box(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 n, float3 t,
+                          float3 b, float radius, int4 lo, int4 hi, int first_row,
+                          int row_step, float *sum, float *comp) {
+    const int rows_y = hi.y - lo.y + 1;
+    const int rows = rows_y * (hi.z - lo.z + 1);
+    uint lookups = 0;
+    for (int row = first_row; row < rows; row += row_step) {
+        const int y = lo.y + row % rows_y, z = lo.z + row / rows_y;
+        int i0, i1;
+        if (voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1))
+            lookups += voxao_sum_row(elements, dims, x, n, t, b, y, z, i0, i1, sum, comp);
+    }
+    return lookups;
 }
 
 /* Occlusion from the bins: capped per bin (binned) or the plain sum (formfactor). */
@@ -163,54 +200,40 @@ inline float voxao_resolve(const float *bins) {
 #endif
 }
 
+/* Work counters per receiver (uint4): voxel lookups, far-field aggregate terms, nodes skipped
+ * as empty, nodes visited. */
 __kernel void voxao_ao_item(__global const float4 *pos_voxel, __global const float4 *normal,
                             const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
-                            const float radius, __global float *occlusion) {
+                            const float radius, __global float *occlusion, __global uint4 *work) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     float sum[VOXAO_BINS], comp[VOXAO_BINS];
     for (int q = 0; q < VOXAO_BINS; ++q) sum[q] = comp[q] = 0.0f;
     float3 x, n, t, b;
     int4 lo, hi;
+    uint lookups = 0;
     if (voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
         voxao_tangent_frame(n, &t, &b);
-        for (int z = lo.z; z <= hi.z; ++z)
-            for (int y = lo.y; y <= hi.y; ++y) {
-                int i0, i1;
-                if (voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1))
-                    voxao_sum_row(elements, dims, x, n, t, b, y, z, i0, i1, sum, comp);
-            }
+        lookups = voxao_sum_box(elements, dims, x, n, t, b, radius, lo, hi, 0, 1, sum, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) sum[q] -= comp[q];
     occlusion[k] = voxao_resolve(sum);
+    work[k] = (uint4)(lookups, 0u, 0u, 0u);
 }
 
-/* One work-group per listed pixel; get_group_id(0) is the list entry. */
-__kernel __attribute__((reqd_work_group_size(VOXAO_LOCAL_SIZE, 1, 1)))
-void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *normal,
-                    const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
-                    const float radius, __global float *occlusion) {
-    __local float partial[VOXAO_BINS * VOXAO_LOCAL_SIZE];
-    const int k = get_group_id(0);
+/* Tree reduction of the per-item bins in local memory, then the resolve by item 0. Called by
+ * every item of the group (uniform control flow for the barriers). */
+inline void voxao_group_reduce(__local float *partial, const float *sum, const float *comp,
+                               __local uint *counters, uint4 mine, int k, int n_list,
+                               __global float *occlusion, __global uint4 *work) {
     const int lid = get_local_id(0);
-    float sum[VOXAO_BINS], comp[VOXAO_BINS];
-    for (int q = 0; q < VOXAO_BINS; ++q) sum[q] = comp[q] = 0.0f;
-    float3 x, n, t, b;
-    int4 lo, hi;
-    if (k < n_list && voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
-        voxao_tangent_frame(n, &t, &b);
-        const int rows_y = hi.y - lo.y + 1;
-        const int rows = rows_y * (hi.z - lo.z + 1);
-        for (int row = lid; row < rows; row += VOXAO_LOCAL_SIZE) {
-            const int y = lo.y + row % rows_y, z = lo.z + row / rows_y;
-            int i0, i1;
-            if (voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1))
-                voxao_sum_row(elements, dims, x, n, t, b, y, z, i0, i1, sum, comp);
-        }
-    }
     for (int q = 0; q < VOXAO_BINS; ++q) partial[q * VOXAO_LOCAL_SIZE + lid] = sum[q] - comp[q];
+    if (lid == 0) counters[0] = counters[1] = counters[2] = counters[3] = 0u;
     barrier(CLK_LOCAL_MEM_FENCE);
-    /* Tree reduction over the items, every bin at once; uniform control flow for barriers. */
+    atomic_add(&counters[0], mine.x);
+    atomic_add(&counters[1], mine.y);
+    atomic_add(&counters[2], mine.z);
+    atomic_add(&counters[3], mine.w);
     for (int stride = VOXAO_LOCAL_SIZE / 2; stride > 0; stride >>= 1) {
         if (lid < stride)
             for (int q = 0; q < VOXAO_BINS; ++q)
@@ -221,5 +244,169 @@ void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *nor
         float bins[VOXAO_BINS];
         for (int q = 0; q < VOXAO_BINS; ++q) bins[q] = partial[q * VOXAO_LOCAL_SIZE];
         occlusion[k] = voxao_resolve(bins);
+        work[k] = (uint4)(counters[0], counters[1], counters[2], counters[3]);
     }
+}
+
+/* One work-group per listed pixel; get_group_id(0) is the list entry. */
+__kernel __attribute__((reqd_work_group_size(VOXAO_LOCAL_SIZE, 1, 1)))
+void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *normal,
+                    const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
+                    const float radius, __global float *occlusion, __global uint4 *work) {
+    __local float partial[VOXAO_BINS * VOXAO_LOCAL_SIZE];
+    __local uint counters[4];
+    const int k = get_group_id(0);
+    float sum[VOXAO_BINS], comp[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q) sum[q] = comp[q] = 0.0f;
+    float3 x, n, t, b;
+    int4 lo, hi;
+    uint lookups = 0;
+    if (k < n_list && voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+        voxao_tangent_frame(n, &t, &b);
+        lookups = voxao_sum_box(elements, dims, x, n, t, b, radius, lo, hi, get_local_id(0),
+                                VOXAO_LOCAL_SIZE, sum, comp);
+    }
+    voxao_group_reduce(partial, sum, comp, counters, (uint4)(lookups, 0u, 0u, 0u), k, n_list,
+                       occlusion, work);
+}
+
+/* ---- Skipping what the scene does not need: traversal of the element pyramid -------------
+ *
+ * pyramid.cl sums the elements per brick of VOXAO_BRICK^3 voxels and up a pyramid of 2x
+ * coarser levels. The traversal starts at the VOXAO_START_LEVEL nodes overlapping the
+ * neighbourhood box and descends; a node is dropped without touching its voxels when it holds
+ * no element (empty space or solid interior), lies outside the radius, or lies entirely below
+ * the tangent slab. At level 0 the brick's voxels are summed exactly as above.
+ *
+ * Far field (VOXAO_FAR_KAPPA > 0, the error control): a node whose nearest point is farther
+ * than kappa times its size is summed as its group aggregates (summed area-weighted normal at
+ * the area-weighted centroid, one per group of similarly facing elements), a Barnes-Hut opening criterion: the node subtends at most
+ * ~1/kappa radians, so its elements share nearly one direction and distance. Each doubling of
+ * the radius then adds a constant number of nodes instead of 8x the voxels.
+ * VOXAO_FAR_KAPPA == 0 keeps the sum exact: only empty and unreachable nodes are skipped.
+ */
+#ifndef VOXAO_FAR_KAPPA
+#define VOXAO_FAR_KAPPA 0.0f
+#endif
+#ifndef VOXAO_BRICK
+#define VOXAO_BRICK 8
+#endif
+#ifndef VOXAO_START_LEVEL
+#define VOXAO_START_LEVEL 0
+#endif
+/* DFS stack: a popped inner node pushes at most 8 children, so 7 per level plus one. The host
+ * keeps the number of levels at most 9. */
+#define VOXAO_STACK_SIZE 64
+#define VOXAO_OCTANTS 8
+
+inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
+                                int node, float3 x, float3 n, float3 t, float3 b, float radius,
+                                float *sum, float *comp) {
+    for (int o = 0; o < VOXAO_OCTANTS; ++o) {
+        const float4 v = oct_vec[VOXAO_OCTANTS * node + o];
+        if (v.w <= 0.0f) continue;
+        const float3 d = oct_pos[VOXAO_OCTANTS * node + o].xyz - x;
+        if (dot(d, d) > radius * radius || dot(n, d) <= VOXAO_TANGENT_SLAB) continue;
+        voxao_add_element(d, v.xyz, n, t, b, sum, comp);
+    }
+}
+
+/* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
+inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const int4 *levels,
+                            __global const float4 *oct_vec, __global const float4 *oct_pos,
+                            __global const uint *count, float3 x, float3 n, float3 t, float3 b,
+                            float radius, int4 lo, int4 hi, int first, int step, float *sum,
+                            float *comp) {
+    uint4 work = (uint4)(0u);
+    const int start_size = VOXAO_BRICK << VOXAO_START_LEVEL;
+    const int4 s_lo = lo / start_size, s_hi = hi / start_size;
+    const int4 s_n = s_hi - s_lo + 1;
+    const int n_start = s_n.x * s_n.y * s_n.z;
+    int stack[VOXAO_STACK_SIZE];
+    for (int q = first; q < n_start; q += step) {
+        const int4 sc = s_lo + (int4)(q % s_n.x, (q / s_n.x) % s_n.y, q / (s_n.x * s_n.y), 0);
+        const int4 si = levels[VOXAO_START_LEVEL];
+        int sp = 0;
+        stack[sp++] = (sc.x + si.x * (sc.y + si.y * sc.z)) * 16 + VOXAO_START_LEVEL;
+        while (sp > 0) {
+            const int code = stack[--sp];
+            const int level = code & 15, idx = code >> 4;
+            const int4 info = levels[level];
+            work.w++;
+            if (count[info.w + idx] == 0u) { work.z++; continue; }
+            const int size = VOXAO_BRICK << level;
+            const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y), 0);
+            const int4 box_lo = c * size, box_hi = min(box_lo + size, dims) - 1; /* inclusive */
+            /* voxel centres span [box_lo + 0.5, box_hi + 0.5] */
+            const float3 c_lo = convert_float3(box_lo.xyz) + 0.5f;
+            const float3 c_hi = convert_float3(box_hi.xyz) + 0.5f;
+            const float3 gap = fmax(fmax(c_lo - x, x - c_hi), 0.0f);
+            const float d2 = dot(gap, gap);
+            if (d2 > radius * radius) continue;
+            const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
+            if (dot(n, mid - x) + dot(fabs(n), half_ext) <= VOXAO_TANGENT_SLAB) continue;
+            if (VOXAO_FAR_KAPPA > 0.0f && d2 > (VOXAO_FAR_KAPPA * size) * (VOXAO_FAR_KAPPA * size)) {
+                voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, radius, sum, comp);
+                work.y++;
+                continue;
+            }
+            if (level == 0) {
+                work.x += voxao_sum_box(elements, dims, x, n, t, b, radius, max(box_lo, lo),
+                                        min(box_hi, hi), 0, 1, sum, comp);
+                continue;
+            }
+            const int4 ci = levels[level - 1];
+            for (int k = 7; k >= 0; --k) {
+                const int4 cc = 2 * c + (int4)(k & 1, (k >> 1) & 1, (k >> 2) & 1, 0);
+                if (cc.x < ci.x && cc.y < ci.y && cc.z < ci.z)
+                    stack[sp++] = (cc.x + ci.x * (cc.y + ci.y * cc.z)) * 16 + level - 1;
+            }
+        }
+    }
+    return work;
+}
+
+__kernel void voxao_ao_tree_item(__global const float4 *pos_voxel, __global const float4 *normal,
+                                 const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
+                                 const float radius, __global float *occlusion,
+                                 __global uint4 *work, __global const int4 *levels,
+                                 __global const float4 *oct_vec, __global const float4 *oct_pos,
+                                 __global const uint *count) {
+    const int k = get_global_id(0);
+    if (k >= n_list) return;
+    float sum[VOXAO_BINS], comp[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q) sum[q] = comp[q] = 0.0f;
+    float3 x, n, t, b;
+    int4 lo, hi;
+    uint4 counters = (uint4)(0u);
+    if (voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+        voxao_tangent_frame(n, &t, &b);
+        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+                                  radius, lo, hi, 0, 1, sum, comp);
+    }
+    for (int q = 0; q < VOXAO_BINS; ++q) sum[q] -= comp[q];
+    occlusion[k] = voxao_resolve(sum);
+    work[k] = counters;
+}
+
+__kernel __attribute__((reqd_work_group_size(VOXAO_LOCAL_SIZE, 1, 1)))
+void voxao_ao_tree_group(__global const float4 *pos_voxel, __global const float4 *normal,
+                         const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
+                         const float radius, __global float *occlusion, __global uint4 *work,
+                         __global const int4 *levels, __global const float4 *oct_vec,
+                         __global const float4 *oct_pos, __global const uint *count) {
+    __local float partial[VOXAO_BINS * VOXAO_LOCAL_SIZE];
+    __local uint counters[4];
+    const int k = get_group_id(0);
+    float sum[VOXAO_BINS], comp[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q) sum[q] = comp[q] = 0.0f;
+    float3 x, n, t, b;
+    int4 lo, hi;
+    uint4 mine = (uint4)(0u);
+    if (k < n_list && voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+        voxao_tangent_frame(n, &t, &b);
+        mine = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+                              radius, lo, hi, get_local_id(0), VOXAO_LOCAL_SIZE, sum, comp);
+    }
+    voxao_group_reduce(partial, sum, comp, counters, mine, k, n_list, occlusion, work);
 }

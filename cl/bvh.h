@@ -1,12 +1,17 @@
 /* voxao_cl BVH traversal: closest hit and any hit against the layout of voxao_cl/bvh.py.
  *
  * Portable OpenCL C 1.2, no extensions. Include after nothing in particular; kernels pass
- *   __global const float4 *nodes  : 4 float4 per inner node, (min, as_float(ref)) and
- *                                   (max, as_float(count)) of the left then the right child;
+ *   __global const float4 *nodes  : 4 float4 per inner node, (min, TAG(ref)) and
+ *                                   (max, TAG(count)) of the left then the right child;
  *                                   count > 0 leaf [ref, ref+count) of triangles,
  *                                   count == 0 inner node ref, count < 0 empty.
  *   __global const float4 *tris   : 3 float4 per triangle (v0, v1, v2) in the BVH's local
- *                                   frame; v0.w = as_float(original face index).
+ *                                   frame; v0.w = TAG(original face index).
+ * TAG(i) = as_float(i ^ 0x3F800000) (decode: VOXAO_BVH_INT). Small integers stored raw with
+ * as_float are denormal floats; the w lanes ride along in the float4 arithmetic of the box
+ * and triangle tests, and on x86 every denormal operand costs a microcode assist (~100+
+ * cycles). Tagged, they are normal floats near 1.0: PoCL any-hit went from ~0.35 to ~1.2
+ * Mrays/s on the bunny from this alone.
  * Ray origins must be in the same local frame (world minus the BVH origin, in float64 on the
  * host). Directions need not be unit: t is in units of the direction's length.
  *
@@ -27,6 +32,10 @@
 #ifndef VOXAO_BVH_STACK_SIZE
 #define VOXAO_BVH_STACK_SIZE 64
 #endif
+
+/* Integers in the w lanes are tagged (see above); keep in step with voxao_cl/bvh.py. */
+#define VOXAO_BVH_TAG 0x3F800000
+#define VOXAO_BVH_INT(f) (as_int(f) ^ VOXAO_BVH_TAG)
 
 #define VOXAO_BVH_BOX_SLACK 1.00000036f /* 1 + 2 gamma(3), gamma(n) = n eps / (1 - n eps) */
 
@@ -65,16 +74,21 @@ inline voxao_ray voxao_make_ray(float3 org, float3 dir) {
     return r;
 }
 
-/* Does the ray meet box [bmin, bmax] within [tmin, tmax]? Writes the entry distance. */
+/* Does the ray meet box [bmin, bmax] within [tmin, tmax]? Writes the entry distance.
+ * Plain comparisons instead of fmin/fmax: PoCL does not inline those (a call per box);
+ * no NaN can arise here (inv is finite, empty boxes are skipped by count < 0). */
 inline int voxao_box_hit(const voxao_ray *r, float3 bmin, float3 bmax, float tmin, float tmax,
                          float *t_enter) {
     float3 t0 = (bmin - r->org) * r->inv;
     float3 t1 = (bmax - r->org) * r->inv;
-    float3 tn = fmin(t0, t1);
-    float3 tf = fmax(t0, t1);
-    float tnear = fmax(fmax(tn.x, tn.y), fmax(tn.z, tmin));
-    float tfar = fmin(fmin(tf.x, tf.y), tf.z) * VOXAO_BVH_BOX_SLACK;
-    tfar = fmin(tfar, tmax);
+    float3 tn = t0 < t1 ? t0 : t1;
+    float3 tf = t0 < t1 ? t1 : t0;
+    float a = tn.x > tn.y ? tn.x : tn.y;
+    float b = tn.z > tmin ? tn.z : tmin;
+    float tnear = a > b ? a : b;
+    float c = tf.x < tf.y ? tf.x : tf.y;
+    float tfar = (c < tf.z ? c : tf.z) * VOXAO_BVH_BOX_SLACK;
+    tfar = tfar < tmax ? tfar : tmax;
     *t_enter = tnear;
     return tnear <= tfar;
 }
@@ -134,8 +148,8 @@ inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const f
     for (;;) {
         float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
         float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
-        int lref = as_int(l0.w), lcnt = as_int(l1.w);
-        int rref = as_int(r0.w), rcnt = as_int(r1.w);
+        int lref = VOXAO_BVH_INT(l0.w), lcnt = VOXAO_BVH_INT(l1.w);
+        int rref = VOXAO_BVH_INT(r0.w), rcnt = VOXAO_BVH_INT(r1.w);
         float tl, tr;
         int hl = lcnt >= 0 && voxao_box_hit(&r, l0.xyz, l1.xyz, tmin, t, &tl);
         int hr = rcnt >= 0 && voxao_box_hit(&r, r0.xyz, r1.xyz, tmin, t, &tr);
@@ -186,7 +200,7 @@ inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const f
 
 /* Original face index of a stored triangle slot. */
 inline int voxao_bvh_face(__global const float4 *tris, int slot) {
-    return as_int(tris[3 * slot].w);
+    return VOXAO_BVH_INT(tris[3 * slot].w);
 }
 
 /* Unit geometric normal (v1 - v0) x (v2 - v0) of a stored triangle slot. */
@@ -214,8 +228,8 @@ inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tr
     for (;;) {
         float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
         float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
-        int lref = as_int(l0.w), lcnt = as_int(l1.w);
-        int rref = as_int(r0.w), rcnt = as_int(r1.w);
+        int lref = VOXAO_BVH_INT(l0.w), lcnt = VOXAO_BVH_INT(l1.w);
+        int rref = VOXAO_BVH_INT(r0.w), rcnt = VOXAO_BVH_INT(r1.w);
         float tl, tr;
         int hl = lcnt >= 0 && voxao_box_hit(&r, l0.xyz, l1.xyz, tmin, tmax, &tl);
         int hr = rcnt >= 0 && voxao_box_hit(&r, r0.xyz, r1.xyz, tmin, tmax, &tr);

@@ -82,13 +82,17 @@ def test_gradient_area_is_surface_area(runtime):
     assert np.allclose(up, 1.0) and np.allclose(down, -1.0)
 
 
+EXACT = dict(far_field=0.0)  # the exact sums: plain neighbourhood loop or pyramid skipping
+
+
 @pytest.mark.parametrize('method', ['binned', 'formfactor'])
 @pytest.mark.parametrize('schedule', ['item', 'group'])
-def test_ao_kernel_matches_numpy(runtime, method, schedule):
+@pytest.mark.parametrize('skip', [False, True])
+def test_ao_kernel_matches_numpy(runtime, method, schedule, skip):
     grid = blob_grid()
     volume = GradientVolume(runtime, grid, 'buffer')
     pos, normals = receivers(grid)
-    settings = AOSettings(radius_world=0.4, method=method, schedule=schedule)
+    settings = AOSettings(radius_world=0.4, method=method, schedule=schedule, skip=skip, **EXACT)
     got, stats = device_occlusion(runtime, volume, settings, pos, normals)
     assert stats['schedule'] == schedule
     elements = volume.elements_host[..., :3].astype(np.float64)
@@ -106,19 +110,81 @@ def test_schedules_storages_and_group_sizes_agree(runtime):
     for storage in STORAGES:
         volume = GradientVolume(runtime, grid, storage)
         for method in ('formfactor', 'binned'):
-            base = AOSettings(radius_world=0.5, method=method, schedule='item')
-            results[storage, method, 'item'] = device_occlusion(runtime, volume, base, pos,
-                                                                normals)[0]
-            for size in (16, 64, 256):
-                s = base.replace(schedule='group', group_size=size)
-                results[storage, method, size] = device_occlusion(runtime, volume, s, pos,
-                                                                  normals)[0]
+            for skip in (False, True):
+                base = AOSettings(radius_world=0.5, method=method, schedule='item', skip=skip,
+                                  **EXACT)
+                results[storage, method, skip, 'item'] = device_occlusion(
+                    runtime, volume, base, pos, normals)[0]
+                for size in (16, 64, 256):
+                    s = base.replace(schedule='group', group_size=size)
+                    results[storage, method, skip, size] = device_occlusion(
+                        runtime, volume, s, pos, normals)[0]
     for method in ('formfactor', 'binned'):
-        ref = results['buffer', method, 'item']
+        ref = results['buffer', method, False, 'item']
         assert ref.max() > 0.05
         for key, value in results.items():
             if key[1] == method:
                 assert np.abs(value - ref).max() <= 1e-5 * max(ref.max(), 1e-3), key
+
+
+def numpy_pyramid_level0(elements, brick=8):
+    """Per-brick, per-group summed element vectors, weights and centroids (pyramid.cl)."""
+    nz, ny, nx, _ = elements.shape
+    e = elements[..., :3].astype(np.float64)
+    area = np.abs(e).sum(-1)
+    z, y, x = np.nonzero(area >= 1e-4)
+    v = e[z, y, x]
+    axis = np.argmax(np.abs(v), axis=1)  # dominant axis and sign, first axis on ties
+    octant = 2 * axis + (v[np.arange(len(v)), axis] < 0)
+    bdims = -(-np.array([nx, ny, nz]) // brick)
+    node = x // brick + bdims[0] * (y // brick + bdims[1] * (z // brick))
+    key = node * 8 + octant
+    n_keys = int(np.prod(bdims)) * 8
+    w = np.linalg.norm(v, axis=1)
+    vec = np.stack([np.bincount(key, v[:, c], n_keys) for c in range(3)], 1)
+    weight = np.bincount(key, w, n_keys)
+    centre = np.stack([x, y, z], 1) + 0.5
+    pos = np.stack([np.bincount(key, w * centre[:, c], n_keys) for c in range(3)], 1)
+    pos = np.divide(pos, weight[:, None], out=np.zeros_like(pos), where=weight[:, None] > 0)
+    return vec, weight, pos, np.bincount(node, minlength=int(np.prod(bdims)))
+
+
+def test_pyramid_matches_numpy_and_sums_up(runtime):
+    grid = blob_grid((30, 27, 35))
+    volume = GradientVolume(runtime, grid, 'buffer')
+    pyr = volume.pyramid
+    vec4 = pyr.oct_vec.get().reshape(-1, 8, 4)
+    pos4 = pyr.oct_pos.get().reshape(-1, 8, 4)
+    count = pyr.count.get()
+    vec, weight, pos, cnt = numpy_pyramid_level0(volume.elements_host)
+    n0 = pyr.bricks
+    assert np.allclose(vec4[:n0, :, :3].reshape(-1, 3), vec, atol=1e-4)
+    assert np.allclose(vec4[:n0, :, 3].ravel(), weight, atol=1e-4)
+    assert np.allclose(pos4[:n0, :, :3].reshape(-1, 3), pos, atol=1e-3)
+    assert np.array_equal(count[:n0], cnt)
+    for level in pyr.levels[1:]:  # every level holds the same elements in all
+        off, n = level[3], int(np.prod(level[:3]))
+        assert count[off:off + n].sum() == cnt.sum()
+        assert np.allclose(vec4[off:off + n, :, :3].sum(axis=(0, 1)), vec.sum(axis=0),
+                           atol=1e-3)
+    assert pyr.stats['bricks_empty'] == int((cnt == 0).sum()) > 0
+
+
+def test_far_field_stays_close_to_the_exact_sum(runtime):
+    from voxao_cl.scenes import demo_scene
+    scene = Scene(demo_scene(), resolution=96, radius=0.8, device=runtime)  # 31 voxels
+    cam = scene.default_camera(64, 64)
+    exact = scene.render(cam, scene.with_settings(far_field=0.0))
+    far = scene.render(cam, scene.with_settings(far_field=2.0))
+    assert far.stats['far_terms'] > 0 and exact.stats['far_terms'] == 0
+    assert far.stats['voxel_lookups'] < exact.stats['voxel_lookups']
+    # measured: mean 0.005, max 0.07, brighter; the aggregates do not overcount curved
+    # staircases (accuracy against the ray-traced reference is checked there)
+    diff = np.abs(far.visibility - exact.visibility)[np.isfinite(exact.visibility)]
+    assert diff.mean() < 0.01 and diff.max() < 0.12, (diff.mean(), diff.max())
+    plain = scene.render(cam, scene.with_settings(skip=False, far_field=0.0))
+    assert np.nanmax(np.abs(plain.visibility - exact.visibility)) < 1e-6
+    assert exact.stats['nodes_skipped_empty'] > 0
 
 
 def test_unprojection_matches_numpy_for_every_depth_kind(runtime):
@@ -200,15 +266,21 @@ def test_bad_input_gives_defined_output(runtime):
                     [4.0, 4.0, 4.0]])
     normals = np.array([[0, 1.0, 0], [0, 1.0, 0], [1.0, 0, 0], [0, 1.0, 0], [np.nan] * 3])
     for radius in (0.01, 0.1, 50.0):  # below a voxel, normal, beyond the grid
-        occ, _ = device_occlusion(runtime, volume, AOSettings(radius), pos, normals)
-        assert np.array_equal(occ, np.zeros(len(pos)))
+        for skip in (False, True):
+            occ, _ = device_occlusion(runtime, volume, AOSettings(radius, skip=skip,
+                                                                  far_field=2.0 * skip),
+                                      pos, normals)
+            assert np.array_equal(occ, np.zeros(len(pos)))
     # one voxel
     one = np.zeros((5, 5, 5), np.uint8)
     one[2, 2, 2] = 1
     volume = GradientVolume(runtime, VoxelGrid(one, np.zeros(3), 1.0), 'buffer')
     for radius in (0.3, 3.0, 100.0):
-        occ, _ = device_occlusion(runtime, volume, AOSettings(radius), pos, normals)
-        assert np.all(np.isfinite(occ)) and np.all((occ >= 0) & (occ <= 1))
+        for skip in (False, True):
+            occ, _ = device_occlusion(runtime, volume, AOSettings(radius, skip=skip,
+                                                                  far_field=2.0 * skip),
+                                      pos, normals)
+            assert np.all(np.isfinite(occ)) and np.all((occ >= 0) & (occ <= 1))
 
 
 def test_user_depth_buffer_gives_the_same_ao(runtime):

@@ -46,6 +46,9 @@ class AOSettings:
     stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume.
     schedule: 'auto', 'item' (work-item per pixel) or 'group' (work-group per pixel).
     group_size: work-items per pixel in the group schedule (power of two).
+    skip: traverse the element pyramid, skipping empty and unreachable bricks (exact).
+    far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
+    summed as its octant aggregates (0 = off, exact). Needs ``skip``.
     """
 
     radius_world: float
@@ -57,6 +60,8 @@ class AOSettings:
     stencil: str = 'central'
     schedule: str = 'auto'
     group_size: int = 64
+    skip: bool = True
+    far_field: float = 2.0
 
     def __post_init__(self):
         r = self.radius_world
@@ -71,6 +76,10 @@ class AOSettings:
             raise VoxaoError('bins must be at least 1x1 and at most 256 in all')
         if self.group_size < 1 or self.group_size & (self.group_size - 1):
             raise VoxaoError(f'group size must be a power of two, got {self.group_size}')
+        if not (np.isfinite(self.far_field) and self.far_field >= 0):
+            raise VoxaoError(f'far-field kappa must be >= 0 (0 turns it off), got {self.far_field}')
+        if self.far_field > 0 and not self.skip:
+            raise VoxaoError('the far field needs the pyramid: use skip=True or far_field=0')
         if not (self.lift_vox >= 0 and self.tangent_slab_vox >= 0):
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
 
@@ -101,16 +110,92 @@ class GradientVolume:
         evt = kern(runtime.queue, global_size, self.LOCAL, occupancy.mem,
                    np.asarray(occupancy.dims4, np.int32), out.data)
         self.normals_ms = event_ms(evt)
+        self.elements_buffer = out  # the pyramid is built from this copy
         self.elements_host = out.get().reshape(nz, ny, nx, 4)
         self.storage = VolumeStorage.upload(runtime, self.elements_host, storage)
         area = np.abs(self.elements_host[..., :3].astype(np.float32)).sum(axis=-1)
         self.element_count = int((area >= 1e-4).sum())
+        self._pyramid = None
+
+    @property
+    def pyramid(self) -> 'ElementPyramid':
+        """The element pyramid, built on first use and kept."""
+        if self._pyramid is None:
+            self._pyramid = ElementPyramid(self.runtime, self)
+        return self._pyramid
 
     @property
     def stats(self) -> dict:
         return {'normals_ms': self.normals_ms, 'surface_elements': self.element_count,
                 'storage': self.storage.kind, 'storage_fallback': self.storage.fallback_reason,
                 'elements_bytes': int(self.storage.nbytes)}
+
+
+class ElementPyramid:
+    """Per-brick element counts and octant aggregates, level by level (cl/pyramid.cl).
+
+    Level 0 nodes are bricks of ``BRICK``^3 voxels, each further level 2x coarser, up to the
+    level whose grid is at most 4 nodes along every axis. ``levels`` (L, 4) int32 rows are
+    (nx, ny, nz, first node index); ``oct_vec``/``oct_pos`` hold 8 float4 slots per node, one
+    per group of elements (summed area-weighted normal and weight; centroid in voxel
+    coordinates; 6 used with the dominant-axis grouping); ``count`` the elements.
+    """
+
+    BRICK = 8
+    GROUPING = 1  # elements grouped by dominant axis and sign (cl/pyramid.cl)
+    MAX_LEVELS = 9  # the traversal stack in ao.cl holds 7 entries per level
+    LOCAL = (4, 4, 4)
+
+    def __init__(self, runtime, volume: GradientVolume):
+        self.runtime = runtime
+        queue = runtime.queue
+        nx, ny, nz = volume.grid.dims
+        dims = np.array([nx, ny, nz])
+        level_dims = [-(-dims // self.BRICK)]
+        while level_dims[-1].max() > 4 and len(level_dims) < self.MAX_LEVELS:
+            level_dims.append(-(-level_dims[-1] // 2))
+        offsets = np.cumsum([0] + [int(np.prod(d)) for d in level_dims])
+        self.levels = np.array([[*d, off] for d, off in zip(level_dims, offsets)], np.int32)
+        n_nodes = int(offsets[-1])
+        self.oct_vec = cla.zeros(queue, n_nodes * 8 * 4, np.float32)
+        self.oct_pos = cla.zeros(queue, n_nodes * 8 * 4, np.float32)
+        self.count = cla.zeros(queue, n_nodes, np.uint32)
+        self.levels_dev = cla.to_device(queue, self.levels)
+        defines = dict(VOXAO_BRICK=self.BRICK, VOXAO_GROUPING=self.GROUPING)
+        bricks = runtime.kernel('pyramid.cl', 'voxao_pyramid_bricks', **defines)
+        parents = runtime.kernel('pyramid.cl', 'voxao_pyramid_parents', **defines)
+        events = [bricks(queue, self._global(level_dims[0]), self.LOCAL,
+                         volume.elements_buffer.data, np.array([nx, ny, nz, 0], np.int32),
+                         self.levels[0], self.oct_vec.data, self.oct_pos.data,
+                         self.count.data)]
+        for child, parent in zip(self.levels[:-1], self.levels[1:]):
+            events.append(parents(queue, self._global(parent[:3]), self.LOCAL, child, parent,
+                                  self.oct_vec.data, self.oct_pos.data, self.count.data))
+        self.build_ms = sum(event_ms(e) for e in events)
+        counts = self.count.get()
+        self.bricks = int(np.prod(level_dims[0]))
+        self.empty_bricks = int((counts[:self.bricks] == 0).sum())
+
+    def _global(self, shape):
+        return tuple(round_up(int(n), l) for n, l in zip(shape, self.LOCAL))
+
+    def start_level(self, radius_vox: float, items: int) -> int:
+        """The level whose nodes spread one pixel's neighbourhood over ``items`` work-items:
+        the coarsest level that still gives each item at least two start nodes (the top level
+        for one item per pixel)."""
+        if items <= 1:
+            return len(self.levels) - 1
+        for level in range(len(self.levels) - 1, -1, -1):
+            size = self.BRICK << level
+            if (2.0 * radius_vox / size + 1.0) ** 3 >= 2 * items:
+                return level
+        return 0
+
+    @property
+    def stats(self) -> dict:
+        return {'pyramid_ms': self.build_ms, 'pyramid_levels': len(self.levels),
+                'bricks': self.bricks, 'bricks_empty': self.empty_bricks,
+                'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes)}
 
 
 class Unprojector:
@@ -187,35 +272,50 @@ class AOEstimator:
             return 'group'
         return 'item'
 
-    def _defines(self, local_size):
+    def _defines(self, local_size, start_level=0):
         s = self.settings
-        return dict(VOXAO_STORAGE=self.volume.storage.define,
-            VOXAO_METHOD=METHOD_IDS[s.method], VOXAO_BIN_RINGS=s.rings, VOXAO_BIN_SECTORS=s.sectors,
-            VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
-            VOXAO_LOCAL_SIZE=local_size)
+        return dict(VOXAO_STORAGE=self.volume.storage.define, VOXAO_METHOD=METHOD_IDS[s.method],
+                    VOXAO_BIN_RINGS=s.rings, VOXAO_BIN_SECTORS=s.sectors,
+                    VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
+                    VOXAO_LOCAL_SIZE=local_size, VOXAO_FAR_KAPPA=float(s.far_field),
+                    VOXAO_BRICK=ElementPyramid.BRICK, VOXAO_START_LEVEL=start_level)
 
     def run(self, pos_voxel, normal_list, n):
-        """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats."""
+        """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats
+        (kernel time, schedule, and the work done and skipped)."""
         rt, queue = self.runtime, self.runtime.queue
         schedule = self.choose_schedule(n)
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
-        stats = {'schedule': schedule, 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0}
+        work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
+        stats = {'schedule': schedule, 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0,
+                 'skip': bool(self.settings.skip), 'far_field': float(self.settings.far_field)}
         if n == 0:
             return occlusion, stats
         storage = self.volume.storage
-        args = (pos_voxel.data, normal_list.data, np.int32(n), storage.mem,
-                np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox), occlusion.data)
+        args = [pos_voxel.data, normal_list.data, np.int32(n), storage.mem,
+                np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
+                occlusion.data, work.data]
+        local = ITEM_LOCAL_SIZE if schedule == 'item' else rt.local_size(self.settings.group_size)
+        name = 'voxao_ao_item' if schedule == 'item' else 'voxao_ao_group'
+        start_level = 0
+        if self.settings.skip:
+            pyramid = self.volume.pyramid
+            start_level = pyramid.start_level(self.radius_vox, 1 if schedule == 'item' else local)
+            args += [pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
+                     pyramid.count.data]
+            name = name.replace('voxao_ao_', 'voxao_ao_tree_')
+        kern = rt.kernel('ao.cl', name, **self._defines(local, start_level))
         if schedule == 'item':
-            kern = rt.kernel('ao.cl', 'voxao_ao_item', **self._defines(ITEM_LOCAL_SIZE))
-            evt = kern(queue, (round_up(n, ITEM_LOCAL_SIZE),), (ITEM_LOCAL_SIZE,), *args)
+            evt = kern(queue, (round_up(n, local),), (local,), *args)
         else:
-            local = rt.local_size(self.settings.group_size)
-            kern = rt.kernel('ao.cl', 'voxao_ao_group', **self._defines(local))
             evt = kern(queue, (n * local,), (local,), *args)
             stats['group_size'] = local
         stats['ao_ms'] = event_ms(evt)
+        totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
+        stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
+                     nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]))
+        stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
-
 
     def occlusion_at(self, points_world, normals_world) -> np.ndarray:
         """Occlusion sums (N,) float32 at arbitrary world points (N, 3) with unit normals (N, 3):

@@ -13,13 +13,16 @@ stored vertices.
 Device layout (``cl/bvh.h`` reads it):
 
 * ``nodes``: 4 float4 per inner node; node i holds its two children c = 0 (left), 1 (right):
-  ``nodes[4i + 2c]   = (min.x, min.y, min.z, as_float(ref))``
-  ``nodes[4i + 2c+1] = (max.x, max.y, max.z, as_float(count))``
+  ``nodes[4i + 2c]   = (min.x, min.y, min.z, tag(ref))``
+  ``nodes[4i + 2c+1] = (max.x, max.y, max.z, tag(count))``
   count > 0: a leaf of ``count`` triangles starting at stored triangle ``ref``;
   count == 0: an inner node with index ``ref``; count < 0: empty (only in one-triangle trees).
   Node 0 is the root.
 * ``tris``: 3 float4 per stored triangle (corners v0, v1, v2 relative to the origin);
-  ``v0.w = as_float(original face index)``.
+  ``v0.w = tag(original face index)``.
+* ``tag(i)`` = the int32 bits ``i ^ INT_TAG`` read as float32 (``VOXAO_BVH_INT`` decodes):
+  raw small integers would be denormal floats, and the w lanes take part in the kernels'
+  float4 arithmetic, where each denormal operand costs a slow microcode assist on x86 CPUs.
 """
 from __future__ import annotations
 
@@ -32,6 +35,8 @@ from .errors import VoxaoError
 from .mesh import Mesh, as_mesh
 
 LEAF_SIZE = 4
+#: XOR tag of the integers stored in float w lanes (the bits of 1.0f; cl/bvh.h VOXAO_BVH_TAG).
+INT_TAG = 0x3F800000
 #: Depth of the private traversal stack in cl/bvh.h (VOXAO_BVH_STACK_SIZE); the builder
 #: guarantees every root-to-leaf path has fewer inner nodes than this.
 STACK_SIZE = 64
@@ -176,15 +181,15 @@ class BVH:
         nodes = np.zeros((m, 2, 2, 4), np.float32)
         nodes[..., :3] = self.child_bounds
         iview = nodes.view(np.int32)
-        iview[:, :, 0, 3] = self.child_ref
-        iview[:, :, 1, 3] = self.child_count
+        iview[:, :, 0, 3] = self.child_ref ^ INT_TAG
+        iview[:, :, 1, 3] = self.child_count ^ INT_TAG
         # empty children: a box no ray enters
         empty = self.child_count < 0
         nodes[empty, 0, :3] = 1e30
         nodes[empty, 1, :3] = -1e30
         tris = np.zeros((self.triangle_count, 3, 4), np.float32)
         tris[..., :3] = self.tri_vertices
-        tris.view(np.int32)[:, 0, 3] = self.tri_order.astype(np.int32)
+        tris.view(np.int32)[:, 0, 3] = self.tri_order.astype(np.int32) ^ INT_TAG
         return nodes.reshape(-1, 4), tris.reshape(-1, 4)
 
     def to_device(self, runtime):

@@ -127,6 +127,32 @@ def build_parser():
     p.add_argument('--npy', help='also write the float32 (H, W) array, NaN background')
     p.add_argument('--composite', help='also write AO x diffuse shading as PNG')
     p.add_argument('--json', help='write the run statistics as JSON')
+
+    p = sub.add_parser('reference', help='ray-traced reference AO (Monte Carlo on the mesh)')
+    _add_scene_flags(p)
+    p.add_argument('--samples', type=_positive_int, required=True,
+                   help='rays per pixel (the budget when --target-se is given)')
+    p.add_argument('--target-se', type=_positive_float,
+                   help='stop once the mean standard error over the foreground is at most '
+                   'this (progressive passes)')
+    p.add_argument('--max-se', action='store_true',
+                   help='apply --target-se to the maximum standard error instead of the mean')
+    p.add_argument('--seed', type=int, default=0, help='sampling seed (default 0)')
+    p.add_argument('--npy', required=True, help='output float32 (H, W) visibility, NaN '
+                   'background')
+    p.add_argument('--se-npy', help='also write the per-pixel standard error (.npy)')
+    p.add_argument('--out', help='also write a PNG')
+    p.add_argument('--png-bits', type=int, choices=(8, 16), default=8)
+    p.add_argument('--json', help='write the run statistics as JSON')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+    p = sub.add_parser('compare', help='error metrics of an AO image against a reference')
+    p.add_argument('test', help='.npy (H, W) float visibility, NaN background')
+    p.add_argument('ref', help='reference .npy of the same shape')
+    p.add_argument('--ref-se', help="the reference's standard error .npy (adds the noise "
+                   'floor)')
+    p.add_argument('--diff', help='write the signed error image (test - reference) as PNG '
+                   '(needs matplotlib)')
     return parser
 
 
@@ -217,7 +243,103 @@ def _jsonable(value):
     return value
 
 
-COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_render}
+def cmd_reference(args):
+    from .images import atomic_path, save_npy, save_png
+    from .reference import reference_ao
+    from .runtime import get_runtime
+    mesh = _load_mesh_arg(args.mesh)
+    camera = _camera_from_args(args, mesh.bounds)
+    progress = False if args.no_progress else None
+    # everything is computed first; outputs are written only once the run has completed
+    # (an interrupt leaves no file behind, and existing files untouched)
+    res = reference_ao(mesh, camera, radius=args.radius, samples=args.samples,
+                       target_se=args.target_se, se_of='max' if args.max_se else 'mean',
+                       seed=args.seed, runtime=get_runtime(args.device), progress=progress)
+    save_npy(args.npy, res.visibility)
+    if args.se_npy:
+        save_npy(args.se_npy, res.std_error)
+    if args.out:
+        save_png(args.out, res.visibility, args.png_bits)
+    s = res.stats
+    print(f"{args.npy}: {camera.width}x{camera.height}, {s['foreground']} pixels, "
+          f"{res.samples} samples/pixel ({s['passes']} passes, stopped by {s['stopped']}), "
+          f"radius {s['radius']:.4g}; standard error mean {s['mean_se']:.4g} max "
+          f"{s['max_se']:.4g}; {s['rays'] / 1e6:.1f} M rays at "
+          f"{s['rays_per_s'] / 1e6:.2f} M rays/s on {s['device']}")
+    if args.json:
+        with atomic_path(args.json, '.json') as tmp:
+            with open(tmp, 'w') as fh:
+                json.dump(_jsonable(dict(s, samples=res.samples)), fh, indent=1)
+    return 0
+
+
+def _load_npy(path, what):
+    if not os.path.exists(path):
+        raise VoxaoError(f'{what} file not found: {path}')
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise VoxaoError(f'{path}: not a readable .npy array ({exc})') from None
+    if not isinstance(arr, np.ndarray) or arr.ndim != 2 or not np.issubdtype(arr.dtype,
+                                                                             np.number):
+        raise VoxaoError(f'{path}: expected a numeric (H, W) array, got '
+                         f'{getattr(arr, "shape", "?")} {getattr(arr, "dtype", "")}')
+    return arr
+
+
+def _save_diff(path, test, ref):
+    """Signed error image (test - reference) with a colour bar; background grey."""
+    try:
+        import matplotlib
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise VoxaoError('--diff needs matplotlib; install it with `pip install matplotlib`') \
+            from None
+    from .images import atomic_path
+    d = test.astype(np.float64) - ref.astype(np.float64)
+    fg = np.isfinite(d)
+    lim = float(np.max(np.abs(d[fg]))) if fg.any() else 1.0
+    lim = lim if lim > 0 else 1e-6
+    h, w = d.shape
+    fig = plt.figure(figsize=(max(3.0, w / 100 + 1.2), max(2.5, h / 100 + 0.4)), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    cmap = plt.get_cmap('RdBu_r').copy()
+    cmap.set_bad('0.85')
+    im = ax.imshow(np.ma.masked_invalid(d), cmap=cmap, vmin=-lim, vmax=lim,
+                   interpolation='nearest')
+    ax.set_axis_off()
+    ax.set_title('test - reference (red: too bright)', fontsize=8)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    with atomic_path(path, '.png') as tmp:
+        fig.savefig(tmp, format='png', bbox_inches='tight')
+    plt.close(fig)
+
+
+def cmd_compare(args):
+    from .metrics import compare
+    test = _load_npy(args.test, 'test image')
+    ref = _load_npy(args.ref, 'reference')
+    if test.shape != ref.shape:
+        raise VoxaoError(f'shape mismatch: {args.test} is {test.shape}, {args.ref} is '
+                         f'{ref.shape}; render both at the same --size')
+    se = None
+    if args.ref_se:
+        se = _load_npy(args.ref_se, 'reference standard error')
+        if se.shape != ref.shape:
+            raise VoxaoError(f'shape mismatch: {args.ref_se} is {se.shape}, {args.ref} is '
+                             f'{ref.shape}')
+    metrics = compare(test, ref, se)
+    if args.diff:
+        _save_diff(args.diff, test, ref)
+    print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else
+                          (str(v) if isinstance(v, float) and np.isinf(v) else v))
+                      for k, v in metrics.items()}))
+    return 0
+
+
+COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_render,
+            'reference': cmd_reference, 'compare': cmd_compare}
 
 
 def main(argv=None):

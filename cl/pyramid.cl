@@ -1,0 +1,99 @@
+/* The element pyramid: what each brick of the gradient volume holds, level by level.
+ *
+ * Level 0 nodes are bricks of VOXAO_BRICK^3 voxels; a level l node covers 2^l level-0 bricks
+ * per axis. Per node: the number of surface elements (0 = empty space or interior, which the
+ * AO traversal skips without touching a voxel) and, per octant of element normals, the summed
+ * area-weighted normal and the area-weighted centroid. Grouping by octant keeps elements that
+ * face different ways apart, so a far node's aggregate still shows each side only from where
+ * it can be seen (one summed vector would cancel the two sides of a thin part).
+ *
+ * Layout: level l has dims (nx, ny, nz) and starts at node offset `off` (level_info[l] =
+ * (nx, ny, nz, off)); node i's group o lives at [8 i + o] in oct_vec (xyz: sum of e, w: sum
+ * of |e|) and oct_pos (xyz: centroid in voxel coordinates, w: 0); count[i] is its element
+ * count. Positions are continuous voxel coordinates (voxel centres at i + 0.5).
+ */
+#include "common.h"
+
+#ifndef VOXAO_BRICK
+#define VOXAO_BRICK 8
+#endif
+#define VOXAO_OCTANTS 8
+#define VOXAO_MIN_AREA 1e-4f
+
+#ifndef VOXAO_GROUPING
+#define VOXAO_GROUPING 1
+#endif
+/* Which group an element joins. 0: the octant of its normal (8 groups, normals within 90
+ * degrees of each other); 1: its dominant axis and sign (6 groups, one per cube face, so the
+ * faces of axis-aligned boxes, floors and walls never mix). */
+inline int voxao_octant(float3 e) {
+#if VOXAO_GROUPING == 0
+    return (e.x < 0.0f ? 1 : 0) | (e.y < 0.0f ? 2 : 0) | (e.z < 0.0f ? 4 : 0);
+#else
+    const float3 a = fabs(e);
+    if (a.x >= a.y && a.x >= a.z) return e.x < 0.0f ? 1 : 0;
+    if (a.y >= a.z) return e.y < 0.0f ? 3 : 2;
+    return e.z < 0.0f ? 5 : 4;
+#endif
+}
+
+/* Level 0: one work-item per brick, summing its voxels' elements. */
+__kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dims,
+                                   const int4 level0, __global float4 *oct_vec,
+                                   __global float4 *oct_pos, __global uint *count) {
+    const int4 b = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (b.x >= level0.x || b.y >= level0.y || b.z >= level0.z) return;
+    float4 vec[VOXAO_OCTANTS], pos[VOXAO_OCTANTS];
+    for (int o = 0; o < VOXAO_OCTANTS; ++o) vec[o] = pos[o] = (float4)(0.0f);
+    uint n = 0;
+    const int4 lo = b * VOXAO_BRICK;
+    const int4 hi = min(lo + VOXAO_BRICK, dims);
+    for (int z = lo.z; z < hi.z; ++z)
+        for (int y = lo.y; y < hi.y; ++y)
+            for (int x = lo.x; x < hi.x; ++x) {
+                const int4 v = (int4)(x, y, z, 0);
+                const float3 e = vload_half4(voxao_linear(v, dims), elements).xyz;
+                if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
+                const float w = length(e);
+                const int o = voxao_octant(e);
+                vec[o] += (float4)(e, w);
+                pos[o].xyz += w * ((float3)(x, y, z) + 0.5f);
+                ++n;
+            }
+    const int node = level0.w + b.x + level0.x * (b.y + level0.y * b.z);
+    for (int o = 0; o < VOXAO_OCTANTS; ++o) {
+        oct_vec[VOXAO_OCTANTS * node + o] = vec[o];
+        oct_pos[VOXAO_OCTANTS * node + o] =
+            (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
+    }
+    count[node] = n;
+}
+
+/* Level l + 1 from level l: one work-item per parent, summing its (up to) 8 children. */
+__kernel void voxao_pyramid_parents(const int4 child_level, const int4 parent_level,
+                                    __global float4 *oct_vec, __global float4 *oct_pos,
+                                    __global uint *count) {
+    const int4 p = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (p.x >= parent_level.x || p.y >= parent_level.y || p.z >= parent_level.z) return;
+    float4 vec[VOXAO_OCTANTS], pos[VOXAO_OCTANTS];
+    for (int o = 0; o < VOXAO_OCTANTS; ++o) vec[o] = pos[o] = (float4)(0.0f);
+    uint n = 0;
+    for (int c = 0; c < 8; ++c) {
+        const int4 q = 2 * p + (int4)(c & 1, (c >> 1) & 1, (c >> 2) & 1, 0);
+        if (q.x >= child_level.x || q.y >= child_level.y || q.z >= child_level.z) continue;
+        const int child = child_level.w + q.x + child_level.x * (q.y + child_level.y * q.z);
+        n += count[child];
+        for (int o = 0; o < VOXAO_OCTANTS; ++o) {
+            const float4 cv = oct_vec[VOXAO_OCTANTS * child + o];
+            vec[o] += cv;
+            pos[o].xyz += cv.w * oct_pos[VOXAO_OCTANTS * child + o].xyz;
+        }
+    }
+    const int node = parent_level.w + p.x + parent_level.x * (p.y + parent_level.y * p.z);
+    for (int o = 0; o < VOXAO_OCTANTS; ++o) {
+        oct_vec[VOXAO_OCTANTS * node + o] = vec[o];
+        oct_pos[VOXAO_OCTANTS * node + o] =
+            (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
+    }
+    count[node] = n;
+}
