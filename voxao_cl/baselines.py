@@ -137,33 +137,38 @@ class SSAO(_ScreenSpaceAO):
 
     ``samples`` points per pixel in the hemisphere of radius R around the pixel's point; their
     directions are cosine-weighted (stratified) and their lengths in [0.1 R, R], denser near the
-    centre (length fraction 0.1 + 0.9 t^2, t stratified), all drawn once from ``seed``. The
-    kernel is rotated about the normal per pixel by a 4x4 tiled angle (Bayer order). A sample
-    counts as occluded when the visible surface at its pixel is more than ``bias`` x R in front
-    of it and within R in depth of the receiver (range check); visibility = 1 - occluded
-    fraction. Samples off screen or over background count as unoccluded.
+    centre (length fraction 0.1 + 0.9 t^length_power, t stratified; 2 is the classic choice),
+    all drawn once from ``seed``. The kernel is rotated about the normal per pixel by a 4x4
+    tiled angle (Bayer order). A sample counts as occluded when the visible surface on its eye
+    ray (the tangent plane of the pixel it lands in) is more than ``bias`` x R in front of it
+    and within R in depth of the receiver (range check); visibility = 1 - occluded fraction.
+    Samples off screen or over background count as unoccluded.
     """
 
     method = 'ssao'
     kernel_name = 'voxao_ssao'
 
-    def __init__(self, samples=16, seed=0, bias=0.01, runtime=None):
+    def __init__(self, samples=16, seed=0, bias=0.0, length_power=2.0, runtime=None):
         samples = int(samples)
         if not 1 <= samples <= 1024:
             raise VoxaoError(f'SSAO samples must be between 1 and 1024, got {samples}')
         if not (np.isfinite(bias) and bias >= 0):
             raise VoxaoError(f'SSAO bias must be a non-negative fraction of R, got {bias!r}')
+        if not (np.isfinite(length_power) and length_power >= 0):
+            raise VoxaoError(f'SSAO length power must be >= 0, got {length_power!r}')
         self.samples, self.seed, self.bias = samples, int(seed), float(bias)
+        self.length_power = float(length_power)
         super().__init__(runtime)
 
     def defines(self):
         return {'SSAO_SAMPLES': self.samples}
 
     def settings(self):
-        return {'samples': self.samples, 'seed': self.seed, 'bias': self.bias}
+        return {'samples': self.samples, 'seed': self.seed, 'bias': self.bias,
+                'length_power': self.length_power}
 
     @staticmethod
-    def sample_kernel(samples, seed=0) -> np.ndarray:
+    def sample_kernel(samples, seed=0, length_power=2.0) -> np.ndarray:
         """(samples, 4) float32 offsets in the tangent frame (z = normal), units of R."""
         rng = np.random.default_rng(seed)
         n = samples
@@ -173,7 +178,7 @@ class SSAO(_ScreenSpaceAO):
         phi = 2.0 * np.pi * u2
         dirs = np.stack([rho * np.cos(phi), rho * np.sin(phi), np.sqrt(1.0 - u1)], -1)
         t = (rng.permutation(n) + 0.5) / n
-        scale = 0.1 + 0.9 * t * t                         # denser near the centre
+        scale = 0.1 + 0.9 * t ** length_power             # denser near the centre
         out = np.zeros((n, 4), np.float32)
         out[:, :3] = dirs * scale[:, None]
         return out
@@ -188,7 +193,8 @@ class SSAO(_ScreenSpaceAO):
             ctx, mf = self.runtime.context, cl.mem_flags
             self._tables = (
                 cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                          hostbuf=self.sample_kernel(self.samples, self.seed)),
+                          hostbuf=self.sample_kernel(self.samples, self.seed,
+                                                     self.length_power)),
                 cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=self.rotation_noise()))
         return self._tables
 
@@ -203,14 +209,14 @@ class GTAO(_ScreenSpaceAO):
     offset; ``steps`` horizon-search steps per side up to R projected at the pixel's depth,
     at ((k + jitter) / steps)^power of it (jitter also 4x4 tiled), first step at least 1.3
     pixels out; horizon cosines blended to the empty horizon over the last ``falloff`` x R
-    (XeGTAO: 0.615; 0 = hard cutoff at R); the cosine-weighted visible arc of each slice
+    (XeGTAO: 0.615; default 0 = hard cutoff at R, as the AO definition); the cosine-weighted visible arc of each slice
     integrated analytically about the projected normal; V = mean over slices.
     """
 
     method = 'gtao'
     kernel_name = 'voxao_gtao'
 
-    def __init__(self, slices=4, steps=8, falloff=0.2, power=2.0, runtime=None):
+    def __init__(self, slices=4, steps=8, falloff=0.0, power=2.0, runtime=None):
         slices, steps = int(slices), int(steps)
         if not (1 <= slices <= 256 and 1 <= steps <= 256):
             raise VoxaoError(f'GTAO slices and steps must be between 1 and 256, got '
@@ -260,16 +266,18 @@ class GTAO(_ScreenSpaceAO):
         return self.tables()
 
 
-def ssao(gbuffer, radius, samples=16, runtime=None, seed=0, bias=0.01) -> AOResult:
+def ssao(gbuffer, radius, samples=16, runtime=None, seed=0, bias=0.0,
+         length_power=2.0) -> AOResult:
     """Crytek-style SSAO of ``gbuffer`` for AO radius ``radius`` (world units).
 
     Returns an :class:`~voxao_cl.scene.AOResult`: ``visibility`` (H, W) float32 in [0, 1],
     NaN on background; ``stats['ao_ms']`` the kernel time and the settings. See :class:`SSAO`.
     """
-    return SSAO(samples=samples, seed=seed, bias=bias, runtime=runtime).run(gbuffer, radius)
+    return SSAO(samples=samples, seed=seed, bias=bias, length_power=length_power,
+                runtime=runtime).run(gbuffer, radius)
 
 
-def gtao(gbuffer, radius, slices=4, steps=8, runtime=None, falloff=0.2, power=2.0) -> AOResult:
+def gtao(gbuffer, radius, slices=4, steps=8, runtime=None, falloff=0.0, power=2.0) -> AOResult:
     """GTAO of ``gbuffer`` for AO radius ``radius`` (world units); see :class:`GTAO`.
 
     Returns an :class:`~voxao_cl.scene.AOResult` as :func:`ssao` does.
