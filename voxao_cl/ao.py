@@ -48,7 +48,7 @@ class AOSettings:
     group_size: work-items per pixel in the group schedule (power of two).
     skip: traverse the element pyramid, skipping empty and unreachable bricks (exact).
     far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
-    summed as its octant aggregates (0 = off, exact). Needs ``skip``.
+    summed as its group aggregates (0 = off, exact). Needs ``skip``.
     """
 
     radius_world: float
@@ -132,7 +132,7 @@ class GradientVolume:
 
 
 class ElementPyramid:
-    """Per-brick element counts and octant aggregates, level by level (cl/pyramid.cl).
+    """Per-brick element counts and group aggregates, level by level (cl/pyramid.cl).
 
     Level 0 nodes are bricks of ``BRICK``^3 voxels, each further level 2x coarser, up to the
     level whose grid is at most 4 nodes along every axis. ``levels`` (L, 4) int32 rows are

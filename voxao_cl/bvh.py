@@ -32,7 +32,7 @@ import weakref
 import numpy as np
 
 from .errors import VoxaoError
-from .mesh import Mesh, as_mesh
+from .mesh import as_mesh
 
 LEAF_SIZE = 4
 #: XOR tag of the integers stored in float w lanes (the bits of 1.0f; cl/bvh.h VOXAO_BVH_TAG).

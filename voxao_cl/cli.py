@@ -304,8 +304,7 @@ def _save_diff(path, test, ref):
     h, w = d.shape
     fig = plt.figure(figsize=(max(3.0, w / 100 + 1.2), max(2.5, h / 100 + 0.4)), dpi=100)
     ax = fig.add_subplot(1, 1, 1)
-    cmap = plt.get_cmap('RdBu_r').copy()
-    cmap.set_bad('0.85')
+    cmap = plt.get_cmap('RdBu_r').with_extremes(bad='0.85')
     im = ax.imshow(np.ma.masked_invalid(d), cmap=cmap, vmin=-lim, vmax=lim,
                    interpolation='nearest')
     ax.set_axis_off()

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bvh import BVH, TRACE_FILE, Tracer, as_bvh  # noqa: F401  (Tracer re-exported)
+from .bvh import TRACE_FILE, as_bvh
 from .camera import DEPTH_KINDS, Camera, check_near_far, depth_from_view_z, view_z_from_depth
 from .errors import VoxaoError
 

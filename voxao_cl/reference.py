@@ -45,7 +45,7 @@ from .errors import VoxaoError
 REFERENCE_FILE = 'reference.cl'
 REFERENCE_LOCAL = 64
 #: samples one work-item traces per launch (the kernel loops over them)
-PER_ITEM = 16
+PER_ITEM = 32
 #: default relative ray-origin offset (times the scene diagonal)
 DEFAULT_OFFSET = 1e-5
 #: rays per kernel launch (CPU device / others); about 1 s at PoCL's rate on 2 cores
