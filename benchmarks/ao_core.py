@@ -59,7 +59,7 @@ def main(argv=None):
             result = runs[-1]
             s = result.stats
             row = dict(resolution=resolution, config=label, grid=setup['grid_dims'],
-                       device=setup['device'], pixels=s['pixels_shaded'],
+                       device=setup['device'], pixels_shaded=s['pixels_shaded'],
                        radius_voxels=round(s['radius_voxels'], 1),
                        voxelize_ms=setup['voxelize_wall_ms'], normals_ms=setup['normals_ms'],
                        gbuffer_ms=statistics.median(r.stats['gbuffer_ms'] for r in runs),

@@ -6,6 +6,7 @@ set VOXAO_DEBUG=1 to see a traceback instead.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import re
@@ -122,6 +123,11 @@ def build_parser():
     p.add_argument('--schedule', choices=SCHEDULES, default='auto')
     p.add_argument('--storage', choices=('auto', 'image3d', 'image2d_array', 'buffer'),
                    default='auto')
+    p.add_argument('--far-field', type=float, default=2.0, metavar='KAPPA',
+                   help='far-field opening parameter: bricks farther than KAPPA times their '
+                   'size are summed as aggregates (default 2; 0 = exact sum)')
+    p.add_argument('--no-skip', action='store_true',
+                   help='turn all skipping off (full neighbourhood sum), for measurement')
     p.add_argument('--out', default='ao.png', help='PNG output (default ao.png)')
     p.add_argument('--png-bits', type=int, choices=(8, 16), default=8)
     p.add_argument('--npy', help='also write the float32 (H, W) array, NaN background')
@@ -153,6 +159,10 @@ def build_parser():
                    'floor)')
     p.add_argument('--diff', help='write the signed error image (test - reference) as PNG '
                    '(needs matplotlib)')
+
+    for name, module in MODULE_COMMANDS.items():
+        mod = importlib.import_module(module)
+        mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.__doc__))
     return parser
 
 
@@ -210,7 +220,8 @@ def cmd_render(args):
     mesh = _load_mesh_arg(args.mesh)
     camera = _camera_from_args(args, mesh.bounds)
     scene = Scene(mesh, resolution=args.resolution, radius=args.radius, storage=args.storage,
-                  device=args.device, method=args.method, schedule=args.schedule)
+                  device=args.device, method=args.method, schedule=args.schedule,
+                  skip=not args.no_skip, far_field=0.0 if args.no_skip else args.far_field)
     result = scene.render(camera)
     save_png(args.out, result.visibility, args.png_bits)
     if args.npy:
@@ -339,12 +350,17 @@ def cmd_compare(args):
 
 COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_render,
             'reference': cmd_reference, 'compare': cmd_compare}
+# Subcommands living in their own module, which exposes HELP, add_arguments(parser) and
+# run(args) -> exit status.
+MODULE_COMMANDS = {}
 
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = build_parser().parse_args(_join_vector_values(argv))
+        if args.command in MODULE_COMMANDS:
+            return importlib.import_module(MODULE_COMMANDS[args.command]).run(args)
         return COMMANDS[args.command](args)
     except VoxaoError as exc:
         print(f'voxao: error: {exc}', file=sys.stderr)
