@@ -311,3 +311,21 @@ def test_user_depth_buffer_gives_the_same_ao(runtime):
     assert np.median(err) < 0.01 and np.mean(err) < 0.03
     with pytest.raises(Exception, match='camera is 64x64'):
         scene.shade_depth(cam, np.zeros((10, 10), np.float32), 'linear')
+
+
+def test_view_limited_voxelization_matches_the_full_grid(runtime):
+    """Voxelizing only what the camera can reach gives the same AO (exact sum: identical;
+    far field: within its tolerance) from far fewer voxels."""
+    from voxao_cl.scenes import field_camera, field_scene
+    mesh, cam = field_scene(count=6), field_camera(count=6, width=64, height=64)
+    full = Scene(mesh, resolution=160, radius=0.5, device=runtime)
+    limited = Scene(mesh, resolution=160, radius=0.5, device=runtime, view=cam)
+    assert limited.setup_stats['voxelize_voxels_not_voxelized'] > 0.5 * np.prod(full.grid.dims)
+    for far_field, tol in ((0.0, 1e-6), (2.0, 5e-3)):
+        a = full.render(cam, full.with_settings(far_field=far_field)).visibility
+        b = limited.render(cam, limited.with_settings(far_field=far_field)).visibility
+        assert np.array_equal(np.isfinite(a), np.isfinite(b))
+        assert np.nanmax(np.abs(a - b)) <= tol, far_field
+    away = Camera((0.0, 50.0, 0.0), (0.0, 60.0, 1.0), width=8, height=8)
+    with pytest.raises(Exception, match='sees none of the mesh'):
+        Scene(mesh, resolution=64, device=runtime, view=away)

@@ -85,3 +85,15 @@ def test_console_script_exit_code(tmp_path):
     proc = subprocess.run([sys.executable, '-m', 'voxao_cl.cli', 'render', 'nope.ply'],
                           cwd=tmp_path, capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.count('\n') == 1
+
+
+def test_orbit_writes_an_animation_and_frame_times(tmp_path):
+    gif, js = tmp_path / 'o.gif', tmp_path / 'o.json'
+    assert main(['render', *SMALL, '--orbit', '3', '--anim', str(gif), '--out',
+                 str(tmp_path / 'o.png'), '--json', str(js), '--view-limited']) == 0
+    import imageio.v3 as iio
+    frames = iio.imread(gif, index=None)
+    assert frames.shape[:3] == (3, 48, 64)
+    orbit = json.loads(js.read_text())['orbit']
+    assert orbit['frames'] == 3 and orbit['first_frame_ms'] > orbit['next_frame_ms_median'] > 0
+    assert main(['render', *SMALL, '--orbit', '2', '--anim', str(tmp_path / 'x.mp4')]) == 2

@@ -11,10 +11,12 @@ import json
 import os
 import re
 import sys
+import time
 
 import numpy as np
 
 from .errors import VoxaoError
+from .files import atomic_path
 
 VECTOR_FLAGS = ('--eye', '--target', '--up')
 _NUMBER_LIST = re.compile(r'^-?[\d.eE+-]+(,-?[\d.eE+-]+)*$')
@@ -128,6 +130,12 @@ def build_parser():
                    'size are summed as aggregates (default 2; 0 = exact sum)')
     p.add_argument('--no-skip', action='store_true',
                    help='turn all skipping off (full neighbourhood sum), for measurement')
+    p.add_argument('--view-limited', action='store_true',
+                   help='voxelize only the region that can influence the visible pixels')
+    p.add_argument('--orbit', type=int, metavar='K',
+                   help='render K views around the target (the grid is kept on the device)')
+    p.add_argument('--anim', default='orbit.gif', help='animation output for --orbit (GIF)')
+    p.add_argument('--fps', type=float, default=12.0, help='animation frame rate')
     p.add_argument('--out', default='ao.png', help='PNG output (default ao.png)')
     p.add_argument('--png-bits', type=int, choices=(8, 16), default=8)
     p.add_argument('--npy', help='also write the float32 (H, W) array, NaN background')
@@ -215,20 +223,38 @@ def cmd_voxelize(args):
 
 
 def cmd_render(args):
-    from .images import composite, save_npy, save_png
+    from .images import composite, save_animation, save_npy, save_png
     from .scene import Scene
     mesh = _load_mesh_arg(args.mesh)
     camera = _camera_from_args(args, mesh.bounds)
+    if args.orbit is not None and args.orbit < 1:
+        raise VoxaoError(f'--orbit needs at least one view, got {args.orbit}')
+    if args.orbit and not args.anim.lower().endswith('.gif'):
+        raise VoxaoError(f'animations are written as GIF; name --anim *.gif, got {args.anim}')
+    cameras = [camera] if not args.orbit else [camera.orbit(360.0 * k / args.orbit)
+                                               for k in range(args.orbit)]
+    t0 = time.perf_counter()
     scene = Scene(mesh, resolution=args.resolution, radius=args.radius, storage=args.storage,
                   device=args.device, method=args.method, schedule=args.schedule,
-                  skip=not args.no_skip, far_field=0.0 if args.no_skip else args.far_field)
-    result = scene.render(camera)
+                  skip=not args.no_skip, far_field=0.0 if args.no_skip else args.far_field,
+                  view=cameras if args.view_limited else None)
+    results, frame_ms = [], []
+    for cam in _progress(cameras, args.orbit):
+        t1 = time.perf_counter()
+        results.append(scene.render(cam))
+        frame_ms.append(1e3 * (time.perf_counter() - (t0 if not frame_ms else t1)))
+    result = results[0]
+    s = dict(result.stats)
+    if args.orbit:
+        s['orbit'] = {'frames': len(results), 'first_frame_ms': frame_ms[0],
+                      'next_frame_ms_median': float(np.median(frame_ms[1:])) if len(frame_ms) > 1
+                      else None}
+        save_animation(args.anim, [r.visibility for r in results], fps=args.fps)
     save_png(args.out, result.visibility, args.png_bits)
     if args.npy:
         save_npy(args.npy, result.visibility)
     if args.composite:
         save_png(args.composite, composite(result.visibility, result.normals))
-    s = result.stats
     nx, ny, nz = s['grid_dims']
     print(f"{args.out}: {camera.width}x{camera.height}, {s['pixels_shaded']} pixels shaded, "
           f"grid {nx}x{ny}x{nz} ({s['storage']}), radius {s['radius_world']:.4g} "
@@ -236,12 +262,26 @@ def cmd_render(args):
     print(f"  device {s['device']}; ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
           f"{s['normals_ms']:.1f}, gbuffer {s['gbuffer_ms']:.1f}, unproject "
           f"{s['compact_ms'] + s['unproject_ms']:.2f}, ao {s['ao_ms']:.1f}")
+    print(f"  skipped: {s['pixels_skipped_background']} background pixels, "
+          f"{s['nodes_skipped_empty']} brick visits (empty), "
+          f"{s.get('voxelize_voxels_not_voxelized', 0)} voxels not voxelized; "
+          f"{s['voxel_lookups'] / 1e6:.1f}M voxel lookups, {s['far_terms']} far-field terms")
+    if args.orbit:
+        o = s['orbit']
+        print(f"  {args.anim}: {o['frames']} views, first frame {o['first_frame_ms']:.0f} ms "
+              f"(with voxelization), next frames {o['next_frame_ms_median'] or 0:.0f} ms")
     if args.json:
-        from .images import atomic_path
         with atomic_path(args.json, '.json') as tmp:
             with open(tmp, 'w') as fh:
                 json.dump(_jsonable(s), fh, indent=1)
     return 0
+
+
+def _progress(items, enabled):
+    if not enabled or not sys.stderr.isatty():
+        return items
+    from tqdm import tqdm
+    return tqdm(items, desc='views', unit='view')
 
 
 def _jsonable(value):
@@ -255,7 +295,7 @@ def _jsonable(value):
 
 
 def cmd_reference(args):
-    from .images import atomic_path, save_npy, save_png
+    from .images import save_npy, save_png
     from .reference import reference_ao
     from .runtime import get_runtime
     mesh = _load_mesh_arg(args.mesh)
@@ -307,7 +347,6 @@ def _save_diff(path, test, ref):
     except ImportError:
         raise VoxaoError('--diff needs matplotlib; install it with `pip install matplotlib`') \
             from None
-    from .images import atomic_path
     d = test.astype(np.float64) - ref.astype(np.float64)
     fg = np.isfinite(d)
     lim = float(np.max(np.abs(d[fg]))) if fg.any() else 1.0

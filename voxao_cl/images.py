@@ -44,3 +44,13 @@ def composite(visibility, normals, light_dir=(0.3, 0.8, 0.5), ambient=0.6) -> np
     l = l / np.linalg.norm(l)
     n_dot_l = np.clip(np.nan_to_num(np.asarray(normals, np.float64) @ l), 0.0, 1.0)
     return np.asarray(visibility) * (ambient + (1.0 - ambient) * n_dot_l)
+
+
+def save_animation(path, frames, fps=12.0) -> None:
+    """Write (H, W) visibility frames as an animated GIF (background white), atomically."""
+    import imageio.v3 as iio
+    if not str(path).lower().endswith('.gif'):
+        raise VoxaoError(f'animations are written as GIF; name the file .gif, got {path}')
+    with atomic_path(path, '.gif') as tmp:
+        iio.imwrite(tmp, np.stack([to_gray(f) for f in frames]), extension='.gif',
+                    duration=1000.0 / fps, loop=0)

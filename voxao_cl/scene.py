@@ -48,7 +48,7 @@ class Scene:
     """
 
     def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
-                 solid=True, device=None, **settings):
+                 solid=True, device=None, view=None, **settings):
         from .bvh import BVH
         from .voxels import voxelize
         self.runtime = get_runtime(device)
@@ -57,23 +57,47 @@ class Scene:
                        else radius)
         self.settings = AOSettings(radius_world=self.radius, **settings)
         t0 = time.perf_counter()
-        self.grid = voxelize(self.mesh, resolution, margin_world=self.radius, solid=solid,
-                             runtime=self.runtime)
-        t1 = time.perf_counter()
-        self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
-        t2 = time.perf_counter()
         self.bvh = BVH(self.mesh)
+        t1 = time.perf_counter()
+        # The grid covers the whole mesh, so no occluder lies outside it: no margin is needed
+        # beyond the one-voxel border central differences read. A view-limited grid covers
+        # what the given cameras see, grown by the AO radius.
+        region = None if view is None else self.view_region(view, resolution)
+        self.grid = voxelize(self.mesh, resolution, solid=solid, runtime=self.runtime,
+                             region=region)
+        t2 = time.perf_counter()
+        self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
         t3 = time.perf_counter()
         self.estimator = AOEstimator(self.runtime, self.volume, self.settings)
         self.unprojector = Unprojector(self.runtime)
         self.setup_stats = {
             'device': self.runtime.name, 'grid_dims': list(map(int, self.grid.dims)),
             'voxel_size': float(self.grid.voxel_size), 'resolution': int(resolution),
-            'occupied_voxels': int(self.grid.occupancy.sum()),
-            'voxelize_wall_ms': 1e3 * (t1 - t0), 'normals_wall_ms': 1e3 * (t2 - t1),
-            'bvh_build_ms': 1e3 * (t3 - t2), **{f'voxelize_{k}': v for k, v in
+            'occupied_voxels': int(self.grid.occupancy.sum()), 'view_limited': region is not None,
+            'voxelize_wall_ms': 1e3 * (t2 - t1), 'normals_wall_ms': 1e3 * (t3 - t2),
+            'bvh_build_ms': 1e3 * (t1 - t0), **{f'voxelize_{k}': v for k, v in
                                                  getattr(self.grid, 'stats', {}).items()},
             **self.volume.stats}
+        if self.settings.skip:
+            self.setup_stats.update(self.volume.pyramid.stats)
+
+    def view_region(self, view, resolution) -> np.ndarray:
+        """The world box (2, 3) that can influence the pixels of ``view`` (a Camera or a list):
+        the visible surface points grown by the AO radius plus the receivers' lift."""
+        from .gbuffer import render_gbuffer
+        cameras = [view] if isinstance(view, Camera) else list(view)
+        points = []
+        for cam in cameras:
+            gbuf = render_gbuffer(self.bvh, cam, runtime=self.runtime)
+            points.append(gbuf.pos_world[gbuf.mask])
+        points = np.concatenate(points)
+        if not len(points):
+            raise VoxaoError('the view sees none of the mesh; aim the camera at it or '
+                             'drop the view-limited voxelization')
+        from .voxels import grid_for_bounds
+        voxel = grid_for_bounds(self.mesh.bounds, resolution)[1]
+        grow = self.radius + (self.settings.lift_vox + 2.0) * voxel
+        return np.stack([points.min(axis=0) - grow, points.max(axis=0) + grow])
 
     def default_camera(self, width=512, height=512) -> Camera:
         return Camera.default_for_bounds(self.mesh.bounds, width, height)

@@ -78,8 +78,43 @@ def sphere_over_plane_visibility(d, a=0.3, h=0.6):
     return 1.0 - a * a * h / (h * h + d * d) ** 1.5
 
 
+def field_scene(count=8, spacing=1.5, seed=0) -> Mesh:
+    """A large floor holding count x count objects (spheres, boxes, tori) on a grid: a scene
+    much larger than what a close camera sees (:func:`field_camera`)."""
+    import trimesh.creation as tc
+    rng = np.random.default_rng(seed)
+    half = count * spacing / 2.0
+    parts = [_at(tc.box((2 * half + 1.0, 0.1, 2 * half + 1.0)), (0.0, -0.05, 0.0))]
+    for i in range(count):
+        for j in range(count):
+            x = -half + (i + 0.5) * spacing
+            z = -half + (j + 0.5) * spacing
+            size = rng.uniform(0.25, 0.45)
+            kind = (i + j) % 3
+            if kind == 0:
+                obj = _at(tc.icosphere(subdivisions=3, radius=size), (x, size, z))
+            elif kind == 1:
+                obj = _at(tc.box((2 * size, 2 * size, 2 * size)), (x, size, z))
+            else:
+                obj = tc.torus(major_radius=size, minor_radius=size / 3, major_sections=32,
+                               minor_sections=12)
+                obj.apply_transform(_rot_x(np.pi / 2))
+                obj = _at(obj, (x, size / 3, z))
+            parts.append(obj)
+    return _concat(parts, 'field')
+
+
+def field_camera(count=8, spacing=1.5, width=256, height=256):
+    """A camera near one corner of :func:`field_scene`, looking at a few of its objects."""
+    from .camera import Camera
+    half = count * spacing / 2.0
+    corner = np.array([-half + spacing, 0.0, -half + spacing])
+    return Camera(corner + np.array([1.6, 1.4, 2.4]), corner + np.array([0.4, 0.2, 0.4]),
+                  fov_deg=45.0, width=width, height=height)
+
+
 BUILTIN = {'demo': demo_scene, 'plane': plane, 'sphere': sphere,
-           'sphere_over_plane': sphere_over_plane}
+           'sphere_over_plane': sphere_over_plane, 'field': field_scene}
 
 
 def write_demo(path) -> None:

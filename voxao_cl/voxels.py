@@ -347,9 +347,30 @@ def _launch(runtime, kernel, n_items, *args):
     return kernel(runtime.queue, (round_up(max(n_items, 1), local),), (local,), *args)
 
 
-def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None) -> VoxelGrid:
+def crop_to_region(origin_world, voxel_size, dims, region, align=8):
+    """The part of a grid that covers a world box, on the same voxel lattice.
+
+    region: (2, 3) world min/max corners. The lower index is aligned down to a multiple of
+    ``align`` voxels (the pyramid's brick), so bricks of the crop are bricks of the full grid.
+    Returns ``(index_offset (3,) int, dims (3,) int)``; dims may be 0 where the box misses.
+    """
+    r = np.asarray(region, np.float64).reshape(2, 3)
+    if not np.all(np.isfinite(r)) or np.any(r[1] < r[0]):
+        raise VoxaoError(f'a view region must be finite (min, max) corners, got {r.tolist()}')
+    full = np.asarray(dims, int)
+    lo = np.clip(np.floor((r[0] - origin_world) / voxel_size).astype(int), 0, full)
+    lo = (lo // align) * align
+    hi = np.clip(np.ceil((r[1] - origin_world) / voxel_size).astype(int) + 1, 0, full)
+    return lo, np.maximum(hi - lo, 0)
+
+
+def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
+             region=None) -> VoxelGrid:
     """Voxelize a triangle mesh on the OpenCL device.
 
+    region: optional (2, 3) world box; only the part of the grid covering it is voxelized
+    (view-limited voxelization, :func:`crop_to_region`), on the lattice and at the voxel size of
+    the full grid, so voxels inside it are the ones the full grid would have.
     mesh: a :class:`voxao_cl.mesh.Mesh` or anything ``mesh.as_mesh`` accepts. resolution:
     voxels along the longest bbox side (1..2048); margin_world: padding in world units (see
     :func:`grid_for_bounds`). solid=False keeps only the surface shell.
@@ -374,6 +395,14 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None) -> Vo
     m = as_mesh(mesh)
     origin, h, dims = grid_for_bounds(m.bounds, resolution, margin_world)
     tri = triangles_voxel(m, origin, h)
+    full_voxels = int(np.prod(dims))
+    offset = np.zeros(3, int)
+    if region is not None:  # view-limited: a crop of the same lattice
+        offset, crop = crop_to_region(origin, h, dims, region)
+        if crop.min() < 1:
+            raise VoxaoError('the view region does not overlap the mesh; nothing to voxelize')
+        origin, dims = origin + offset * h, tuple(int(d) for d in crop)
+        tri = tri - offset.astype(np.float32)  # exact: shifts by whole voxels
     ntri = len(tri)
     check_memory(dims, solid, ntri, rt)
     nx, ny, nz = dims
@@ -391,7 +420,8 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None) -> Vo
     k_surf = rt.kernel('voxelize.cl', 'voxao_surface', **defines)
     ev_surf = _launch(rt, k_surf, ntri, d_tri, np.int32(ntri), dims4, d_occ)
     stats = {'triangles': ntri, 'dims': dims, 'resolution': int(resolution),
-             'voxel_size': h, 'grid_bytes': n_vox}
+             'voxel_size': h, 'grid_bytes': n_vox, 'region_offset': offset.tolist(),
+             'voxels_not_voxelized': full_voxels - n_vox}
     fill_events = []
     counts = None
     if solid:
