@@ -11,10 +11,12 @@
  * and a patch subtends A_P cos(theta_P) / r^2 of solid angle. With that constant a surface that
  * covers the whole hemisphere gives exactly 1, with no per-scene tuning.
  *
- * Self-occlusion bias (all in voxels): the voxelized surface lies up to about one voxel from the
- * true one, so a receiver would be darkened by its own staircase. The receiver is lifted by
- * VOXAO_LIFT along n, and elements closer than VOXAO_TANGENT_SLAB to its tangent plane are
- * excluded. A flat plane and a convex sphere then come out unoccluded.
+ * Self-occlusion bias (all in voxels): conservative surface voxels reach up to about one voxel
+ * beyond the true surface, so a receiver on the surface would be darkened by its own voxel
+ * staircase. The receiver is lifted by VOXAO_LIFT (1.5) along n, out of its own band (the lift
+ * adapts to the free space along n, see voxao_receiver), and elements closer than
+ * VOXAO_TANGENT_SLAB to the lifted tangent plane are excluded (0 by default: the lift alone
+ * suffices). A flat plane and a convex sphere then come out unoccluded at every resolution.
  *
  * Methods (VOXAO_METHOD):
  *   0 "formfactor": the plain sum, faithful to the report; over-darkens where several elements
@@ -56,8 +58,10 @@
 #define VOXAO_LIFT 1.5f
 #endif
 #ifndef VOXAO_TANGENT_SLAB
-#define VOXAO_TANGENT_SLAB 0.5f
+#define VOXAO_TANGENT_SLAB 0.0f
 #endif
+#define VOXAO_LIFT_STEP 0.25f
+#define VOXAO_LIFT_MAX 3.0f
 /* Elements with area below this (in h^2) are empty space or interior. */
 #define VOXAO_MIN_AREA 1e-4f
 #define VOXAO_PI 3.14159265358979f
@@ -110,11 +114,35 @@ inline void voxao_kahan_add(float *sum, float *comp, float value) {
 
 /* The receiver after the bias, and the inclusive voxel box of its neighbourhood. Returns 0 when
  * nothing of the grid can be reached (or the input is not finite). */
-inline int voxao_receiver(float4 pos, float4 nrm, float radius, int4 dims, float3 *x, float3 *n,
-                          int4 *lo, int4 *hi) {
+/* Is the voxel holding p (continuous voxel coordinates) empty? Outside the grid is empty. */
+inline int voxao_free(VOXAO_H4_VOLUME elements, float3 p, int4 dims) {
+    if (any(p < 0.0f) || any(p >= convert_float3(dims.xyz))) return 1;
+    return voxao_read_h4(elements, (int4)(convert_int3(floor(p)), 0), dims).w < 0.5f;
+}
+
+/* Returns 0 when nothing can occlude (no grid in reach, non-finite input), 1 for a receiver to
+ * sum, 2 for an enclosed one (see the lift below). */
+inline int voxao_receiver(VOXAO_H4_VOLUME elements, float4 pos, float4 nrm, float radius,
+                          int4 dims, float3 *x, float3 *n, int4 *lo, int4 *hi) {
     *n = nrm.xyz;
-    *x = pos.xyz + VOXAO_LIFT * nrm.xyz;
-    if (!all(isfinite(*x)) || !all(isfinite(*n)) || !(radius > 0.0f)) return 0;
+    if (!all(isfinite(pos.xyz)) || !all(isfinite(*n)) || !(radius > 0.0f)) return 0;
+    /* The lift must end in free space, away from other surfaces. March along the normal: the
+     * receiver's own voxel band ends at the first empty sample (l_free); another surface
+     * starts at the next occupied one (l_next), e.g. the floor under a resting object. The
+     * lift is VOXAO_LIFT, but at least l_free (a thick band on a diagonal surface) and at most
+     * the middle of the free gap (so a nearby surface is not seen edge-on). With no empty
+     * sample up to VOXAO_LIFT_MAX the receiver is enclosed at the voxel scale (a contact
+     * line): fully occluded. */
+    float l_free = -1.0f, l_next = -1.0f;
+    for (float l = VOXAO_LIFT_STEP; l <= VOXAO_LIFT_MAX && l_next < 0.0f; l += VOXAO_LIFT_STEP) {
+        const int free_here = voxao_free(elements, pos.xyz + l * nrm.xyz, dims);
+        if (l_free < 0.0f && free_here) l_free = l;
+        else if (l_free >= 0.0f && !free_here) l_next = l;
+    }
+    if (VOXAO_LIFT > 0.0f && l_free < 0.0f) return 2;
+    float lift = VOXAO_LIFT > 0.0f ? max(VOXAO_LIFT, l_free) : 0.0f;
+    if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
+    *x = pos.xyz + max(lift, 0.0f) * nrm.xyz;
     const float3 dimf = convert_float3(dims.xyz);
     if (any(*x + radius < 0.0f) || any(*x - radius > dimf)) return 0;
     /* voxel centres at i + 0.5 within the radius */
@@ -138,7 +166,8 @@ inline int voxao_row_range(float3 x, float3 n, float radius, int y, int z, int4 
     const float s = VOXAO_TANGENT_SLAB - n.y * dy - n.z * dz;
     if (fabs(n.x) > 1e-6f) {
         const float edge = x.x - 0.5f + s / n.x;
-        if (n.x > 0.0f) a = max(a, edge); else b = min(b, edge);
+        /* strictly above the slab, as the y/z rows and the tree: the first index > edge */
+        if (n.x > 0.0f) a = max(a, floor(edge) + 1.0f); else b = min(b, ceil(edge) - 1.0f);
     } else if (s >= 0.0f) {
         return 0;
     }
@@ -166,7 +195,7 @@ inline uint voxao_sum_row(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 
     for (int i = i0; i <= i1; ++i) {
         const float4 e = voxao_read_h4(elements, (int4)(i, y, z, 0), dims);
         if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
-        const float3 d = (float3)((float)i + 0.5f, (float)y + 0.5f, (float)z + 0.5f) - x;
+        const float3 d = voxao_element_position((int4)(i, y, z, 0), e) - x;
         voxao_add_element(d, e.xyz, n, t, b, sum, comp);
     }
     return (uint)(i1 - i0 + 1);
@@ -212,12 +241,13 @@ __kernel void voxao_ao_item(__global const float4 *pos_voxel, __global const flo
     float3 x, n, t, b;
     int4 lo, hi;
     uint lookups = 0;
-    if (voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+    const int rc = voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi);
+    if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
         lookups = voxao_sum_box(elements, dims, x, n, t, b, radius, lo, hi, 0, 1, sum, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) sum[q] -= comp[q];
-    occlusion[k] = voxao_resolve(sum);
+    occlusion[k] = rc == 2 ? 1.0f : voxao_resolve(sum);
     work[k] = (uint4)(lookups, 0u, 0u, 0u);
 }
 
@@ -225,7 +255,7 @@ __kernel void voxao_ao_item(__global const float4 *pos_voxel, __global const flo
  * every item of the group (uniform control flow for the barriers). */
 inline void voxao_group_reduce(__local float *partial, const float *sum, const float *comp,
                                __local uint *counters, uint4 mine, int k, int n_list,
-                               __global float *occlusion, __global uint4 *work) {
+                               int enclosed, __global float *occlusion, __global uint4 *work) {
     const int lid = get_local_id(0);
     for (int q = 0; q < VOXAO_BINS; ++q) partial[q * VOXAO_LOCAL_SIZE + lid] = sum[q] - comp[q];
     if (lid == 0) counters[0] = counters[1] = counters[2] = counters[3] = 0u;
@@ -243,7 +273,7 @@ inline void voxao_group_reduce(__local float *partial, const float *sum, const f
     if (lid == 0 && k < n_list) {
         float bins[VOXAO_BINS];
         for (int q = 0; q < VOXAO_BINS; ++q) bins[q] = partial[q * VOXAO_LOCAL_SIZE];
-        occlusion[k] = voxao_resolve(bins);
+        occlusion[k] = enclosed ? 1.0f : voxao_resolve(bins);
         work[k] = (uint4)(counters[0], counters[1], counters[2], counters[3]);
     }
 }
@@ -261,18 +291,21 @@ void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *nor
     float3 x, n, t, b;
     int4 lo, hi;
     uint lookups = 0;
-    if (k < n_list && voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+    const int rc = k < n_list ?
+        voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi) : 0;
+    if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
         lookups = voxao_sum_box(elements, dims, x, n, t, b, radius, lo, hi, get_local_id(0),
                                 VOXAO_LOCAL_SIZE, sum, comp);
     }
     voxao_group_reduce(partial, sum, comp, counters, (uint4)(lookups, 0u, 0u, 0u), k, n_list,
-                       occlusion, work);
+                       rc == 2, occlusion, work);
 }
 
 /* ---- Skipping what the scene does not need: traversal of the element pyramid -------------
  *
- * pyramid.cl sums the elements per brick of VOXAO_BRICK^3 voxels and up a pyramid of 2x
+ * pyramid.cl sums the elements per brick of VOXAO_BRICK^3 voxels (4^3: measured 2-4x faster
+ * than 8^3 on the bunny at 128-256, same error) and up a pyramid of 2x
  * coarser levels. The traversal starts at the VOXAO_START_LEVEL nodes overlapping the
  * neighbourhood box and descends; a node is dropped without touching its voxels when it holds
  * no element (empty space or solid interior), lies outside the radius, or lies entirely below
@@ -289,7 +322,7 @@ void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *nor
 #define VOXAO_FAR_KAPPA 0.0f
 #endif
 #ifndef VOXAO_BRICK
-#define VOXAO_BRICK 8
+#define VOXAO_BRICK 4
 #endif
 #ifndef VOXAO_START_LEVEL
 #define VOXAO_START_LEVEL 0
@@ -297,15 +330,17 @@ void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *nor
 /* DFS stack: a popped inner node pushes at most 8 children, so 7 per level plus one. The host
  * keeps the number of levels at most 9. */
 #define VOXAO_STACK_SIZE 64
-#define VOXAO_OCTANTS 8
+#ifndef VOXAO_GROUPS
+#define VOXAO_GROUPS 6
+#endif
 
 inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
                                 int node, float3 x, float3 n, float3 t, float3 b, float radius,
                                 float *sum, float *comp) {
-    for (int o = 0; o < VOXAO_OCTANTS; ++o) {
-        const float4 v = oct_vec[VOXAO_OCTANTS * node + o];
+    for (int o = 0; o < VOXAO_GROUPS; ++o) {
+        const float4 v = oct_vec[VOXAO_GROUPS * node + o];
         if (v.w <= 0.0f) continue;
-        const float3 d = oct_pos[VOXAO_OCTANTS * node + o].xyz - x;
+        const float3 d = oct_pos[VOXAO_GROUPS * node + o].xyz - x;
         if (dot(d, d) > radius * radius || dot(n, d) <= VOXAO_TANGENT_SLAB) continue;
         voxao_add_element(d, v.xyz, n, t, b, sum, comp);
     }
@@ -379,13 +414,14 @@ __kernel void voxao_ao_tree_item(__global const float4 *pos_voxel, __global cons
     float3 x, n, t, b;
     int4 lo, hi;
     uint4 counters = (uint4)(0u);
-    if (voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+    const int rc = voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi);
+    if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
         counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
                                   radius, lo, hi, 0, 1, sum, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) sum[q] -= comp[q];
-    occlusion[k] = voxao_resolve(sum);
+    occlusion[k] = rc == 2 ? 1.0f : voxao_resolve(sum);
     work[k] = counters;
 }
 
@@ -403,10 +439,12 @@ void voxao_ao_tree_group(__global const float4 *pos_voxel, __global const float4
     float3 x, n, t, b;
     int4 lo, hi;
     uint4 mine = (uint4)(0u);
-    if (k < n_list && voxao_receiver(pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi)) {
+    const int rc = k < n_list ?
+        voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi) : 0;
+    if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
         mine = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
                               radius, lo, hi, get_local_id(0), VOXAO_LOCAL_SIZE, sum, comp);
     }
-    voxao_group_reduce(partial, sum, comp, counters, mine, k, n_list, occlusion, work);
+    voxao_group_reduce(partial, sum, comp, counters, mine, k, n_list, rc == 2, occlusion, work);
 }

@@ -80,4 +80,19 @@ inline float3 voxao_voxel_to_world(float3 p_voxel, float4 grid) {
     return grid.xyz + p_voxel * grid.w;
 }
 
+/* Where a surface element of voxel v sits (normals.cl): on the voxel face it stands for. The
+ * element of an occupied voxel is the inner half of a boundary face, that of an empty voxel
+ * the outer half; shifting each by VOXAO_FACE_OFFSET voxel along its outward normal (outwards
+ * for occupied, inwards for empty) puts both halves on the face between them, the boundary of
+ * the voxel solid, instead of half a voxel on either side of it. */
+#ifndef VOXAO_FACE_OFFSET
+#define VOXAO_FACE_OFFSET 0.5f
+#endif
+inline float3 voxao_element_position(int4 v, float4 e) {
+    const float len = length(e.xyz);
+    const float3 centre = convert_float3(v.xyz) + 0.5f;
+    if (len <= 0.0f) return centre;
+    return centre + (e.w > 0.5f ? VOXAO_FACE_OFFSET : -VOXAO_FACE_OFFSET) * (e.xyz / len);
+}
+
 #endif /* VOXAO_COMMON_H */

@@ -8,20 +8,25 @@
  * it can be seen (one summed vector would cancel the two sides of a thin part).
  *
  * Layout: level l has dims (nx, ny, nz) and starts at node offset `off` (level_info[l] =
- * (nx, ny, nz, off)); node i's group o lives at [8 i + o] in oct_vec (xyz: sum of e, w: sum
+ * (nx, ny, nz, off)); node i's group o lives at [VOXAO_GROUPS i + o] in oct_vec (xyz: sum of e, w: sum
  * of |e|) and oct_pos (xyz: centroid in voxel coordinates, w: 0); count[i] is its element
  * count. Positions are continuous voxel coordinates (voxel centres at i + 0.5).
  */
 #include "common.h"
 
 #ifndef VOXAO_BRICK
-#define VOXAO_BRICK 8
+#define VOXAO_BRICK 4
 #endif
-#define VOXAO_OCTANTS 8
+#ifndef VOXAO_GROUPS
+#define VOXAO_GROUPS 6
+#endif
 #define VOXAO_MIN_AREA 1e-4f
 
 #ifndef VOXAO_GROUPING
 #define VOXAO_GROUPING 1
+#endif
+#if VOXAO_GROUPING == 0 && VOXAO_GROUPS != 8
+#error "octant grouping needs VOXAO_GROUPS 8"
 #endif
 /* Which group an element joins. 0: the octant of its normal (8 groups, normals within 90
  * degrees of each other); 1: its dominant axis and sign (6 groups, one per cube face, so the
@@ -43,8 +48,8 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
                                    __global float4 *oct_pos, __global uint *count) {
     const int4 b = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (b.x >= level0.x || b.y >= level0.y || b.z >= level0.z) return;
-    float4 vec[VOXAO_OCTANTS], pos[VOXAO_OCTANTS];
-    for (int o = 0; o < VOXAO_OCTANTS; ++o) vec[o] = pos[o] = (float4)(0.0f);
+    float4 vec[VOXAO_GROUPS], pos[VOXAO_GROUPS];
+    for (int o = 0; o < VOXAO_GROUPS; ++o) vec[o] = pos[o] = (float4)(0.0f);
     uint n = 0;
     const int4 lo = b * VOXAO_BRICK;
     const int4 hi = min(lo + VOXAO_BRICK, dims);
@@ -52,18 +57,19 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
         for (int y = lo.y; y < hi.y; ++y)
             for (int x = lo.x; x < hi.x; ++x) {
                 const int4 v = (int4)(x, y, z, 0);
-                const float3 e = vload_half4(voxao_linear(v, dims), elements).xyz;
+                const float4 e4 = vload_half4(voxao_linear(v, dims), elements);
+                const float3 e = e4.xyz;
                 if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
                 const float w = length(e);
                 const int o = voxao_octant(e);
                 vec[o] += (float4)(e, w);
-                pos[o].xyz += w * ((float3)(x, y, z) + 0.5f);
+                pos[o].xyz += w * voxao_element_position(v, e4);
                 ++n;
             }
     const int node = level0.w + b.x + level0.x * (b.y + level0.y * b.z);
-    for (int o = 0; o < VOXAO_OCTANTS; ++o) {
-        oct_vec[VOXAO_OCTANTS * node + o] = vec[o];
-        oct_pos[VOXAO_OCTANTS * node + o] =
+    for (int o = 0; o < VOXAO_GROUPS; ++o) {
+        oct_vec[VOXAO_GROUPS * node + o] = vec[o];
+        oct_pos[VOXAO_GROUPS * node + o] =
             (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
     }
     count[node] = n;
@@ -75,24 +81,24 @@ __kernel void voxao_pyramid_parents(const int4 child_level, const int4 parent_le
                                     __global uint *count) {
     const int4 p = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (p.x >= parent_level.x || p.y >= parent_level.y || p.z >= parent_level.z) return;
-    float4 vec[VOXAO_OCTANTS], pos[VOXAO_OCTANTS];
-    for (int o = 0; o < VOXAO_OCTANTS; ++o) vec[o] = pos[o] = (float4)(0.0f);
+    float4 vec[VOXAO_GROUPS], pos[VOXAO_GROUPS];
+    for (int o = 0; o < VOXAO_GROUPS; ++o) vec[o] = pos[o] = (float4)(0.0f);
     uint n = 0;
     for (int c = 0; c < 8; ++c) {
         const int4 q = 2 * p + (int4)(c & 1, (c >> 1) & 1, (c >> 2) & 1, 0);
         if (q.x >= child_level.x || q.y >= child_level.y || q.z >= child_level.z) continue;
         const int child = child_level.w + q.x + child_level.x * (q.y + child_level.y * q.z);
         n += count[child];
-        for (int o = 0; o < VOXAO_OCTANTS; ++o) {
-            const float4 cv = oct_vec[VOXAO_OCTANTS * child + o];
+        for (int o = 0; o < VOXAO_GROUPS; ++o) {
+            const float4 cv = oct_vec[VOXAO_GROUPS * child + o];
             vec[o] += cv;
-            pos[o].xyz += cv.w * oct_pos[VOXAO_OCTANTS * child + o].xyz;
+            pos[o].xyz += cv.w * oct_pos[VOXAO_GROUPS * child + o].xyz;
         }
     }
     const int node = parent_level.w + p.x + parent_level.x * (p.y + parent_level.y * p.z);
-    for (int o = 0; o < VOXAO_OCTANTS; ++o) {
-        oct_vec[VOXAO_OCTANTS * node + o] = vec[o];
-        oct_pos[VOXAO_OCTANTS * node + o] =
+    for (int o = 0; o < VOXAO_GROUPS; ++o) {
+        oct_vec[VOXAO_GROUPS * node + o] = vec[o];
+        oct_pos[VOXAO_GROUPS * node + o] =
             (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
     }
     count[node] = n;

@@ -61,8 +61,9 @@ void voxao_compact_pixels(__global const float *depth, const int n_pixels,
 /* Eye-space z along the forward axis from the stored depth (VOXAO_DEPTH_WINDOW/REVERSE/LINEAR). */
 inline float voxao_view_z(float d, float near, float far) {
 #if VOXAO_DEPTH_KIND == VOXAO_DEPTH_WINDOW
-    float ndc = 2.0f * d - 1.0f;
-    return 2.0f * far * near / ((far + near) - ndc * (far - near));
+    /* = 2 f n / ((f + n) - (2d - 1)(f - n)), rearranged so no terms cancel: 1 - d is exact
+     * for d in [0.5, 1], where the depth's precision goes (near/far 1e-6: 10x less error) */
+    return near / ((1.0f - d) + (near / far) * d);
 #elif VOXAO_DEPTH_KIND == VOXAO_DEPTH_REVERSE
     return isinf(far) ? near / d : near * far / (d * (far - near) + near);
 #else

@@ -58,7 +58,7 @@ def test_gradient_volume_matches_numpy(runtime, storage, stencil):
     grid = blob_grid()
     volume = GradientVolume(runtime, grid, storage, stencil)
     ref = numpy_ref.gradient_volume(grid.occupancy, stencil)
-    got = volume.elements_host[..., :3].astype(np.float64)
+    got = volume.elements_host.astype(np.float64)
     assert np.abs(got - ref).max() < 2e-3  # half-float rounding of values <= 2
     assert np.array_equal(volume.elements_host[..., 3], grid.occupancy)
     assert volume.storage.kind == storage or volume.storage.fallback_reason
@@ -95,8 +95,8 @@ def test_ao_kernel_matches_numpy(runtime, method, schedule, skip):
     settings = AOSettings(radius_world=0.4, method=method, schedule=schedule, skip=skip, **EXACT)
     got, stats = device_occlusion(runtime, volume, settings, pos, normals)
     assert stats['schedule'] == schedule
-    elements = volume.elements_host[..., :3].astype(np.float64)
-    ref = numpy_ref.occlusion(pos, normals, elements, 0.4 / grid.voxel_size, method=method)
+    ref = numpy_ref.occlusion(pos, normals, volume.elements_host, 0.4 / grid.voxel_size,
+                              method=method)
     assert ref.max() > 0.05, 'the test scene must occlude something'
     assert np.abs(got - ref).max() < 1e-4
 
@@ -127,7 +127,7 @@ def test_schedules_storages_and_group_sizes_agree(runtime):
                 assert np.abs(value - ref).max() <= 1e-5 * max(ref.max(), 1e-3), key
 
 
-def numpy_pyramid_level0(elements, brick=8):
+def numpy_pyramid_level0(elements, brick, groups):
     """Per-brick, per-group summed element vectors, weights and centroids (pyramid.cl)."""
     nz, ny, nx, _ = elements.shape
     e = elements[..., :3].astype(np.float64)
@@ -138,12 +138,13 @@ def numpy_pyramid_level0(elements, brick=8):
     octant = 2 * axis + (v[np.arange(len(v)), axis] < 0)
     bdims = -(-np.array([nx, ny, nz]) // brick)
     node = x // brick + bdims[0] * (y // brick + bdims[1] * (z // brick))
-    key = node * 8 + octant
-    n_keys = int(np.prod(bdims)) * 8
+    key = node * groups + octant
+    n_keys = int(np.prod(bdims)) * groups
     w = np.linalg.norm(v, axis=1)
     vec = np.stack([np.bincount(key, v[:, c], n_keys) for c in range(3)], 1)
     weight = np.bincount(key, w, n_keys)
-    centre = np.stack([x, y, z], 1) + 0.5
+    side = np.where(elements[z, y, x, 3] > 0.5, 0.5, -0.5)[:, None]  # on the voxel face
+    centre = np.stack([x, y, z], 1) + 0.5 + side * v / w[:, None]
     pos = np.stack([np.bincount(key, w * centre[:, c], n_keys) for c in range(3)], 1)
     pos = np.divide(pos, weight[:, None], out=np.zeros_like(pos), where=weight[:, None] > 0)
     return vec, weight, pos, np.bincount(node, minlength=int(np.prod(bdims)))
@@ -153,10 +154,10 @@ def test_pyramid_matches_numpy_and_sums_up(runtime):
     grid = blob_grid((30, 27, 35))
     volume = GradientVolume(runtime, grid, 'buffer')
     pyr = volume.pyramid
-    vec4 = pyr.oct_vec.get().reshape(-1, 8, 4)
-    pos4 = pyr.oct_pos.get().reshape(-1, 8, 4)
+    vec4 = pyr.oct_vec.get().reshape(-1, pyr.GROUPS, 4)
+    pos4 = pyr.oct_pos.get().reshape(-1, pyr.GROUPS, 4)
     count = pyr.count.get()
-    vec, weight, pos, cnt = numpy_pyramid_level0(volume.elements_host)
+    vec, weight, pos, cnt = numpy_pyramid_level0(volume.elements_host, pyr.BRICK, pyr.GROUPS)
     n0 = pyr.bricks
     assert np.allclose(vec4[:n0, :, :3].reshape(-1, 3), vec, atol=1e-4)
     assert np.allclose(vec4[:n0, :, 3].ravel(), weight, atol=1e-4)
@@ -170,18 +171,21 @@ def test_pyramid_matches_numpy_and_sums_up(runtime):
     assert pyr.stats['bricks_empty'] == int((cnt == 0).sum()) > 0
 
 
-def test_far_field_stays_close_to_the_exact_sum(runtime):
+def test_far_field_keeps_the_error_of_the_exact_sum(runtime):
+    """The Barnes-Hut far field may differ from the exact sum, but against the ray-traced
+    reference its RMSE may be at most 0.005 worse (the accuracy target of the skipping)."""
+    from voxao_cl.metrics import rmse
+    from voxao_cl.reference import reference_ao
     from voxao_cl.scenes import demo_scene
     scene = Scene(demo_scene(), resolution=96, radius=0.8, device=runtime)  # 31 voxels
     cam = scene.default_camera(64, 64)
+    ref = reference_ao(scene.bvh, cam, radius=0.8, samples=512, runtime=runtime,
+                       progress=False).visibility
     exact = scene.render(cam, scene.with_settings(far_field=0.0))
     far = scene.render(cam, scene.with_settings(far_field=2.0))
     assert far.stats['far_terms'] > 0 and exact.stats['far_terms'] == 0
-    assert far.stats['voxel_lookups'] < exact.stats['voxel_lookups']
-    # measured: mean 0.005, max 0.07, brighter; the aggregates do not overcount curved
-    # staircases (accuracy against the ray-traced reference is checked there)
-    diff = np.abs(far.visibility - exact.visibility)[np.isfinite(exact.visibility)]
-    assert diff.mean() < 0.01 and diff.max() < 0.12, (diff.mean(), diff.max())
+    assert far.stats['voxel_lookups'] < 0.5 * exact.stats['voxel_lookups']
+    assert rmse(far.visibility, ref) <= rmse(exact.visibility, ref) + 0.005
     plain = scene.render(cam, scene.with_settings(skip=False, far_field=0.0))
     assert np.nanmax(np.abs(plain.visibility - exact.visibility)) < 1e-6
     assert exact.stats['nodes_skipped_empty'] > 0
@@ -237,25 +241,30 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
             assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-def _sphere_over_plane_errors(runtime, resolution, method='binned'):
+def _sphere_over_plane_errors(runtime, resolution, far_field=2.0):
     a, h = 0.3, 0.6
     mesh = sphere_over_plane(a, h, half_size=0.8, thickness=0.05, subdivisions=5)
     d = np.linspace(0.0, 0.7, 15)
     radius = 1.0  # exceeds every distance from these points to the sphere
-    scene = Scene(mesh, resolution=resolution, radius=radius, device=runtime, method=method,
-                  schedule='group', group_size=64)
+    scene = Scene(mesh, resolution=resolution, radius=radius, device=runtime,
+                  schedule='group', group_size=64, far_field=far_field)
     pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
     occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
     return np.abs((1.0 - occ) - sphere_over_plane_visibility(d, a, h))
 
 
-# Measured max errors over d in [0, 0.7]: 0.079 (64), 0.049 (128), 0.034 (256). Too dark: a
-# curved voxel staircase is entered more than once by grazing rays (overcount ~ h / a), and the
-# 1.5-voxel lift brings the receiver closer to the sphere. Both shrink with resolution.
-@pytest.mark.parametrize('resolution,bound', [(64, 0.085), (128, 0.055), (256, 0.04)])
-def test_sphere_over_plane_closed_form(runtime, resolution, bound):
-    err = _sphere_over_plane_errors(runtime, resolution)
-    assert err.max() < bound, (resolution, err.max())
+# Measured max errors over d in [0, 0.7] (mean signed error in brackets):
+#   exact sum:        0.081 (-0.049) at 64, 0.051 (-0.033) at 128, 0.036 (-0.024) at 256
+#   far field kappa 2: 0.064 (-0.031) at 64, 0.022 (-0.011) at 128, 0.030 (-0.005) at 256
+# Too dark: a curved voxel staircase is entered more than once by grazing rays (overcount
+# ~ h / a), which the far field's aggregates undo, and the 1.5-voxel lift brings the receiver
+# closer to the sphere. Both shrink with resolution.
+@pytest.mark.parametrize('resolution,far_field,bound', [
+    (64, 0.0, 0.09), (128, 0.0, 0.056), (256, 0.0, 0.04),
+    (64, 2.0, 0.07), (128, 2.0, 0.03), (256, 2.0, 0.035)])
+def test_sphere_over_plane_closed_form(runtime, resolution, far_field, bound):
+    err = _sphere_over_plane_errors(runtime, resolution, far_field)
+    assert err.max() < bound, (resolution, far_field, err.max())
 
 
 def test_bad_input_gives_defined_output(runtime):

@@ -41,8 +41,10 @@ class AOSettings:
 
     radius_world: AO radius R. method: 'binned' (occlusion-aware, default) or 'formfactor'
     (plain sum of the report). rings x sectors: the binned method's direction bins of equal
-    cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels.
-    tangent_slab_vox: elements closer than this to the receiver's tangent plane are ignored.
+    cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels (adapted
+    per receiver to the free space along the normal, see cl/ao.cl). tangent_slab_vox:
+    elements closer than this to the lifted receiver's tangent plane are ignored.
+    face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
     stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume.
     schedule: 'auto', 'item' (work-item per pixel) or 'group' (work-group per pixel).
     group_size: work-items per pixel in the group schedule (power of two).
@@ -56,16 +58,18 @@ class AOSettings:
     rings: int = 4
     sectors: int = 8
     lift_vox: float = 1.5
-    tangent_slab_vox: float = 0.5
+    tangent_slab_vox: float = 0.0
     stencil: str = 'central'
     schedule: str = 'auto'
     group_size: int = 64
+    face_offset_vox: float = 0.5
     skip: bool = True
     far_field: float = 2.0
 
     def __post_init__(self):
         r = self.radius_world
-        if not (isinstance(r, (int, float, np.floating)) and np.isfinite(r) and r > 0):
+        if not (isinstance(r, (int, float, np.floating, np.integer)) and not isinstance(r, bool)
+                and np.isfinite(r) and r > 0):
             raise VoxaoError(f'AO radius must be a positive number, got {r!r}')
         for name, value, allowed in (('method', self.method, METHODS),
                                      ('schedule', self.schedule, SCHEDULES),
@@ -97,9 +101,10 @@ class GradientVolume:
     LOCAL = (8, 4, 2)
 
     def __init__(self, runtime, grid, storage='auto', stencil='central'):
-        from .voxels import VolumeStorage
+        from .voxels import VolumeStorage, check_memory
         self.runtime = runtime
         self.grid = grid
+        check_memory(grid.dims, False, 0, runtime, elements=True)  # before allocating
         occupancy = VolumeStorage.upload(runtime, grid.occupancy, storage)
         nx, ny, nz = grid.dims
         out = cla.empty(runtime.queue, nx * ny * nz * 4, np.float16)
@@ -113,8 +118,9 @@ class GradientVolume:
         self.elements_buffer = out  # the pyramid is built from this copy
         self.elements_host = out.get().reshape(nz, ny, nx, 4)
         self.storage = VolumeStorage.upload(runtime, self.elements_host, storage)
-        area = np.abs(self.elements_host[..., :3].astype(np.float32)).sum(axis=-1)
-        self.element_count = int((area >= 1e-4).sum())
+        self.element_count = sum(  # slice by slice: no (nz, ny, nx, 3) float32 temporary
+            int((np.abs(z[..., :3].astype(np.float32)).sum(axis=-1) >= 1e-4).sum())
+            for z in self.elements_host)
         self._pyramid = None
 
     @property
@@ -136,13 +142,14 @@ class ElementPyramid:
 
     Level 0 nodes are bricks of ``BRICK``^3 voxels, each further level 2x coarser, up to the
     level whose grid is at most 4 nodes along every axis. ``levels`` (L, 4) int32 rows are
-    (nx, ny, nz, first node index); ``oct_vec``/``oct_pos`` hold 8 float4 slots per node, one
-    per group of elements (summed area-weighted normal and weight; centroid in voxel
-    coordinates; 6 used with the dominant-axis grouping); ``count`` the elements.
+    (nx, ny, nz, first node index); ``oct_vec``/``oct_pos`` hold GROUPS float4 per node, one
+    per group of similarly facing elements (summed area-weighted normal and weight; centroid
+    in voxel coordinates); ``count`` the elements.
     """
 
-    BRICK = 8
+    BRICK = 4  # 4^3 bricks: 2-4x faster far field than 8^3 on the bunny at equal error
     GROUPING = 1  # elements grouped by dominant axis and sign (cl/pyramid.cl)
+    GROUPS = 6
     MAX_LEVELS = 9  # the traversal stack in ao.cl holds 7 entries per level
     LOCAL = (4, 4, 4)
 
@@ -157,11 +164,12 @@ class ElementPyramid:
         offsets = np.cumsum([0] + [int(np.prod(d)) for d in level_dims])
         self.levels = np.array([[*d, off] for d, off in zip(level_dims, offsets)], np.int32)
         n_nodes = int(offsets[-1])
-        self.oct_vec = cla.zeros(queue, n_nodes * 8 * 4, np.float32)
-        self.oct_pos = cla.zeros(queue, n_nodes * 8 * 4, np.float32)
+        self.oct_vec = cla.zeros(queue, n_nodes * self.GROUPS * 4, np.float32)
+        self.oct_pos = cla.zeros(queue, n_nodes * self.GROUPS * 4, np.float32)
         self.count = cla.zeros(queue, n_nodes, np.uint32)
         self.levels_dev = cla.to_device(queue, self.levels)
-        defines = dict(VOXAO_BRICK=self.BRICK, VOXAO_GROUPING=self.GROUPING)
+        defines = dict(VOXAO_BRICK=self.BRICK, VOXAO_GROUPING=self.GROUPING,
+                       VOXAO_GROUPS=self.GROUPS)
         bricks = runtime.kernel('pyramid.cl', 'voxao_pyramid_bricks', **defines)
         parents = runtime.kernel('pyramid.cl', 'voxao_pyramid_parents', **defines)
         events = [bricks(queue, self._global(level_dims[0]), self.LOCAL,
@@ -278,7 +286,21 @@ class AOEstimator:
                     VOXAO_BIN_RINGS=s.rings, VOXAO_BIN_SECTORS=s.sectors,
                     VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
                     VOXAO_LOCAL_SIZE=local_size, VOXAO_FAR_KAPPA=float(s.far_field),
-                    VOXAO_BRICK=ElementPyramid.BRICK, VOXAO_START_LEVEL=start_level)
+                    VOXAO_FACE_OFFSET=float(s.face_offset_vox),
+                    VOXAO_BRICK=ElementPyramid.BRICK, VOXAO_GROUPS=ElementPyramid.GROUPS,
+                    VOXAO_START_LEVEL=start_level)
+
+    def group_local_size(self) -> int:
+        """The group schedule's work-items per pixel: ``group_size`` clipped to the device's
+        work-group limit and to what its local memory holds (one float per bin and item, and
+        four counters), so a large group on a GPU with 48 KiB never fails to launch."""
+        bins = self.settings.rings * self.settings.sectors if self.settings.method == 'binned' \
+            else 1
+        local = self.runtime.local_size(self.settings.group_size)
+        budget = int(self.runtime.properties['local_mem_bytes'])
+        while local > 1 and 4 * (bins * local + 4) > budget:
+            local //= 2
+        return local
 
     def run(self, pos_voxel, normal_list, n):
         """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats
@@ -295,7 +317,7 @@ class AOEstimator:
         args = [pos_voxel.data, normal_list.data, np.int32(n), storage.mem,
                 np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
                 occlusion.data, work.data]
-        local = ITEM_LOCAL_SIZE if schedule == 'item' else rt.local_size(self.settings.group_size)
+        local = ITEM_LOCAL_SIZE if schedule == 'item' else self.group_local_size()
         name = 'voxao_ao_item' if schedule == 'item' else 'voxao_ao_group'
         start_level = 0
         if self.settings.skip:

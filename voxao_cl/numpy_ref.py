@@ -26,7 +26,8 @@ def unproject(pixels, depth_values, camera, origin_world, voxel_size, kind='dist
 
 
 def gradient_volume(occ, stencil='central') -> np.ndarray:
-    """Surface elements (nz, ny, nx, 3): outward normal times area in h^2 (normals.cl)."""
+    """Surface elements (nz, ny, nx, 4) of normals.cl: outward normal times area in h^2, and
+    the occupancy."""
     occ = (np.asarray(occ) > 0).astype(np.float64)
     p = np.pad(occ, 2)
     core = (slice(2, -2),) * 3
@@ -52,7 +53,7 @@ def gradient_volume(occ, stencil='central') -> np.ndarray:
                                                             -c, others[1])
             diff = smooth
         grads.append(diff[core])
-    return -np.stack(grads, axis=-1)
+    return np.concatenate([-np.stack(grads, axis=-1), occ[..., None]], axis=-1)
 
 
 def tangent_frame(n):
@@ -65,28 +66,64 @@ def tangent_frame(n):
     return t, b
 
 
+def _free(occupancy, p) -> bool:
+    """voxao_free: is the voxel holding p empty (outside the grid counts as empty)?"""
+    nz, ny, nx = occupancy.shape
+    if np.any(p < 0) or p[0] >= nx or p[1] >= ny or p[2] >= nz:
+        return True
+    i, j, k = np.floor(p).astype(int)
+    return occupancy[k, j, i] == 0
+
+
+def receiver_lift(occupancy, p, n, lift=1.5, step=0.25, lift_max=3.0):
+    """The adaptive lift of voxao_receiver in voxels, or None for an enclosed receiver."""
+    l_free = l_next = None
+    for l in np.arange(1, int(round(lift_max / step)) + 1) * step:
+        free = _free(occupancy, p + l * n)
+        if l_free is None and free:
+            l_free = l
+        elif l_free is not None and not free:
+            l_next = l
+            break
+    if lift <= 0:
+        return 0.0
+    if l_free is None:
+        return None
+    out = max(lift, l_free)
+    return min(out, 0.5 * (l_free + l_next)) if l_next is not None else out
+
+
 def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4, sectors=8,
-              lift=1.5, tangent_slab=0.5) -> np.ndarray:
+              lift=1.5, tangent_slab=0.0, face_offset=0.5) -> np.ndarray:
     """Occlusion sums (N,) of ao.cl for receivers at continuous voxel coordinates.
 
-    elements: (nz, ny, nx, 3) from :func:`gradient_volume` (or the kernel's output).
+    elements: (nz, ny, nx, 4) from :func:`gradient_volume` (or the kernel's output): the
+    area-weighted outward normal and the occupancy.
     """
     elements = np.asarray(elements, np.float64)
-    nz, ny, nx, _ = elements.shape
-    area = np.abs(elements).sum(axis=-1)
+    occupancy = elements[..., 3] > 0.5
+    vec3 = elements[..., :3]
+    area = np.abs(vec3).sum(axis=-1)
     z, y, x = np.nonzero(area >= 1e-4)
     centres = np.stack([x, y, z], axis=1) + 0.5
-    vecs = elements[z, y, x]
+    vecs = vec3[z, y, x]
+    unit = vecs / np.linalg.norm(vecs, axis=1, keepdims=True)
+    side = np.where(occupancy[z, y, x], 1.0, -1.0)[:, None]
+    positions = centres + face_offset * side * unit  # on the voxel face (voxao_element_position)
     out = np.zeros(len(pos_voxel))
     for k, (p, n) in enumerate(zip(np.asarray(pos_voxel, np.float64),
                                    np.asarray(normals, np.float64))):
-        xr = p + lift * n
-        if not (np.all(np.isfinite(xr)) and np.all(np.isfinite(n)) and radius_vox > 0):
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and radius_vox > 0):
             continue
-        d = centres - xr
+        l = receiver_lift(occupancy, p, n, lift)
+        if l is None:
+            out[k] = 1.0
+            continue
+        xr = p + l * n
+        dc = centres - xr  # neighbourhood and slab by voxel centre, as the row ranges
+        keep = ((dc * dc).sum(axis=1) <= radius_vox ** 2) & (dc @ n > tangent_slab)
+        d, v = positions[keep] - xr, vecs[keep]
         r2 = (d * d).sum(axis=1)
-        keep = (r2 <= radius_vox ** 2) & (d @ n > tangent_slab)
-        d, r2, v = d[keep], r2[keep], vecs[keep]
         psi = d / np.sqrt(r2)[:, None]
         cos_x = psi @ n
         cos_p_area = -(psi * v).sum(axis=1)
