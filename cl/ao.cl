@@ -132,16 +132,26 @@ inline int voxao_receiver(VOXAO_H4_VOLUME elements, float4 pos, float4 nrm, floa
      * lift is VOXAO_LIFT, but at least l_free (a thick band on a diagonal surface) and at most
      * the middle of the free gap (so a nearby surface is not seen edge-on). With no empty
      * sample up to VOXAO_LIFT_MAX the receiver is enclosed at the voxel scale (a contact
-     * line): fully occluded. */
-    float l_free = -1.0f, l_next = -1.0f;
-    for (float l = VOXAO_LIFT_STEP; l <= VOXAO_LIFT_MAX && l_next < 0.0f; l += VOXAO_LIFT_STEP) {
-        const int free_here = voxao_free(elements, pos.xyz + l * nrm.xyz, dims);
-        if (l_free < 0.0f && free_here) l_free = l;
-        else if (l_free >= 0.0f && !free_here) l_next = l;
+     * line): fully occluded. The search runs only where the plain lift ends in an occupied
+     * voxel, so elsewhere the receiver moves continuously with its position. */
+    float lift = VOXAO_LIFT;
+    if (VOXAO_LIFT > 0.0f && !voxao_free(elements, pos.xyz + VOXAO_LIFT * nrm.xyz, dims)) {
+        float l_free = -1.0f, l_next = -1.0f;
+        for (float l = VOXAO_LIFT_STEP; l <= VOXAO_LIFT_MAX && l_next < 0.0f;
+             l += VOXAO_LIFT_STEP) {
+            const int free_here = voxao_free(elements, pos.xyz + l * nrm.xyz, dims);
+            if (l_free < 0.0f && free_here) l_free = l;
+            else if (l_free >= 0.0f && !free_here) l_next = l;
+        }
+        /* enclosed; below a lift's reach the radius sees nothing of it */
+        if (l_free < 0.0f) {
+            if (radius >= VOXAO_LIFT) return 2;
+            lift = 0.0f;
+        } else {
+            lift = max(VOXAO_LIFT, l_free);
+            if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
+        }
     }
-    if (VOXAO_LIFT > 0.0f && l_free < 0.0f) return 2;
-    float lift = VOXAO_LIFT > 0.0f ? max(VOXAO_LIFT, l_free) : 0.0f;
-    if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
     *x = pos.xyz + max(lift, 0.0f) * nrm.xyz;
     const float3 dimf = convert_float3(dims.xyz);
     if (any(*x + radius < 0.0f) || any(*x - radius > dimf)) return 0;
@@ -184,7 +194,8 @@ inline void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b, 
     const float3 psi = d * rsqrt(r2);
     const float cos_x = dot(n, psi);
     const float cos_p_area = -dot(e, psi); /* cos(theta_P) * A_P */
-    if (cos_x <= 0.0f || cos_p_area <= 0.0f) return;
+    /* written so a NaN (an element at the receiver itself: r2 = 0) is rejected too */
+    if (!(cos_x > 0.0f && cos_p_area > 0.0f)) return;
     const int k = voxao_bin(psi, cos_x, t, b);
     voxao_kahan_add(&sum[k], &comp[k], cos_x * cos_p_area / (VOXAO_PI * r2));
 }

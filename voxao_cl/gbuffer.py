@@ -162,6 +162,9 @@ def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=Non
     """
     if not isinstance(camera, Camera):
         raise VoxaoError(f'render_gbuffer needs a Camera, got {type(camera).__name__}')
+    from .runtime import get_runtime
+    from .scene import check_frame_memory
+    check_frame_memory(camera, get_runtime(runtime))  # before the per-pixel buffers
     bvh = as_bvh(mesh_or_bvh)
     if near is None or far is None:
         n0, f0 = camera.near_far_for_bounds(bvh.bounds_world)

@@ -75,8 +75,10 @@ def _free(occupancy, p) -> bool:
     return occupancy[k, j, i] == 0
 
 
-def receiver_lift(occupancy, p, n, lift=1.5, step=0.25, lift_max=3.0):
+def receiver_lift(occupancy, p, n, radius, lift=1.5, step=0.25, lift_max=3.0):
     """The adaptive lift of voxao_receiver in voxels, or None for an enclosed receiver."""
+    if lift <= 0 or _free(occupancy, p + lift * n):
+        return lift
     l_free = l_next = None
     for l in np.arange(1, int(round(lift_max / step)) + 1) * step:
         free = _free(occupancy, p + l * n)
@@ -85,10 +87,8 @@ def receiver_lift(occupancy, p, n, lift=1.5, step=0.25, lift_max=3.0):
         elif l_free is not None and not free:
             l_next = l
             break
-    if lift <= 0:
-        return 0.0
     if l_free is None:
-        return None
+        return None if radius >= lift else 0.0
     out = max(lift, l_free)
     return min(out, 0.5 * (l_free + l_next)) if l_next is not None else out
 
@@ -115,7 +115,7 @@ def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4
                                    np.asarray(normals, np.float64))):
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and radius_vox > 0):
             continue
-        l = receiver_lift(occupancy, p, n, lift)
+        l = receiver_lift(occupancy, p, n, radius_vox, lift)
         if l is None:
             out[k] = 1.0
             continue
@@ -124,6 +124,7 @@ def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4
         keep = ((dc * dc).sum(axis=1) <= radius_vox ** 2) & (dc @ n > tangent_slab)
         d, v = positions[keep] - xr, vecs[keep]
         r2 = (d * d).sum(axis=1)
+        d, v, r2 = d[r2 > 0], v[r2 > 0], r2[r2 > 0]  # an element at the receiver adds nothing
         psi = d / np.sqrt(r2)[:, None]
         cos_x = psi @ n
         cos_p_area = -(psi * v).sum(axis=1)

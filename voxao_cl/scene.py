@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
-from .camera import Camera, view_z_from_depth
+from .camera import Camera, check_near_far, view_z_from_depth
 from .errors import VoxaoError
 from .mesh import as_mesh
 from .runtime import get_runtime
@@ -110,6 +110,7 @@ class Scene:
         """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
         from .gbuffer import render_gbuffer
         camera = camera or self.default_camera()
+        check_frame_memory(camera, self.runtime)
         t0 = time.perf_counter()
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
         stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
@@ -130,6 +131,9 @@ class Scene:
                              'pass a depth of shape (height, width)')
         if kind in ('window', 'reverse') and (near is None or far is None):
             raise VoxaoError(f'{kind} depth needs the near and far planes of its projection')
+        if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
+            check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
+        check_frame_memory(camera, self.runtime)
         if normals is None:
             normals = normals_from_positions(_positions(camera, depth, kind, near, far),
                                              camera.eye)
@@ -152,6 +156,33 @@ class Scene:
         stats.update(method=estimator.settings.method, radius_world=float(self.radius),
                      **self.setup_stats)
         return AOResult(visibility.reshape(camera.height, camera.width), camera, stats, normals)
+
+
+#: Host bytes one pixel of a frame costs at most (G-buffer, float64 rays and positions,
+#: unprojection and AO lists), and the largest per-pixel device buffer (float4).
+FRAME_HOST_BYTES_PER_PIXEL = 400
+FRAME_DEVICE_BYTES_PER_PIXEL = 16
+
+
+def check_frame_memory(camera, runtime=None):
+    """Refuse (VoxaoError) an image size whose frame cannot fit half the host's memory or the
+    device's largest allocation, before anything is allocated."""
+    from .voxels import HOST_MEMORY_FRACTION, _physical_memory
+    n_pix = int(camera.width) * int(camera.height)
+    size = f'{camera.width}x{camera.height}'
+    gib = 2.0 ** 30
+    phys = _physical_memory()
+    need = FRAME_HOST_BYTES_PER_PIXEL * n_pix
+    if phys and need > HOST_MEMORY_FRACTION * phys:
+        raise VoxaoError(f'a {size} frame needs about {need / gib:.1f} GiB of host memory, more '
+                         f'than half of this machine\'s {phys / gib:.1f} GiB; choose a smaller '
+                         '--size')
+    if runtime is not None:
+        limit = runtime.properties['max_alloc_bytes']
+        if FRAME_DEVICE_BYTES_PER_PIXEL * n_pix > limit:
+            raise VoxaoError(f'a {size} frame needs {FRAME_DEVICE_BYTES_PER_PIXEL * n_pix / gib:.2f}'
+                             f' GiB buffers but {runtime.name} allocates at most '
+                             f'{limit / gib:.2f} GiB at once; choose a smaller --size')
 
 
 def _positions(camera, depth, kind, near, far):

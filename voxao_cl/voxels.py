@@ -104,10 +104,23 @@ def _physical_memory():
         return None
 
 
-def check_memory(dims, solid=True, triangles=0, runtime=None) -> dict:
+#: Bytes per voxel of the AO stage's gradient volume (voxao_cl.ao.GradientVolume): a float16x4
+#: element per voxel, kept twice on the device (the pyramid's source buffer and the storage
+#: the AO kernels read) and once on the host.
+ELEMENT_BYTES = 8
+
+
+def check_memory(dims, solid=True, triangles=0, runtime=None, elements=False) -> dict:
     """Refuse (VoxaoError) a grid that cannot fit the device's largest allocation, its global
-    memory, or half the host's physical memory. Returns :func:`estimate_bytes`."""
+    memory, or half the host's physical memory. ``elements``: also count the AO stage's
+    gradient volume (ELEMENT_BYTES per voxel, twice on the device and once on the host).
+    Returns :func:`estimate_bytes`."""
     est = estimate_bytes(dims, solid, triangles)
+    if elements:
+        n_vox = int(np.prod([int(d) for d in dims]))
+        est['elements'] = ELEMENT_BYTES * n_vox
+        est['device_total'] = est['occupancy'] + 2 * est['elements'] + est['triangles']
+        est['host'] += est['elements']
     shape = 'x'.join(str(int(d)) for d in dims)
     gib = 2.0 ** 30
     hint = 'choose a lower --resolution (or a smaller --margin)'
@@ -117,7 +130,7 @@ def check_memory(dims, solid=True, triangles=0, runtime=None) -> dict:
                          f'than half of this machine\'s {phys / gib:.1f} GiB; {hint}')
     if runtime is not None:
         props = runtime.properties
-        biggest = max(est['occupancy'], est['parity'], est['triangles'])
+        biggest = max(est['occupancy'], est['parity'], est['triangles'], est.get('elements', 0))
         if biggest > props['max_alloc_bytes']:
             raise VoxaoError(f'a {shape} grid needs a {biggest / gib:.2f} GiB buffer but '
                              f'{runtime.name} allocates at most '
@@ -395,6 +408,13 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     m = as_mesh(mesh)
     origin, h, dims = grid_for_bounds(m.bounds, resolution, margin_world)
     tri = triangles_voxel(m, origin, h)
+    # an exact duplicate of a face (same corners in any order) would cancel its twin in the
+    # parity fill and hollow the solid out; the surface pass does not need it either
+    corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)
+    _, first = np.unique(np.sort(corners, axis=1), axis=0, return_index=True)
+    duplicates = len(tri) - len(first)
+    if duplicates:
+        tri = tri[np.sort(first)]
     full_voxels = int(np.prod(dims))
     offset = np.zeros(3, int)
     if region is not None:  # view-limited: a crop of the same lattice
@@ -419,7 +439,8 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     defines = {'VOXAO_BOX_HALF': float(BOX_HALF)}
     k_surf = rt.kernel('voxelize.cl', 'voxao_surface', **defines)
     ev_surf = _launch(rt, k_surf, ntri, d_tri, np.int32(ntri), dims4, d_occ)
-    stats = {'triangles': ntri, 'dims': dims, 'resolution': int(resolution),
+    stats = {'triangles': ntri + duplicates, 'duplicate_triangles': duplicates,
+             'dims': dims, 'resolution': int(resolution),
              'voxel_size': h, 'grid_bytes': n_vox, 'region_offset': offset.tolist(),
              'voxels_not_voxelized': full_voxels - n_vox}
     fill_events = []
