@@ -62,6 +62,7 @@
 #endif
 #define VOXAO_LIFT_STEP 0.25f
 #define VOXAO_LIFT_MAX 3.0f
+#define VOXAO_ESCAPE 2
 /* Elements with area below this (in h^2) are empty space or interior. */
 #define VOXAO_MIN_AREA 1e-4f
 #define VOXAO_PI 3.14159265358979f
@@ -143,16 +144,37 @@ inline int voxao_receiver(VOXAO_H4_VOLUME elements, float4 pos, float4 nrm, floa
             if (l_free < 0.0f && free_here) l_free = l;
             else if (l_free >= 0.0f && !free_here) l_next = l;
         }
-        /* enclosed; below a lift's reach the radius sees nothing of it */
         if (l_free < 0.0f) {
-            if (radius >= VOXAO_LIFT) return 2;
-            lift = 0.0f;
+            /* Enclosed along the normal: at a concave contact (the foot of a wall, an object
+             * resting on a floor) the conservative voxels of the other surface cover the
+             * normal. Step sideways to the free voxel nearest the lifted point on the open
+             * side; with none within VOXAO_ESCAPE voxels the receiver is fully occluded
+             * (below a lift's reach the radius sees nothing of it). */
+            const float3 target = pos.xyz + VOXAO_LIFT * nrm.xyz;
+            const int4 c = (int4)(convert_int3(floor(target)), 0);
+            float best = INFINITY;
+            for (int dz = -VOXAO_ESCAPE; dz <= VOXAO_ESCAPE; ++dz)
+                for (int dy = -VOXAO_ESCAPE; dy <= VOXAO_ESCAPE; ++dy)
+                    for (int dx = -VOXAO_ESCAPE; dx <= VOXAO_ESCAPE; ++dx) {
+                        const float3 q = convert_float3((c + (int4)(dx, dy, dz, 0)).xyz) + 0.5f;
+                        const float dist2 = dot(q - target, q - target);
+                        if (dist2 < best && dot(q - pos.xyz, nrm.xyz) > 0.0f &&
+                            voxao_free(elements, q, dims)) {
+                            best = dist2;
+                            *x = q;
+                        }
+                    }
+            if (best == INFINITY) {
+                if (radius >= VOXAO_LIFT) return 2;
+                *x = pos.xyz;
+            }
+            lift = -1.0f; /* x is set */
         } else {
             lift = max(VOXAO_LIFT, l_free);
             if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
         }
     }
-    *x = pos.xyz + max(lift, 0.0f) * nrm.xyz;
+    if (lift >= 0.0f) *x = pos.xyz + lift * nrm.xyz;
     const float3 dimf = convert_float3(dims.xyz);
     if (any(*x + radius < 0.0f) || any(*x - radius > dimf)) return 0;
     /* voxel centres at i + 0.5 within the radius */

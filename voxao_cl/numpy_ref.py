@@ -75,10 +75,10 @@ def _free(occupancy, p) -> bool:
     return occupancy[k, j, i] == 0
 
 
-def receiver_lift(occupancy, p, n, radius, lift=1.5, step=0.25, lift_max=3.0):
-    """The adaptive lift of voxao_receiver in voxels, or None for an enclosed receiver."""
+def receiver_position(occupancy, p, n, radius, lift=1.5, step=0.25, lift_max=3.0, escape=2):
+    """Where voxao_receiver puts the receiver (voxels, (3,)), or None when it is enclosed."""
     if lift <= 0 or _free(occupancy, p + lift * n):
-        return lift
+        return p + lift * n
     l_free = l_next = None
     for l in np.arange(1, int(round(lift_max / step)) + 1) * step:
         free = _free(occupancy, p + l * n)
@@ -87,10 +87,24 @@ def receiver_lift(occupancy, p, n, radius, lift=1.5, step=0.25, lift_max=3.0):
         elif l_free is not None and not free:
             l_next = l
             break
-    if l_free is None:
-        return None if radius >= lift else 0.0
-    out = max(lift, l_free)
-    return min(out, 0.5 * (l_free + l_next)) if l_next is not None else out
+    if l_free is not None:
+        out = max(lift, l_free)
+        if l_next is not None:
+            out = min(out, 0.5 * (l_free + l_next))
+        return p + out * n
+    target = p + lift * n
+    c = np.floor(target).astype(int)
+    best, where = np.inf, None
+    for dz in range(-escape, escape + 1):  # the kernel's order, so ties resolve alike
+        for dy in range(-escape, escape + 1):
+            for dx in range(-escape, escape + 1):
+                q = c + np.array([dx, dy, dz]) + 0.5
+                dist2 = float((q - target) @ (q - target))
+                if dist2 < best and (q - p) @ n > 0 and _free(occupancy, q):
+                    best, where = dist2, q
+    if where is None:
+        return None if radius >= lift else p
+    return where
 
 
 def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4, sectors=8,
@@ -115,11 +129,10 @@ def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4
                                    np.asarray(normals, np.float64))):
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n)) and radius_vox > 0):
             continue
-        l = receiver_lift(occupancy, p, n, radius_vox, lift)
-        if l is None:
+        xr = receiver_position(occupancy, p, n, radius_vox, lift)
+        if xr is None:
             out[k] = 1.0
             continue
-        xr = p + l * n
         dc = centres - xr  # neighbourhood and slab by voxel centre, as the row ranges
         keep = ((dc * dc).sum(axis=1) <= radius_vox ** 2) & (dc @ n > tangent_slab)
         d, v = positions[keep] - xr, vecs[keep]
