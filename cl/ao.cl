@@ -113,68 +113,70 @@ inline void voxao_kahan_add(float *sum, float *comp, float value) {
     *sum = t;
 }
 
-/* The receiver after the bias, and the inclusive voxel box of its neighbourhood. Returns 0 when
- * nothing of the grid can be reached (or the input is not finite). */
 /* Is the voxel holding p (continuous voxel coordinates) empty? Outside the grid is empty. */
 inline int voxao_free(VOXAO_H4_VOLUME elements, float3 p, int4 dims) {
     if (any(p < 0.0f) || any(p >= convert_float3(dims.xyz))) return 1;
     return voxao_read_h4(elements, (int4)(convert_int3(floor(p)), 0), dims).w < 0.5f;
 }
 
-/* Returns 0 when nothing can occlude (no grid in reach, non-finite input), 1 for a receiver to
- * sum, 2 for an enclosed one (see the lift below). */
+/* The free voxel centre nearest `target` within VOXAO_ESCAPE voxels, on the open side of the
+ * surface point p with normal n; 0 if there is none. */
+inline int voxao_escape(VOXAO_H4_VOLUME elements, float3 p, float3 n, float3 target, int4 dims,
+                        float3 *x) {
+    const int4 c = (int4)(convert_int3(floor(target)), 0);
+    float best = INFINITY;
+    for (int dz = -VOXAO_ESCAPE; dz <= VOXAO_ESCAPE; ++dz)
+        for (int dy = -VOXAO_ESCAPE; dy <= VOXAO_ESCAPE; ++dy)
+            for (int dx = -VOXAO_ESCAPE; dx <= VOXAO_ESCAPE; ++dx) {
+                const float3 q = convert_float3((c + (int4)(dx, dy, dz, 0)).xyz) + 0.5f;
+                const float dist2 = dot(q - target, q - target);
+                if (dist2 < best && dot(q - p, n) > 0.0f && voxao_free(elements, q, dims)) {
+                    best = dist2;
+                    *x = q;
+                }
+            }
+    return best < INFINITY;
+}
+
+/* Where the receiver at surface point p with normal n sits after the self-occlusion bias;
+ * returns 0 when it is enclosed.
+ *
+ * The lift must end in free space, away from other surfaces. It is VOXAO_LIFT when that ends
+ * in an empty voxel (the common case, where the receiver moves continuously with p).
+ * Otherwise march along n: the receiver's own voxel band ends at the first empty sample
+ * (l_free), another surface starts at the next occupied one (l_next), e.g. the floor under a
+ * resting object; the lift is at least l_free (a thick band on a diagonal surface) and at most
+ * the middle of the gap (so the nearby surface is not seen edge-on). With no empty sample up
+ * to VOXAO_LIFT_MAX the conservative voxels of another surface cover the normal (the foot of
+ * a wall, a contact line): step sideways to the nearest free voxel on the open side. With
+ * none within VOXAO_ESCAPE voxels the receiver is enclosed. */
+inline int voxao_lifted(VOXAO_H4_VOLUME elements, float3 p, float3 n, int4 dims, float3 *x) {
+    *x = p + VOXAO_LIFT * n;
+    if (VOXAO_LIFT <= 0.0f || voxao_free(elements, *x, dims)) return 1;
+    float l_free = -1.0f, l_next = -1.0f;
+    for (float l = VOXAO_LIFT_STEP; l <= VOXAO_LIFT_MAX && l_next < 0.0f; l += VOXAO_LIFT_STEP) {
+        const int free_here = voxao_free(elements, p + l * n, dims);
+        if (l_free < 0.0f && free_here) l_free = l;
+        else if (l_free >= 0.0f && !free_here) l_next = l;
+    }
+    if (l_free < 0.0f) return voxao_escape(elements, p, n, p + VOXAO_LIFT * n, dims, x);
+    float lift = max(VOXAO_LIFT, l_free);
+    if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
+    *x = p + lift * n;
+    return 1;
+}
+
+/* The receiver after the bias and the inclusive voxel box of its neighbourhood. Returns 0 when
+ * nothing can occlude it (no grid in reach, non-finite input), 1 for a receiver to sum, 2 for
+ * an enclosed one (fully occluded; with a radius below the lift's reach, unoccluded). */
 inline int voxao_receiver(VOXAO_H4_VOLUME elements, float4 pos, float4 nrm, float radius,
                           int4 dims, float3 *x, float3 *n, int4 *lo, int4 *hi) {
     *n = nrm.xyz;
     if (!all(isfinite(pos.xyz)) || !all(isfinite(*n)) || !(radius > 0.0f)) return 0;
-    /* The lift must end in free space, away from other surfaces. March along the normal: the
-     * receiver's own voxel band ends at the first empty sample (l_free); another surface
-     * starts at the next occupied one (l_next), e.g. the floor under a resting object. The
-     * lift is VOXAO_LIFT, but at least l_free (a thick band on a diagonal surface) and at most
-     * the middle of the free gap (so a nearby surface is not seen edge-on). With no empty
-     * sample up to VOXAO_LIFT_MAX the receiver is enclosed at the voxel scale (a contact
-     * line): fully occluded. The search runs only where the plain lift ends in an occupied
-     * voxel, so elsewhere the receiver moves continuously with its position. */
-    float lift = VOXAO_LIFT;
-    if (VOXAO_LIFT > 0.0f && !voxao_free(elements, pos.xyz + VOXAO_LIFT * nrm.xyz, dims)) {
-        float l_free = -1.0f, l_next = -1.0f;
-        for (float l = VOXAO_LIFT_STEP; l <= VOXAO_LIFT_MAX && l_next < 0.0f;
-             l += VOXAO_LIFT_STEP) {
-            const int free_here = voxao_free(elements, pos.xyz + l * nrm.xyz, dims);
-            if (l_free < 0.0f && free_here) l_free = l;
-            else if (l_free >= 0.0f && !free_here) l_next = l;
-        }
-        if (l_free < 0.0f) {
-            /* Enclosed along the normal: at a concave contact (the foot of a wall, an object
-             * resting on a floor) the conservative voxels of the other surface cover the
-             * normal. Step sideways to the free voxel nearest the lifted point on the open
-             * side; with none within VOXAO_ESCAPE voxels the receiver is fully occluded
-             * (below a lift's reach the radius sees nothing of it). */
-            const float3 target = pos.xyz + VOXAO_LIFT * nrm.xyz;
-            const int4 c = (int4)(convert_int3(floor(target)), 0);
-            float best = INFINITY;
-            for (int dz = -VOXAO_ESCAPE; dz <= VOXAO_ESCAPE; ++dz)
-                for (int dy = -VOXAO_ESCAPE; dy <= VOXAO_ESCAPE; ++dy)
-                    for (int dx = -VOXAO_ESCAPE; dx <= VOXAO_ESCAPE; ++dx) {
-                        const float3 q = convert_float3((c + (int4)(dx, dy, dz, 0)).xyz) + 0.5f;
-                        const float dist2 = dot(q - target, q - target);
-                        if (dist2 < best && dot(q - pos.xyz, nrm.xyz) > 0.0f &&
-                            voxao_free(elements, q, dims)) {
-                            best = dist2;
-                            *x = q;
-                        }
-                    }
-            if (best == INFINITY) {
-                if (radius >= VOXAO_LIFT) return 2;
-                *x = pos.xyz;
-            }
-            lift = -1.0f; /* x is set */
-        } else {
-            lift = max(VOXAO_LIFT, l_free);
-            if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
-        }
+    if (!voxao_lifted(elements, pos.xyz, *n, dims, x)) {
+        if (radius >= VOXAO_LIFT) return 2;
+        *x = pos.xyz;
     }
-    if (lift >= 0.0f) *x = pos.xyz + lift * nrm.xyz;
     const float3 dimf = convert_float3(dims.xyz);
     if (any(*x + radius < 0.0f) || any(*x - radius > dimf)) return 0;
     /* voxel centres at i + 0.5 within the radius */
