@@ -188,8 +188,7 @@ def item2(scene, args):
 
 def per_doubling(rows, config):
     rs = sorted((r for r in rows if r['config'] == config), key=lambda r: r['r_vox'])
-    steps = [(b['r_vox'], b['ao_ms'] / a['ao_ms'] ** (1.0) if False else b['ao_ms'] / a['ao_ms'])
-             for a, b in zip(rs, rs[1:])]
+    steps = [(b['r_vox'], b['ao_ms'] / a['ao_ms']) for a, b in zip(rs, rs[1:])]
     n_doublings = math.log2(rs[-1]['r_vox'] / rs[0]['r_vox'])
     geo = (rs[-1]['ao_ms'] / rs[0]['ao_ms']) ** (1.0 / n_doublings)
     return steps, geo
@@ -329,6 +328,8 @@ def embree_ao(mesh, gb, bvh, radius, spp_list, seed, args):
     b = np.cross(nrm, t)
     n_pix = len(org)
     rng = np.random.default_rng(seed)
+    wrap.run(org[:64], nrm[:64], dists=np.full(64, radius * wrap.scale, np.float32),
+             query='OCCLUDED')  # warm-up: embree builds its BVH on the first query
     rows = []
     batch = 16
     for spp in spp_list:
@@ -349,11 +350,11 @@ def embree_ao(mesh, gb, bvh, radius, spp_list, seed, args):
             t0 = time.perf_counter()
             occ = wrap.run(o, d, dists=dists, query='OCCLUDED')
             t_q += time.perf_counter() - t0
-            hits += np.asarray(occ).reshape(n_pix, s).astype(bool).sum(axis=1)
+            hits += (np.asarray(occ).reshape(n_pix, s) >= 0).sum(axis=1)  # geomID; -1: free
             done += s
         vis = np.full(gb.shape, np.nan, np.float32)
         vis[mask] = 1.0 - hits / spp
-        rows.append(dict(spp=spp, wall_ms_1core=1e3 * t_q, time_ms=0.5 * 1e3 * t_q,
+        rows.append(dict(spp=spp, config=f'{spp} spp', wall_ms_1core=1e3 * t_q, time_ms=0.5 * 1e3 * t_q,
                          rays=n_pix * spp, rays_per_s_1core=n_pix * spp / t_q, V=vis))
     return rows
 
@@ -369,7 +370,7 @@ def item5(scene, cam, ref, item1_rows, args):
         res = reference_ao(scene.bvh, cam, radius=R, samples=spp, seed=1, runtime=scene.runtime,
                            gbuffer=gb, progress=False)
         c = compare(res.visibility, ref['V'], ref['se'])
-        rt_rows.append(dict(spp=spp, time_ms=res.stats['ms'], rmse=c['rmse'], ssim=c['ssim'],
+        rt_rows.append(dict(spp=spp, config=f'{spp} spp', time_ms=res.stats['ms'], rmse=c['rmse'], ssim=c['ssim'],
                             rays_per_s=res.stats['rays_per_s'], error=c['rmse']))
         log('item5 rt', spp, round(res.stats['ms']), round(c['rmse'], 4))
     em_rows = embree_ao(scene.mesh, gb, scene.bvh, R, args.embree_spp, 12345, args)
@@ -467,7 +468,7 @@ def plot_radius(rows, path):
     a1.loglog(x, base * 1.5 ** np.log2(x / x[0]), 'k:', label='1.5x per doubling')
     full0 = min(r['ao_ms'] for r in rows if r['config'] == 'full sum' and r['r_vox'] == x[0])
     a1.loglog(x, full0 * 8.0 ** np.log2(x / x[0]), 'k--', lw=0.8, label='8x per doubling')
-    a1.set_xlabel('AO radius (voxels, N = 256)')
+    a1.set_xlabel('AO radius (voxels)')
     a1.set_ylabel('AO kernel time (ms)')
     a1.set_title('cost against radius (bunny)')
     a1.legend(fontsize=8)
@@ -476,6 +477,9 @@ def plot_radius(rows, path):
     a2.set_title('error against radius')
     for a in (a1, a2):
         a.grid(True, which='both', alpha=0.3)
+        a.set_xticks(x)
+        a.set_xticks([], minor=True)
+        a.set_xticklabels([f'{v:g}' for v in x])
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -502,6 +506,10 @@ def plot_occupancy(rows, path):
     for a in (a1, a2):
         a.grid(True, which='both', alpha=0.3)
         a.legend(fontsize=8)
+        occ = sorted({100 * r['occupancy'] for r in rows})
+        a.set_xticks(occ)
+        a.set_xticks([], minor=True)
+        a.set_xticklabels([f'{v:.2g}' for v in occ])
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -521,7 +529,8 @@ def markdown(res, args):
           f"* Device: **{m['device']}**, an OpenCL **CPU** device (PoCL) with **2 cores, shared "
           'with another job during this run**: absolute times are noisy; all configurations '
           'of a table were measured side by side in the same run. No GPU was measured.',
-          f"* Run started {m['started']}, took {m['run_s'] / 60:.1f} min.",
+          f"* Run started {m['started']}, took {m['run_s'] / 60:.1f} min; source: "
+          f"{m['source']}.",
           f"* Kernel times are OpenCL profiling events (AO kernel only unless stated); a warm-up "
           f"at a 32x32 image (kernel build) first, then the median of up to {args.repeats} "
           f"runs (one run only once a run took more than {args.max_run_s:g} s; the `runs` "
@@ -591,8 +600,8 @@ def markdown(res, args):
           'everything, specks included: the same number of voxels at every k); camera: the '
           f"default view of the object alone, {args.occupancy_size}x{args.occupancy_size}. "
           'Occupancy = solid voxels set / grid voxels. "max |diff|": largest difference of the '
-          'visibility from the full sum on the same pixels (the foreground masks are identical '
-          'in all rows).', '',
+          'visibility from the full sum over the foreground (marked "masks differ" where the '
+          'foreground pixels are not the same).', '',
           '![cost against occupancy](images/skip_occupancy.png)', '',
           '| k | grid | occupied | surface elements | empty 4^3 bricks | configuration | runs | '
           'AO ms | speed-up | max abs diff vs full sum | target (exact: >= 10x, diff <= 1e-6) |',
@@ -603,6 +612,7 @@ def markdown(res, args):
             tgt = f"{met(ok)} ({r['speedup']:.1f}x, {r['max_diff']:.1e})"
         else:
             tgt = '-'
+        tgt += '' if r['same_mask'] else ' (masks differ)'
         L.append(f"| {r['k']:g} | {'x'.join(map(str, r['grid']))} | {100 * r['occupancy']:.3f}% | "
                  f"{100 * r['surface_fraction']:.3f}% | {100 * r['bricks_empty_fraction']:.1f}% | "
                  f"{r['config']} | {r['runs']} | {r['ao_ms']:.1f} | {r['speedup']:.1f}x | "
@@ -704,6 +714,20 @@ def markdown(res, args):
     return '\n'.join(L)
 
 
+def source_state():
+    """The commit measured and the kernel / package files that differed from it."""
+    import subprocess
+    try:
+        head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT,
+                              capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--short', '--', 'cl', 'voxao_cl'], cwd=ROOT,
+                               capture_output=True, text=True).stdout.split('\n')
+        dirty = [d.strip().split()[-1] for d in dirty if d.strip()]
+    except OSError:
+        return 'unknown'
+    return head + (f" with uncommitted changes to {', '.join(dirty)}" if dirty else '')
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--ref', default='/tmp/ref/bunny_512.npz')
@@ -721,13 +745,15 @@ def main(argv=None):
     args.radii = [5, 10, 20, 40, 80]
     args.radius_size, args.radius_se = 128, 0.005
     args.occupancy_k, args.occupancy_res, args.occupancy_size = [1.2, 2.2, 4.5, 10.0], 256, 96
-    args.lookup_stride = 8
+    args.lookup_stride = 16
     args.rt_spp = [8, 16, 32, 64, 128, 256, 512, 1024]
     args.embree_spp = [8, 16, 32, 64, 128, 256]
     args.orbit_frames = 3
     args.field_count, args.field_size, args.field_res, args.field_radius = 8, 256, 512, 0.5
     if args.quick:
-        args.resolution, args.repeats = 64, 2
+        args.resolution, args.repeats, args.size = 64, 2, 64
+        args.out = '/tmp/skip_quick/skipping.md'
+        args.images = '/tmp/skip_quick/images'
         args.radii = [2, 4, 8]
         args.radius_size, args.radius_se = 32, 0.02
         args.occupancy_k, args.occupancy_res, args.occupancy_size = [1.5, 4.0], 64, 32
@@ -753,6 +779,7 @@ def main(argv=None):
     cmd = 'python benchmarks/skipping.py' + ''.join(
         f' {a}' for a in (argv if argv is not None else sys.argv[1:]))
     res = dict(meta=dict(device=scene.runtime.name, started=started, command=cmd,
+                         source=source_state(),
                          grid='x'.join(map(str, scene.grid.dims)),
                          ref_mean_se=float(np.nanmean(ref['se'])),
                          storage=scene.volume.storage.kind))
@@ -782,6 +809,7 @@ def main(argv=None):
         os.makedirs(args.images, exist_ok=True)
         plot_radius(res['item2'], os.path.join(args.images, 'skip_radius.png'))
         plot_occupancy(res['item3'], os.path.join(args.images, 'skip_occupancy.png'))
+        os.makedirs(os.path.dirname(args.out), exist_ok=True)
         with open(args.out, 'w') as fh:
             fh.write(markdown(res, args))
         log('wrote', args.out)
