@@ -336,10 +336,18 @@ def embree_ao(mesh, gb, bvh, radius, spp_list, seed, args):
         hits = np.zeros(n_pix, np.int64)
         t_q = 0.0
         done = 0
+        # Hammersley set (i / S, radical inverse of i) with a per-pixel Cranley-Patterson
+        # rotation: stratified like the project's rotated Sobol sampler, fair to Embree
+        i_all = np.arange(spp, dtype=np.uint64)
+        rev = np.zeros(spp)
+        for bit in range(32):
+            rev += ((i_all >> np.uint64(bit)) & np.uint64(1)) * 2.0 ** -(bit + 1)
+        h1, h2 = (i_all + 0.5) / spp, rev
+        rot = rng.random((n_pix, 2))
         while done < spp:
             s = min(batch, spp - done)
-            u1 = rng.random((n_pix, s))
-            u2 = rng.random((n_pix, s))
+            u1 = (h1[done:done + s][None] + rot[:, :1]) % 1.0
+            u2 = (h2[done:done + s][None] + rot[:, 1:]) % 1.0
             r = np.sqrt(u1)
             phi = 2 * np.pi * u2
             lx, ly, lz = r * np.cos(phi), r * np.sin(phi), np.sqrt(1.0 - u1)
@@ -526,9 +534,10 @@ def markdown(res, args):
     L += ['# Skipping: empty space, far field, view-limited voxelization, frame reuse', '',
           'Measurements for issue 7. Regenerate (figures included) with', '',
           f"    {m['command']}", '',
-          f"* Device: **{m['device']}**, an OpenCL **CPU** device (PoCL) with **2 cores, shared "
-          'with another job during this run**: absolute times are noisy; all configurations '
-          'of a table were measured side by side in the same run. No GPU was measured.',
+          f"* Device: **{m['device']}**, an OpenCL **CPU** device (PoCL) with **2 cores**, a "
+          'machine shared with another engineer\'s benchmark during this session (load average '
+          f"{m['load_before']} at the start of this run): absolute times are noisy; all "
+          'configurations of a table were measured side by side in the same run. No GPU was measured.',
           f"* Run started {m['started']}, took {m['run_s'] / 60:.1f} min; source: "
           f"{m['source']}.",
           f"* Kernel times are OpenCL profiling events (AO kernel only unless stated); a warm-up "
@@ -647,7 +656,7 @@ def markdown(res, args):
           'kernels (profiling events). Project ray tracing: `voxao_cl.reference.reference_ao`, '
           'seed 1 (the reference used seed 0), its summed kernel time (`stats["ms"]`). Embree: '
           'embreex through `trimesh.ray.ray_pyembree` (its scaled embreex scene, `OCCLUDED` '
-          'queries with tfar = R), cosine-weighted directions (numpy, seed 12345) from the '
+          'queries with tfar = R), cosine-weighted directions (numpy: a Hammersley set with a per-pixel Cranley-Patterson rotation, seed 12345, stratified like the project\'s rotated Sobol sampler) from the '
           'refined G-buffer positions offset 1e-5 x diagonal along the normal; the time is the '
           'wall time of the occlusion queries only (direction generation and scene build '
           'excluded), traced on **one core, halved** to credit a second core.', '',
@@ -780,6 +789,7 @@ def main(argv=None):
         f' {a}' for a in (argv if argv is not None else sys.argv[1:]))
     res = dict(meta=dict(device=scene.runtime.name, started=started, command=cmd,
                          source=source_state(),
+                         load_before=' / '.join(f'{x:.2f}' for x in os.getloadavg()),
                          grid='x'.join(map(str, scene.grid.dims)),
                          ref_mean_se=float(np.nanmean(ref['se'])),
                          storage=scene.volume.storage.kind))
