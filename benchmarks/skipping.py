@@ -41,7 +41,7 @@ import pyopencl.array as cla
 
 from voxao_cl import load_mesh
 from voxao_cl.ao import ITEM_LOCAL_SIZE
-from voxao_cl.bench import equal_error_time
+from voxao_cl.bench import equal_error_time, timed
 from voxao_cl.camera import Camera
 from voxao_cl.metrics import compare
 from voxao_cl.mesh import Mesh
@@ -100,17 +100,6 @@ def log(*a):
 
 def med(values):
     return float(statistics.median(values))
-
-
-def timed(fn, repeats, max_s):
-    """fn() up to ``repeats`` times (stopping after a run longer than max_s); list of results."""
-    out = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        out.append(fn())
-        if time.perf_counter() - t0 > max_s:
-            break
-    return out
 
 
 def small(camera, size=32):
@@ -652,7 +641,7 @@ def markdown(res, args):
     # item 5
     r5 = res['item5']
     L += ['## 5. Equal RMSE: voxels vs ray tracing', '',
-          f"Same view, reference and G-buffer as item 1. Voxel time: unprojection + AO "
+          "Same view, reference and G-buffer as item 1. Voxel time: unprojection + AO "
           'kernels (profiling events). Project ray tracing: `voxao_cl.reference.reference_ao`, '
           'seed 1 (the reference used seed 0), its summed kernel time (`stats["ms"]`). Embree: '
           'embreex through `trimesh.ray.ray_pyembree` (its scaled embreex scene, `OCCLUDED` '

@@ -41,15 +41,7 @@ def receivers(grid, n=40, seed=5):
 
 
 def device_occlusion(runtime, volume, settings, pos, normals):
-    import pyopencl.array as cla
-    p4 = np.zeros((len(pos), 4), np.float32)
-    p4[:, :3] = pos
-    n4 = np.zeros((len(pos), 4), np.float32)
-    n4[:, :3] = normals
-    est = AOEstimator(runtime, volume, settings)
-    occ, stats = est.run(cla.to_device(runtime.queue, p4), cla.to_device(runtime.queue, n4),
-                         len(pos))
-    return occ.get()[:len(pos)], stats
+    return AOEstimator(runtime, volume, settings).occlusion_voxel(pos, normals)
 
 
 @pytest.mark.parametrize('storage', STORAGES)

@@ -339,20 +339,26 @@ class AOEstimator:
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
 
+    def occlusion_voxel(self, pos_voxel, normals):
+        """Occlusion sums (N,) float32 and stats for receivers at continuous voxel coordinates
+        (N, 3) with unit normals (N, 3)."""
+        n = len(pos_voxel)
+        p4 = np.zeros((n, 4), np.float32)
+        p4[:, :3] = pos_voxel
+        n4 = np.zeros((n, 4), np.float32)
+        n4[:, :3] = normals
+        queue = self.runtime.queue
+        occ, stats = self.run(cla.to_device(queue, p4), cla.to_device(queue, n4), n)
+        return occ.get()[:n], stats
+
     def occlusion_at(self, points_world, normals_world) -> np.ndarray:
-        """Occlusion sums (N,) float32 at arbitrary world points (N, 3) with unit normals (N, 3):
+        """Occlusion sums (N,) float32 at arbitrary world points (N, 3) with normals (N, 3):
         object-space AO, and the way tests probe closed-form scenes."""
-        grid = self.volume.grid
         pts = np.asarray(points_world, np.float64).reshape(-1, 3)
         nrm = np.asarray(normals_world, np.float64).reshape(-1, 3)
-        p4 = np.zeros((len(pts), 4), np.float32)
-        p4[:, :3] = grid.world_to_voxel(pts)
-        n4 = np.zeros((len(pts), 4), np.float32)
-        n4[:, :3] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-        queue = self.runtime.queue
-        occ, self.last_stats = self.run(cla.to_device(queue, p4), cla.to_device(queue, n4),
-                                        len(pts))
-        return occ.get()[:len(pts)]
+        occ, self.last_stats = self.occlusion_voxel(
+            self.volume.grid.world_to_voxel(pts), nrm / np.linalg.norm(nrm, axis=1, keepdims=True))
+        return occ
 
 
 def normals_from_positions(pos_world, eye) -> np.ndarray:

@@ -211,7 +211,7 @@ def seed_reference(cache_dir, mesh, camera, radius_world, npz_path) -> str:
 
 
 # -- timing helpers ------------------------------------------------------------------------------
-def _timed(fn, repeats, max_s=MAX_CONFIG_S):
+def timed(fn, repeats, max_s=MAX_CONFIG_S):
     """Call fn() up to ``repeats`` times (fewer once one call took more than ``max_s``);
     returns the list of results."""
     out = []
@@ -414,7 +414,7 @@ def _voxel_config(scene, name, cam, radius_world, repeats, max_config_s, gb, bvh
     schedule = est.choose_schedule(int(gb.mask.sum()))
     est = scene.with_settings(**settings, schedule=schedule)
     scene.render(_small(cam), est)   # warm-up: builds the kernels (and the pyramid)
-    runs = _timed(lambda: scene.render(cam, est), repeats, max_config_s)
+    runs = timed(lambda: scene.render(cam, est), repeats, max_config_s)
     s = [r.stats for r in runs]
     ao = _median([x['ao_ms'] for x in s])
     unproj = _median([x['compact_ms'] + x['unproject_ms'] for x in s])
@@ -461,7 +461,7 @@ def _objectspace(scene, radius_world, repeats, max_config_s):
         t0 = time.perf_counter()
         est.occlusion_at(pts, nrm)
         return dict(est.last_stats, wall_ms=1e3 * (time.perf_counter() - t0))
-    runs = _timed(one, repeats, max_config_s)
+    runs = timed(one, repeats, max_config_s)
     ao = _median([r['ao_ms'] for r in runs])
     n = len(pts)
     mem = _volume_bytes(scene, True) + n * (16 + 16 + 4 + 16)
@@ -493,7 +493,7 @@ def _screen_or_rt(name, p, gb, bvh, radius_world, rt, repeats, max_config_s):
             res = runner.run(gb, radius_world)
             res.stats['wall_ms'] = 1e3 * (time.perf_counter() - t0)
             return res
-        runs = _timed(one, repeats, max_config_s)
+        runs = timed(one, repeats, max_config_s)
         ao = _median([r.stats['ao_ms'] for r in runs])
         gbuf = float(gb.stats.get('gbuffer_ms', float('nan')))
         wall = _median([r.stats['wall_ms'] for r in runs])
@@ -515,7 +515,7 @@ def _screen_or_rt(name, p, gb, bvh, radius_world, rt, repeats, max_config_s):
                            seed=RAYTRACE_SEED, runtime=rt, gbuffer=gb, progress=False)
         res.stats['call_ms'] = 1e3 * (time.perf_counter() - t0)
         return res
-    runs = _timed(one, repeats, max_config_s)
+    runs = timed(one, repeats, max_config_s)
     ms = _median([r.stats['ms'] for r in runs])
     gbuf = float(gb.stats.get('gbuffer_ms', float('nan')))
     call = _median([r.stats['call_ms'] for r in runs])

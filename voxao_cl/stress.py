@@ -91,16 +91,8 @@ def invariant_row(name, scene, camera, estimator=None, note='') -> Row:
 
 def device_sums(runtime, volume, settings, pos_voxel, normals):
     """Occlusion sums (N,) float32 of the AO kernels at continuous voxel coordinates."""
-    import pyopencl.array as cla
     from .ao import AOEstimator
-    p4 = np.zeros((len(pos_voxel), 4), np.float32)
-    p4[:, :3] = pos_voxel
-    n4 = np.zeros((len(pos_voxel), 4), np.float32)
-    n4[:, :3] = normals
-    est = AOEstimator(runtime, volume, settings)
-    occ, stats = est.run(cla.to_device(runtime.queue, p4), cla.to_device(runtime.queue, n4),
-                         len(p4))
-    return occ.get()[:len(p4)], stats
+    return AOEstimator(runtime, volume, settings).occlusion_voxel(pos_voxel, normals)
 
 
 def lift_is_free(occ, pos_voxel, normals, lift=1.5):
