@@ -117,7 +117,12 @@ class GradientVolume:
         self.normals_ms = event_ms(evt)
         self.elements_buffer = out  # the pyramid is built from this copy
         self.elements_host = out.get().reshape(nz, ny, nx, 4)
-        self.storage = VolumeStorage.upload(runtime, self.elements_host, storage)
+        kind, reason = VolumeStorage.choose_kind(runtime, storage, (nx, ny, nz), 4, out.nbytes)
+        if kind == 'buffer':  # the kernel's output is already that buffer: no second copy
+            self.storage = VolumeStorage('buffer', out.data, occupancy.dims4, out.nbytes, 4,
+                                         reason)
+        else:
+            self.storage = VolumeStorage.upload(runtime, self.elements_host, kind)
         self.element_count = sum(  # slice by slice: no (nz, ny, nx, 3) float32 temporary
             int((np.abs(z[..., :3].astype(np.float32)).sum(axis=-1) >= 1e-4).sum())
             for z in self.elements_host)

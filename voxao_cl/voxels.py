@@ -549,6 +549,25 @@ class VolumeStorage:
         return None
 
     @classmethod
+    def choose_kind(cls, runtime, kind, dims, channels, nbytes):
+        """(kind, fallback reason or None) a volume of ``dims`` (nx, ny, nz) gets on this device:
+        'auto' is a buffer on CPU devices and an image3d on GPUs; an image kind the device
+        cannot hold becomes a buffer, with the reason."""
+        if kind not in cls.KINDS + ('auto',):
+            raise VoxaoError(f'unknown volume storage {kind!r}; use one of '
+                             'image3d, image2d_array, buffer, auto')
+        if kind == 'auto':
+            kind = 'buffer' if runtime.is_cpu else 'image3d'
+            if kind == 'image3d' and cls._image_problem(runtime, kind, dims, channels, nbytes):
+                kind = 'buffer'
+        reason = None
+        if kind != 'buffer':
+            reason = cls._image_problem(runtime, kind, dims, channels, nbytes)
+            if reason is not None:
+                kind = 'buffer'
+        return kind, reason
+
+    @classmethod
     def upload(cls, runtime, array, kind='auto') -> 'VolumeStorage':
         """Copy a host volume to the device.
 
@@ -571,19 +590,7 @@ class VolumeStorage:
         arr = np.ascontiguousarray(arr)
         nz, ny, nx = arr.shape[:3]
         dims4 = np.array([nx, ny, nz, 0], np.int32)
-        if kind not in cls.KINDS + ('auto',):
-            raise VoxaoError(f'unknown volume storage {kind!r}; use one of '
-                             'image3d, image2d_array, buffer, auto')
-        if kind == 'auto':
-            kind = 'buffer' if rt.is_cpu else 'image3d'
-            if kind == 'image3d' and cls._image_problem(rt, kind, (nx, ny, nz), channels,
-                                                        arr.nbytes):
-                kind = 'buffer'
-        reason = None
-        if kind != 'buffer':
-            reason = cls._image_problem(rt, kind, (nx, ny, nz), channels, arr.nbytes)
-            if reason is not None:
-                kind = 'buffer'
+        kind, reason = cls.choose_kind(rt, kind, (nx, ny, nz), channels, arr.nbytes)
         if arr.nbytes > rt.properties['max_alloc_bytes']:
             raise VoxaoError(f'the volume needs {arr.nbytes} bytes, more than {rt.name} '
                              'allocates at once; use a lower resolution')
