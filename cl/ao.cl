@@ -67,15 +67,6 @@
 #define VOXAO_MIN_AREA 1e-4f
 #define VOXAO_PI 3.14159265358979f
 
-/* Duff et al. 2017: a branch-light orthonormal basis (t, b) around the unit vector n. */
-inline void voxao_tangent_frame(float3 n, float3 *t, float3 *b) {
-    const float sign = n.z >= 0.0f ? 1.0f : -1.0f;
-    const float a = -1.0f / (sign + n.z);
-    const float c = n.x * n.y * a;
-    *t = (float3)(1.0f + sign * n.x * n.x * a, sign * c, -sign * n.x);
-    *b = (float3)(c, sign + n.y * n.y * a, -n.y);
-}
-
 /* Azimuth sector of (u, v) among VOXAO_BIN_SECTORS equal sectors starting at angle -pi. With
  * 1, 2, 4 or 8 sectors every boundary is an axis or a diagonal, so sign and magnitude tests
  * give the exact sector without atan2 (the inner loop's most expensive call). */

@@ -22,6 +22,7 @@
  *   GTAO_MIN_PIXELS  first step at least this many pixels out (XeGTAO "too close" 1.3 px).
  *   NOISE_TILE       side of the tiled per-pixel noise (rotation / jitter), 4 -> 4x4 pixels.
  */
+#include "common.h"
 
 #ifndef SSAO_SAMPLES
 #define SSAO_SAMPLES 16
@@ -102,12 +103,9 @@ __kernel void voxao_ssao(__global const float4 *pos, __global const float4 *nrm,
     if (p4.w == 0.0f) { out[idx] = NAN; return; }
     const float3 p = p4.xyz;
     const float3 n = normalize(nrm[idx].xyz);
-    /* orthonormal basis around n (Duff et al. 2017), rotated by the tile's angle */
-    const float sgn = n.z >= 0.0f ? 1.0f : -1.0f;
-    const float a = -1.0f / (sgn + n.z);
-    const float b = n.x * n.y * a;
-    const float3 t0 = (float3)(1.0f + sgn * n.x * n.x * a, sgn * b, -sgn * n.x);
-    const float3 b0 = (float3)(b, sgn + n.y * n.y * a, -n.y);
+    /* orthonormal basis around n, rotated by the tile's angle */
+    float3 t0, b0;
+    voxao_tangent_frame(n, &t0, &b0);
     const float ang = noise[noise_index(i, j)];
     const float c = cos(ang), s = sin(ang);
     const float3 t = c * t0 + s * b0;

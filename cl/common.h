@@ -80,6 +80,15 @@ inline float3 voxao_voxel_to_world(float3 p_voxel, float4 grid) {
     return grid.xyz + p_voxel * grid.w;
 }
 
+/* Duff et al. 2017 (JCGT 6(1)): a branch-light orthonormal basis (t, b) around unit n. */
+inline void voxao_tangent_frame(float3 n, float3 *t, float3 *b) {
+    const float sign = n.z >= 0.0f ? 1.0f : -1.0f;
+    const float a = -1.0f / (sign + n.z);
+    const float c = n.x * n.y * a;
+    *t = (float3)(1.0f + sign * n.x * n.x * a, sign * c, -sign * n.x);
+    *b = (float3)(c, sign + n.y * n.y * a, -n.y);
+}
+
 /* Where a surface element of voxel v sits (normals.cl): on the voxel face it stands for. The
  * element of an occupied voxel is the inner half of a boundary face, that of an empty voxel
  * the outer half; shifting each by VOXAO_FACE_OFFSET voxel along its outward normal (outwards

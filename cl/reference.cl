@@ -16,6 +16,7 @@
  * any hit with 0 < t < R (voxao_bvh_any). Hit counts are integers: bitwise reproducible.
  */
 #include "bvh.h"
+#include "common.h"
 
 /* Integer hash ("lowbias32", C. Wellons): good avalanche, cheap. */
 inline uint voxao_hash(uint x) {
@@ -63,12 +64,8 @@ inline float3 voxao_cosine_dir(float3 n, float u1, float u2) {
     float s = sincos(phi, &c);
     float x = r * c, y = r * s;
     float z = sqrt(fmax(0.0f, 1.0f - x * x - y * y));
-    /* orthonormal basis around n: Duff et al. 2017 (JCGT 6(1)), branch-free */
-    float sg = n.z >= 0.0f ? 1.0f : -1.0f;
-    float ia = -1.0f / (sg + n.z);
-    float ib = n.x * n.y * ia;
-    float3 t = (float3)(1.0f + sg * n.x * n.x * ia, sg * ib, -sg * n.x);
-    float3 bt = (float3)(ib, sg + n.y * n.y * ia, -n.y);
+    float3 t, bt;
+    voxao_tangent_frame(n, &t, &bt);
     return x * t + y * bt + z * n;
 }
 
