@@ -1,259 +1,7 @@
-/* Analytic voxel ambient occlusion (Geil & Copos 2012, done with the form factor of
- * Baum et al. 1989).
- *
- * A receiver X with unit normal n is occluded by the surface element P (centre c_P, outward
- * normal N_P, area A_P; see normals.cl) by the point-to-patch form factor
- *
- *     F_P = max(0, n.psi) * max(0, -N_P.psi) * A_P / (pi r^2),   psi = (c_P - X) / r.
- *
- * Why 1/pi (the report's rho / (2 pi) with rho = 2): the occluded fraction of the
- * cosine-weighted hemisphere is (1/pi) * integral of cos(theta) over the occluded solid angle,
- * and a patch subtends A_P cos(theta_P) / r^2 of solid angle. With that constant a surface that
- * covers the whole hemisphere gives exactly 1, with no per-scene tuning.
- *
- * Self-occlusion bias (all in voxels): conservative surface voxels reach up to about one voxel
- * beyond the true surface, so a receiver on the surface would be darkened by its own voxel
- * staircase. The receiver is lifted by VOXAO_LIFT (1.5) along n, out of its own band (the lift
- * adapts to the free space along n, see voxao_receiver), and elements closer than
- * VOXAO_TANGENT_SLAB to the lifted tangent plane are excluded (0 by default: the lift alone
- * suffices). A flat plane and a convex sphere then come out unoccluded at every resolution.
- *
- * Methods (VOXAO_METHOD):
- *   0 "formfactor": the plain sum, faithful to the report; over-darkens where several elements
- *     lie in one direction (thick or layered occluders count twice).
- *   1 "binned": the hemisphere is split into VOXAO_BIN_RINGS x VOXAO_BIN_SECTORS bins of equal
- *     cosine-weighted measure (equal-area cells of the unit disk the hemisphere projects onto,
- *     Malley's method). Each bin's summed form factor is capped at the bin's own share
- *     1 / (rings * sectors), so a direction already fully covered is not counted again.
- *
- * Schedules: voxao_ao_item, one work-item per pixel looping over the neighbourhood (many pixels,
- * small neighbourhoods); voxao_ao_group, one work-group per pixel whose items split the rows of
- * the neighbourhood and combine their partial sums with a local-memory tree reduction (few pixels
- * or large neighbourhoods). Both use compensated (Kahan) sums, so they agree to ~1e-7.
- * Do not build with -cl-fast-relaxed-math: it reorders and defeats the compensation.
- */
-#include "common.h"
+/* Entry kernels of the pure voxel estimators (methods formfactor and binned); the maths is
+ * in ao.h. */
+#include "ao.h"
 
-#ifndef VOXAO_METHOD
-#define VOXAO_METHOD 1
-#endif
-#define VOXAO_METHOD_FORMFACTOR 0
-#define VOXAO_METHOD_BINNED 1
-#ifndef VOXAO_BIN_RINGS
-#define VOXAO_BIN_RINGS 4
-#endif
-#ifndef VOXAO_BIN_SECTORS
-#define VOXAO_BIN_SECTORS 8
-#endif
-#if VOXAO_METHOD == VOXAO_METHOD_BINNED
-#define VOXAO_BINS (VOXAO_BIN_RINGS * VOXAO_BIN_SECTORS)
-#else
-#define VOXAO_BINS 1
-#endif
-#ifndef VOXAO_LOCAL_SIZE
-#define VOXAO_LOCAL_SIZE 64
-#endif
-/* Bias in voxels, set by the host (voxao_cl/ao.py documents the defaults). */
-#ifndef VOXAO_LIFT
-#define VOXAO_LIFT 1.5f
-#endif
-#ifndef VOXAO_TANGENT_SLAB
-#define VOXAO_TANGENT_SLAB 0.0f
-#endif
-#define VOXAO_LIFT_STEP 0.25f
-#define VOXAO_LIFT_MAX 3.0f
-#define VOXAO_ESCAPE 2
-/* Elements with area below this (in h^2) are empty space or interior. */
-#define VOXAO_MIN_AREA 1e-4f
-#define VOXAO_PI 3.14159265358979f
-
-/* Azimuth sector of (u, v) among VOXAO_BIN_SECTORS equal sectors starting at angle -pi. With
- * 1, 2, 4 or 8 sectors every boundary is an axis or a diagonal, so sign and magnitude tests
- * give the exact sector without atan2 (the inner loop's most expensive call). */
-inline int voxao_sector(float u, float v) {
-#if VOXAO_BIN_SECTORS == 1
-    return 0;
-#elif VOXAO_BIN_SECTORS == 2 || VOXAO_BIN_SECTORS == 4 || VOXAO_BIN_SECTORS == 8
-    /* octant counted from angle -pi: 0..3 for v < 0, 4..7 for v >= 0 */
-    int octant;
-    if (v < 0.0f) octant = u < 0.0f ? (-u >= -v ? 0 : 1) : (u < -v ? 2 : 3);
-    else octant = u >= 0.0f ? (u > v ? 4 : 5) : (-u <= v ? 6 : 7);
-    return octant / (8 / VOXAO_BIN_SECTORS);
-#else
-    const float phi = atan2(v, u); /* [-pi, pi] */
-    return clamp((int)((phi + VOXAO_PI) * (VOXAO_BIN_SECTORS / (2.0f * VOXAO_PI))), 0,
-                 VOXAO_BIN_SECTORS - 1);
-#endif
-}
-
-/* Equal-measure direction bin of psi: rings in rho^2 = 1 - (n.psi)^2, sectors in azimuth. */
-inline int voxao_bin(float3 psi, float cos_x, float3 t, float3 b) {
-#if VOXAO_METHOD == VOXAO_METHOD_BINNED
-    const float rho2 = max(0.0f, 1.0f - cos_x * cos_x);
-    const int ring = min((int)(rho2 * VOXAO_BIN_RINGS), VOXAO_BIN_RINGS - 1);
-    return ring * VOXAO_BIN_SECTORS + voxao_sector(dot(psi, t), dot(psi, b));
-#else
-    return 0;
-#endif
-}
-
-inline void voxao_kahan_add(float *sum, float *comp, float value) {
-    const float y = value - *comp;
-    const float t = *sum + y;
-    *comp = (t - *sum) - y;
-    *sum = t;
-}
-
-/* Is the voxel holding p (continuous voxel coordinates) empty? Outside the grid is empty. */
-inline int voxao_free(VOXAO_H4_VOLUME elements, float3 p, int4 dims) {
-    if (any(p < 0.0f) || any(p >= convert_float3(dims.xyz))) return 1;
-    return voxao_read_h4(elements, (int4)(convert_int3(floor(p)), 0), dims).w < 0.5f;
-}
-
-/* The free voxel centre nearest `target` within VOXAO_ESCAPE voxels, on the open side of the
- * surface point p with normal n; 0 if there is none. */
-inline int voxao_escape(VOXAO_H4_VOLUME elements, float3 p, float3 n, float3 target, int4 dims,
-                        float3 *x) {
-    const int4 c = (int4)(convert_int3(floor(target)), 0);
-    float best = INFINITY;
-    for (int dz = -VOXAO_ESCAPE; dz <= VOXAO_ESCAPE; ++dz)
-        for (int dy = -VOXAO_ESCAPE; dy <= VOXAO_ESCAPE; ++dy)
-            for (int dx = -VOXAO_ESCAPE; dx <= VOXAO_ESCAPE; ++dx) {
-                const float3 q = convert_float3((c + (int4)(dx, dy, dz, 0)).xyz) + 0.5f;
-                const float dist2 = dot(q - target, q - target);
-                if (dist2 < best && dot(q - p, n) > 0.0f && voxao_free(elements, q, dims)) {
-                    best = dist2;
-                    *x = q;
-                }
-            }
-    return best < INFINITY;
-}
-
-/* Where the receiver at surface point p with normal n sits after the self-occlusion bias;
- * returns 0 when it is enclosed.
- *
- * The lift must end in free space, away from other surfaces. It is VOXAO_LIFT when that ends
- * in an empty voxel (the common case, where the receiver moves continuously with p).
- * Otherwise march along n: the receiver's own voxel band ends at the first empty sample
- * (l_free), another surface starts at the next occupied one (l_next), e.g. the floor under a
- * resting object; the lift is at least l_free (a thick band on a diagonal surface) and at most
- * the middle of the gap (so the nearby surface is not seen edge-on). With no empty sample up
- * to VOXAO_LIFT_MAX the conservative voxels of another surface cover the normal (the foot of
- * a wall, a contact line): step sideways to the nearest free voxel on the open side. With
- * none within VOXAO_ESCAPE voxels the receiver is enclosed. */
-inline int voxao_lifted(VOXAO_H4_VOLUME elements, float3 p, float3 n, int4 dims, float3 *x) {
-    *x = p + VOXAO_LIFT * n;
-    if (VOXAO_LIFT <= 0.0f || voxao_free(elements, *x, dims)) return 1;
-    float l_free = -1.0f, l_next = -1.0f;
-    for (float l = VOXAO_LIFT_STEP; l <= VOXAO_LIFT_MAX && l_next < 0.0f; l += VOXAO_LIFT_STEP) {
-        const int free_here = voxao_free(elements, p + l * n, dims);
-        if (l_free < 0.0f && free_here) l_free = l;
-        else if (l_free >= 0.0f && !free_here) l_next = l;
-    }
-    if (l_free < 0.0f) return voxao_escape(elements, p, n, p + VOXAO_LIFT * n, dims, x);
-    float lift = max(VOXAO_LIFT, l_free);
-    if (l_next > 0.0f) lift = min(lift, 0.5f * (l_free + l_next));
-    *x = p + lift * n;
-    return 1;
-}
-
-/* The receiver after the bias and the inclusive voxel box of its neighbourhood. Returns 0 when
- * nothing can occlude it (no grid in reach, non-finite input), 1 for a receiver to sum, 2 for
- * an enclosed one (fully occluded; with a radius below the lift's reach, unoccluded). */
-inline int voxao_receiver(VOXAO_H4_VOLUME elements, float4 pos, float4 nrm, float radius,
-                          int4 dims, float3 *x, float3 *n, int4 *lo, int4 *hi) {
-    *n = nrm.xyz;
-    if (!all(isfinite(pos.xyz)) || !all(isfinite(*n)) || !(radius > 0.0f)) return 0;
-    if (!voxao_lifted(elements, pos.xyz, *n, dims, x)) {
-        if (radius >= VOXAO_LIFT) return 2;
-        *x = pos.xyz;
-    }
-    const float3 dimf = convert_float3(dims.xyz);
-    if (any(*x + radius < 0.0f) || any(*x - radius > dimf)) return 0;
-    /* voxel centres at i + 0.5 within the radius */
-    const float3 lo_f = clamp(ceil(*x - radius - 0.5f), 0.0f, dimf - 1.0f);
-    const float3 hi_f = clamp(floor(*x + radius - 0.5f), 0.0f, dimf - 1.0f);
-    *lo = (int4)(convert_int3(lo_f), 0);
-    *hi = (int4)(convert_int3(hi_f), 0);
-    return 1;
-}
-
-/* The x-range of one row (y, z) inside the sphere and above the tangent slab; 0 if empty. */
-inline int voxao_row_range(float3 x, float3 n, float radius, int y, int z, int4 lo, int4 hi,
-                           int *i0, int *i1) {
-    const float dy = (float)y + 0.5f - x.y;
-    const float dz = (float)z + 0.5f - x.z;
-    const float rem = radius * radius - dy * dy - dz * dz;
-    if (rem < 0.0f) return 0;
-    const float half_w = sqrt(rem);
-    float a = x.x - half_w - 0.5f, b = x.x + half_w - 0.5f;
-    /* tangent slab: n.x (i + 0.5 - x.x) > s */
-    const float s = VOXAO_TANGENT_SLAB - n.y * dy - n.z * dz;
-    if (fabs(n.x) > 1e-6f) {
-        const float edge = x.x - 0.5f + s / n.x;
-        /* strictly above the slab, as the y/z rows and the tree: the first index > edge */
-        if (n.x > 0.0f) a = max(a, floor(edge) + 1.0f); else b = min(b, ceil(edge) - 1.0f);
-    } else if (s >= 0.0f) {
-        return 0;
-    }
-    if (!(a <= b)) return 0;
-    *i0 = max(lo.x, (int)ceil(a));
-    *i1 = min(hi.x, (int)floor(b));
-    return *i0 <= *i1;
-}
-
-/* Add the form factor of one element (area-weighted outward normal e, in h^2) seen along d. */
-inline void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b, float *sum,
-                              float *comp) {
-    const float r2 = dot(d, d);
-    const float3 psi = d * rsqrt(r2);
-    const float cos_x = dot(n, psi);
-    const float cos_p_area = -dot(e, psi); /* cos(theta_P) * A_P */
-    /* written so a NaN (an element at the receiver itself: r2 = 0) is rejected too */
-    if (!(cos_x > 0.0f && cos_p_area > 0.0f)) return;
-    const int k = voxao_bin(psi, cos_x, t, b);
-    voxao_kahan_add(&sum[k], &comp[k], cos_x * cos_p_area / (VOXAO_PI * r2));
-}
-
-/* Add the form factors of one row of voxels [i0, i1] to the bins; returns the lookups made. */
-inline uint voxao_sum_row(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 n, float3 t,
-                          float3 b, int y, int z, int i0, int i1, float *sum, float *comp) {
-    for (int i = i0; i <= i1; ++i) {
-        const float4 e = voxao_read_h4(elements, (int4)(i, y, z, 0), dims);
-        if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
-        const float3 d = voxao_element_position((int4)(i, y, z, 0), e) - x;
-        voxao_add_element(d, e.xyz, n, t, b, sum, comp);
-    }
-    return (uint)(i1 - i0 + 1);
-}
-
-/* All rows of the inclusive box [lo, hi] inside the sphere and above the tangent slab. */
-inline uint voxao_sum_box(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 n, float3 t,
-                          float3 b, float radius, int4 lo, int4 hi, int first_row,
-                          int row_step, float *sum, float *comp) {
-    const int rows_y = hi.y - lo.y + 1;
-    const int rows = rows_y * (hi.z - lo.z + 1);
-    uint lookups = 0;
-    for (int row = first_row; row < rows; row += row_step) {
-        const int y = lo.y + row % rows_y, z = lo.z + row / rows_y;
-        int i0, i1;
-        if (voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1))
-            lookups += voxao_sum_row(elements, dims, x, n, t, b, y, z, i0, i1, sum, comp);
-    }
-    return lookups;
-}
-
-/* Occlusion from the bins: capped per bin (binned) or the plain sum (formfactor). */
-inline float voxao_resolve(const float *bins) {
-#if VOXAO_METHOD == VOXAO_METHOD_BINNED
-    const float share = 1.0f / (float)VOXAO_BINS;
-    float total = 0.0f;
-    for (int k = 0; k < VOXAO_BINS; ++k) total += min(bins[k], share);
-    return total;
-#else
-    return bins[0];
-#endif
-}
 
 /* Work counters per receiver (uint4): voxel lookups, far-field aggregate terms, nodes skipped
  * as empty, nodes visited. */
@@ -270,7 +18,8 @@ __kernel void voxao_ao_item(__global const float4 *pos_voxel, __global const flo
     const int rc = voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi);
     if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
-        lookups = voxao_sum_box(elements, dims, x, n, t, b, radius, lo, hi, 0, 1, sum, comp);
+        lookups = voxao_sum_box(elements, dims, x, n, t, b, (float3)(0.0f), radius, lo, hi, 0,
+                                1, sum, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) sum[q] -= comp[q];
     occlusion[k] = rc == 2 ? 1.0f : voxao_resolve(sum);
@@ -321,110 +70,11 @@ void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *nor
         voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi) : 0;
     if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
-        lookups = voxao_sum_box(elements, dims, x, n, t, b, radius, lo, hi, get_local_id(0),
-                                VOXAO_LOCAL_SIZE, sum, comp);
+        lookups = voxao_sum_box(elements, dims, x, n, t, b, (float3)(0.0f), radius, lo, hi,
+                                get_local_id(0), VOXAO_LOCAL_SIZE, sum, comp);
     }
     voxao_group_reduce(partial, sum, comp, counters, (uint4)(lookups, 0u, 0u, 0u), k, n_list,
                        rc == 2, occlusion, work);
-}
-
-/* ---- Skipping what the scene does not need: traversal of the element pyramid -------------
- *
- * pyramid.cl sums the elements per brick of VOXAO_BRICK^3 voxels (4^3: measured 2-4x faster
- * than 8^3 on the bunny at 128-256, same error) and up a pyramid of 2x
- * coarser levels. The traversal starts at the VOXAO_START_LEVEL nodes overlapping the
- * neighbourhood box and descends; a node is dropped without touching its voxels when it holds
- * no element (empty space or solid interior), lies outside the radius, or lies entirely below
- * the tangent slab. At level 0 the brick's voxels are summed exactly as above.
- *
- * Far field (VOXAO_FAR_KAPPA > 0, the error control): a node whose nearest point is farther
- * than kappa times its size is summed as its group aggregates (summed area-weighted normal at
- * the area-weighted centroid, one per group of similarly facing elements), a Barnes-Hut opening criterion: the node subtends at most
- * ~1/kappa radians, so its elements share nearly one direction and distance. Each doubling of
- * the radius then adds a constant number of nodes instead of 8x the voxels.
- * VOXAO_FAR_KAPPA == 0 keeps the sum exact: only empty and unreachable nodes are skipped.
- */
-#ifndef VOXAO_FAR_KAPPA
-#define VOXAO_FAR_KAPPA 0.0f
-#endif
-#ifndef VOXAO_BRICK
-#define VOXAO_BRICK 4
-#endif
-#ifndef VOXAO_START_LEVEL
-#define VOXAO_START_LEVEL 0
-#endif
-/* DFS stack: a popped inner node pushes at most 8 children, so 7 per level plus one. The host
- * keeps the number of levels at most 9. */
-#define VOXAO_STACK_SIZE 64
-#ifndef VOXAO_GROUPS
-#define VOXAO_GROUPS 6
-#endif
-
-inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
-                                int node, float3 x, float3 n, float3 t, float3 b, float radius,
-                                float *sum, float *comp) {
-    for (int o = 0; o < VOXAO_GROUPS; ++o) {
-        const float4 v = oct_vec[VOXAO_GROUPS * node + o];
-        if (v.w <= 0.0f) continue;
-        const float3 d = oct_pos[VOXAO_GROUPS * node + o].xyz - x;
-        if (dot(d, d) > radius * radius || dot(n, d) <= VOXAO_TANGENT_SLAB) continue;
-        voxao_add_element(d, v.xyz, n, t, b, sum, comp);
-    }
-}
-
-/* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
-inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const int4 *levels,
-                            __global const float4 *oct_vec, __global const float4 *oct_pos,
-                            __global const uint *count, float3 x, float3 n, float3 t, float3 b,
-                            float radius, int4 lo, int4 hi, int first, int step, float *sum,
-                            float *comp) {
-    uint4 work = (uint4)(0u);
-    const int start_size = VOXAO_BRICK << VOXAO_START_LEVEL;
-    const int4 s_lo = lo / start_size, s_hi = hi / start_size;
-    const int4 s_n = s_hi - s_lo + 1;
-    const int n_start = s_n.x * s_n.y * s_n.z;
-    int stack[VOXAO_STACK_SIZE];
-    for (int q = first; q < n_start; q += step) {
-        const int4 sc = s_lo + (int4)(q % s_n.x, (q / s_n.x) % s_n.y, q / (s_n.x * s_n.y), 0);
-        const int4 si = levels[VOXAO_START_LEVEL];
-        int sp = 0;
-        stack[sp++] = (sc.x + si.x * (sc.y + si.y * sc.z)) * 16 + VOXAO_START_LEVEL;
-        while (sp > 0) {
-            const int code = stack[--sp];
-            const int level = code & 15, idx = code >> 4;
-            const int4 info = levels[level];
-            work.w++;
-            if (count[info.w + idx] == 0u) { work.z++; continue; }
-            const int size = VOXAO_BRICK << level;
-            const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y), 0);
-            const int4 box_lo = c * size, box_hi = min(box_lo + size, dims) - 1; /* inclusive */
-            /* voxel centres span [box_lo + 0.5, box_hi + 0.5] */
-            const float3 c_lo = convert_float3(box_lo.xyz) + 0.5f;
-            const float3 c_hi = convert_float3(box_hi.xyz) + 0.5f;
-            const float3 gap = fmax(fmax(c_lo - x, x - c_hi), 0.0f);
-            const float d2 = dot(gap, gap);
-            if (d2 > radius * radius) continue;
-            const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
-            if (dot(n, mid - x) + dot(fabs(n), half_ext) <= VOXAO_TANGENT_SLAB) continue;
-            if (VOXAO_FAR_KAPPA > 0.0f && d2 > (VOXAO_FAR_KAPPA * size) * (VOXAO_FAR_KAPPA * size)) {
-                voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, radius, sum, comp);
-                work.y++;
-                continue;
-            }
-            if (level == 0) {
-                work.x += voxao_sum_box(elements, dims, x, n, t, b, radius, max(box_lo, lo),
-                                        min(box_hi, hi), 0, 1, sum, comp);
-                continue;
-            }
-            const int4 ci = levels[level - 1];
-            for (int k = 7; k >= 0; --k) {
-                const int4 cc = 2 * c + (int4)(k & 1, (k >> 1) & 1, (k >> 2) & 1, 0);
-                if (cc.x < ci.x && cc.y < ci.y && cc.z < ci.z)
-                    stack[sp++] = (cc.x + ci.x * (cc.y + ci.y * cc.z)) * 16 + level - 1;
-            }
-        }
-    }
-    return work;
 }
 
 __kernel void voxao_ao_tree_item(__global const float4 *pos_voxel, __global const float4 *normal,
@@ -444,7 +94,7 @@ __kernel void voxao_ao_tree_item(__global const float4 *pos_voxel, __global cons
     if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
         counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
-                                  radius, lo, hi, 0, 1, sum, comp);
+                                  (float3)(0.0f), radius, lo, hi, 0, 1, sum, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) sum[q] -= comp[q];
     occlusion[k] = rc == 2 ? 1.0f : voxao_resolve(sum);
@@ -470,7 +120,8 @@ void voxao_ao_tree_group(__global const float4 *pos_voxel, __global const float4
     if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
         mine = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
-                              radius, lo, hi, get_local_id(0), VOXAO_LOCAL_SIZE, sum, comp);
+                              (float3)(0.0f), radius, lo, hi, get_local_id(0), VOXAO_LOCAL_SIZE,
+                              sum, comp);
     }
     voxao_group_reduce(partial, sum, comp, counters, mine, k, n_list, rc == 2, occlusion, work);
 }

@@ -18,16 +18,6 @@
 #include "bvh.h"
 #include "common.h"
 
-/* Integer hash ("lowbias32", C. Wellons): good avalanche, cheap. */
-inline uint voxao_hash(uint x) {
-    x ^= x >> 16;
-    x *= 0x7feb352du;
-    x ^= x >> 15;
-    x *= 0x846ca68bu;
-    x ^= x >> 16;
-    return x;
-}
-
 inline uint voxao_reverse_bits(uint x) {
     x = ((x >> 1) & 0x55555555u) | ((x & 0x55555555u) << 1);
     x = ((x >> 2) & 0x33333333u) | ((x & 0x33333333u) << 2);

@@ -26,8 +26,9 @@ try:
 except Exception:  # pragma: no cover - reported by runtime.get_runtime
     cl = cla = None
 
-METHODS = ('binned', 'formfactor')
-METHOD_IDS = {'formfactor': 0, 'binned': 1}  # VOXAO_METHOD in cl/ao.cl
+METHODS = ('hybrid', 'binned', 'formfactor')
+# VOXAO_METHOD in cl/ao.h; the hybrid estimator (cl/hybrid.cl) uses the binned sums
+METHOD_IDS = {'formfactor': 0, 'binned': 1, 'hybrid': 1}
 SCHEDULES = ('auto', 'item', 'group')
 STENCILS = ('central', 'sobel')
 DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
@@ -51,6 +52,14 @@ class AOSettings:
     skip: traverse the element pyramid, skipping empty and unreachable bricks (exact).
     far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
     summed as its group aggregates (0 = off, exact). Needs ``skip``.
+    near_radius_vox, near_rays: the hybrid method's exact near field (cl/hybrid.cl): rays
+    against the triangles out to this many voxels, ``near_rays`` per direction bin; the voxel
+    sum covers the rest of the radius from the true surface point (no lift), starting
+    ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
+    front of the true surface, so an occluder just beyond the rays has its elements just
+    inside them (the per-bin cap keeps the overlap from counting twice).
+    element_inset_vox: elements move this far further in, against their normals (see
+    cl/common.h). seed: the hybrid's per-pixel sample rotation.
     """
 
     radius_world: float
@@ -65,6 +74,11 @@ class AOSettings:
     face_offset_vox: float = 0.5
     skip: bool = True
     far_field: float = 2.0
+    near_radius_vox: float = 3.0
+    near_overlap_vox: float = 1.0
+    near_rays: int = 1
+    element_inset_vox: float = 0.0
+    seed: int = 0
 
     def __post_init__(self):
         r = self.radius_world
@@ -84,6 +98,14 @@ class AOSettings:
             raise VoxaoError(f'far-field kappa must be >= 0 (0 turns it off), got {self.far_field}')
         if self.far_field > 0 and not self.skip:
             raise VoxaoError('the far field needs the pyramid: use skip=True or far_field=0')
+        if self.method == 'hybrid':
+            if not self.skip:
+                raise VoxaoError('the hybrid method needs the pyramid: use skip=True')
+            if not (np.isfinite(self.near_radius_vox) and self.near_radius_vox > 0):
+                raise VoxaoError('near_radius_vox must be a positive number of voxels')
+            if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
+                raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
+                                 f'{self.near_rays!r}')
         if not (self.lift_vox >= 0 and self.tangent_slab_vox >= 0):
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
 
@@ -292,6 +314,7 @@ class AOEstimator:
                     VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
                     VOXAO_LOCAL_SIZE=local_size, VOXAO_FAR_KAPPA=float(s.far_field),
                     VOXAO_FACE_OFFSET=float(s.face_offset_vox),
+                    VOXAO_ELEMENT_INSET=float(s.element_inset_vox),
                     VOXAO_BRICK=ElementPyramid.BRICK, VOXAO_GROUPS=ElementPyramid.GROUPS,
                     VOXAO_START_LEVEL=start_level)
 

@@ -16,11 +16,13 @@ import numpy as np
 from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
 from .camera import Camera, check_near_far, view_z_from_depth
 from .errors import VoxaoError
+from .hybrid import HybridEstimator, make_estimator
 from .mesh import as_mesh
 from .runtime import get_runtime
 
 DEFAULT_RESOLUTION = 128
 DEFAULT_RADIUS_FRACTION = 0.1  # of the bounding-box diagonal
+FILLS = ('auto', 'solid', 'surface')
 
 
 @dataclass
@@ -43,12 +45,15 @@ class Scene:
 
     mesh: a :class:`voxao_cl.mesh.Mesh`, a trimesh object or a path. resolution: voxels along
     the bounding box's longest axis. radius: AO radius in world units (default 0.1 x the
-    bounding-box diagonal). storage: 'auto', 'image3d', 'image2d_array' or 'buffer'. Other
-    keywords go to :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
+    bounding-box diagonal). storage: 'auto', 'image3d', 'image2d_array' or 'buffer'.
+    fill: 'auto' (solid fill, then every region of it a camera sees into is carved back to
+    air, see :mod:`voxao_cl.freespace`), 'solid' (the fill as the mesh gives it) or 'surface'
+    (the shell only); ``solid=False`` is the same as 'surface'. Other keywords go to
+    :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
     """
 
     def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
-                 solid=True, device=None, view=None, **settings):
+                 solid=True, device=None, view=None, fill='auto', **settings):
         from .bvh import BVH
         from .voxels import voxelize
         self.runtime = get_runtime(device)
@@ -63,17 +68,24 @@ class Scene:
         # beyond the one-voxel border central differences read. A view-limited grid covers
         # what the given cameras see, grown by the AO radius.
         region = None if view is None else self.view_region(view, resolution)
-        self.grid = voxelize(self.mesh, resolution, solid=solid, runtime=self.runtime,
-                             region=region)
+        if fill not in FILLS:
+            raise VoxaoError(f'unknown fill {fill!r}; use one of {", ".join(FILLS)}')
+        self.fill = 'surface' if solid is False else fill
+        self._region, self._storage, self._surface = region, storage, None
+        self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
+                             runtime=self.runtime, region=region)
         t2 = time.perf_counter()
         self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
         t3 = time.perf_counter()
-        self.estimator = AOEstimator(self.runtime, self.volume, self.settings)
+        self.estimator = make_estimator(self.runtime, self.volume, self.settings, self.bvh)
+        self._stale_volumes = []
+        self.air_carved_voxels = 0
         self.unprojector = Unprojector(self.runtime)
         self.setup_stats = {
             'device': self.runtime.name, 'grid_dims': list(map(int, self.grid.dims)),
             'voxel_size': float(self.grid.voxel_size), 'resolution': int(resolution),
             'occupied_voxels': int(self.grid.occupancy.sum()), 'view_limited': region is not None,
+            'fill': self.fill,
             'voxelize_wall_ms': 1e3 * (t2 - t1), 'normals_wall_ms': 1e3 * (t3 - t2),
             'bvh_build_ms': 1e3 * (t1 - t0), **{f'voxelize_{k}': v for k, v in
                                                  getattr(self.grid, 'stats', {}).items()},
@@ -104,7 +116,8 @@ class Scene:
 
     def with_settings(self, **changes) -> 'AOEstimator':
         """An estimator with other settings over the same gradient volume (no re-voxelizing)."""
-        return AOEstimator(self.runtime, self.volume, self.settings.replace(**changes))
+        return make_estimator(self.runtime, self.volume, self.settings.replace(**changes),
+                              self.bvh)
 
     def render(self, camera=None, estimator=None) -> AOResult:
         """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
@@ -114,6 +127,7 @@ class Scene:
         t0 = time.perf_counter()
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
         stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
+        stats['air_carved_voxels'] = self.carve_seen_air(camera, gbuf.pos_world, gbuf.mask)
         result = self._shade(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
                              gbuf.normal_world, estimator)
         result.stats.update(stats)
@@ -134,13 +148,49 @@ class Scene:
         if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
             check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
         check_frame_memory(camera, self.runtime)
+        pos = _positions(camera, depth, kind, near, far)
+        carved = self.carve_seen_air(camera, pos, np.isfinite(pos).all(axis=-1))
         if normals is None:
-            normals = normals_from_positions(_positions(camera, depth, kind, near, far),
-                                             camera.eye)
-        return self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
+            normals = normals_from_positions(pos, camera.eye)
+        result = self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
+        result.stats['air_carved_voxels'] = carved
+        return result
+
+    def carve_seen_air(self, camera, pos_world, mask) -> int:
+        """With fill 'auto': carve the fill regions this view sees into back to air and
+        rebuild the gradient volume, pyramid and estimator (once per region: later views see
+        air there). pos_world (H, W, 3) world points, mask (H, W) foreground. Returns the
+        voxels carved now."""
+        from .freespace import fill_regions_seen, seed_points
+        from .voxels import voxelize
+        if self.fill != 'auto':
+            return 0
+        seeds = seed_points(camera, pos_world, mask, self.grid.voxel_size)
+        seeds = self.grid.voxel_index(seeds[self.grid.occupied(seeds)])
+        if not len(seeds):  # the usual outside view: every seed already in air
+            return 0
+        if self._surface is None:
+            self._surface = voxelize(self.mesh, self.setup_stats['resolution'], solid=False,
+                                     runtime=self.runtime, region=self._region).occupancy
+        carve = fill_regions_seen(self.grid.occupancy, self._surface, seeds)
+        carved = int(carve.sum())
+        if carved:
+            self.grid.occupancy[carve] = 0
+            self._stale_volumes.append(self.volume)
+            self.volume = GradientVolume(self.runtime, self.grid, self._storage,
+                                         self.settings.stencil)
+            self.estimator = make_estimator(self.runtime, self.volume, self.settings, self.bvh)
+            self.air_carved_voxels += carved
+            self.setup_stats.update(self.volume.stats, air_carved_voxels=self.air_carved_voxels,
+                                    occupied_voxels=int(self.grid.occupancy.sum()))
+            if self.settings.skip:
+                self.setup_stats.update(self.volume.pyramid.stats)
+        return carved
 
     def _shade(self, camera, depth, kind, near, far, normals, estimator) -> AOResult:
         estimator = estimator or self.estimator
+        if any(estimator.volume is v for v in self._stale_volumes):  # made before a carve
+            estimator = make_estimator(self.runtime, self.volume, estimator.settings, self.bvh)
         normals = np.asarray(normals, np.float32)
         bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
         if bad.any():  # a pixel without a usable normal faces the camera
@@ -148,7 +198,11 @@ class Scene:
             normals[bad] = -camera.ray_directions()[bad]
         pixel_list, pos, nrm, n, stats = self.unprojector.run(camera, depth, normals, self.grid,
                                                               kind, near, far)
-        occlusion, ao_stats = estimator.run(pos, nrm, n)
+        if isinstance(estimator, HybridEstimator):
+            occlusion, ao_stats = estimator.run(pos, nrm, n, pixel_list,
+                                                _max_eye_distance(camera, self.mesh))
+        else:
+            occlusion, ao_stats = estimator.run(pos, nrm, n)
         stats.update(ao_stats)
         visibility = np.full(camera.width * camera.height, np.nan, np.float32)
         if n:
@@ -183,6 +237,12 @@ def check_frame_memory(camera, runtime=None):
             raise VoxaoError(f'a {size} frame needs {FRAME_DEVICE_BYTES_PER_PIXEL * n_pix / gib:.2f}'
                              f' GiB buffers but {runtime.name} allocates at most '
                              f'{limit / gib:.2f} GiB at once; choose a smaller --size')
+
+
+def _max_eye_distance(camera, mesh) -> float:
+    """The farthest the mesh's bounding box reaches from the eye (world units)."""
+    corners = np.array(np.meshgrid(*mesh.bounds.T)).reshape(3, -1).T
+    return float(np.linalg.norm(corners - camera.eye, axis=1).max())
 
 
 def _positions(camera, depth, kind, near, far):

@@ -125,3 +125,55 @@ def write_demo(path) -> None:
 if __name__ == '__main__':  # python -m voxao_cl.scenes data/demo_scene.obj
     import sys
     write_demo(sys.argv[1] if len(sys.argv) > 1 else 'demo_scene.obj')
+
+
+def room(size=(10.0, 3.0, 10.0), inward=True, ceiling=True, table=True) -> Mesh:
+    """A closed box room (floor y = 0) with a table in the middle, to be seen from inside.
+
+    inward: the walls' normals face into the room (False: out, as a box's would). ceiling:
+    False leaves the top open. The table is a 2 x 0.1 x 1 top at height 0.75 on four legs."""
+    import trimesh.creation as tc
+    sx, sy, sz = size
+    shell = tc.box((sx, sy, sz))
+    shell.apply_translation((0.0, sy / 2, 0.0))
+    faces = np.asarray(shell.faces)
+    if not ceiling:
+        up = np.asarray(shell.face_normals)[:, 1] > 0.5
+        faces = faces[~up]
+    if inward:
+        faces = faces[:, ::-1]
+    parts = [Mesh(np.asarray(shell.vertices), faces, name='walls').to_trimesh()]
+    if table:
+        parts.append(_at(tc.box((2.0, 0.1, 1.0)), (0.0, 0.75, 0.0)))
+        for x in (-0.9, 0.9):
+            for z in (-0.4, 0.4):
+                parts.append(_at(tc.box((0.08, 0.7, 0.08)), (x, 0.35, z)))
+    return _concat(parts, 'room')
+
+
+def room_camera(width=96, height=72):
+    """A view from inside :func:`room`: the table, the floor and two walls."""
+    from .camera import Camera
+    return Camera((-3.0, 1.8, 3.5), (0.5, 0.5, -1.0), fov_deg=70, width=width, height=height)
+
+
+def v_groove(opening_deg=90.0, length=2.0, depth=1.0) -> Mesh:
+    """Two planes meeting along the x axis at ``opening_deg``, opening towards +y (a closed
+    wedge-shaped solid). At the apex line the cosine-weighted visibility is sin(beta / 2)
+    for walls of infinite extent (beta = the opening angle)."""
+    half = np.radians(opening_deg) / 2
+    dy, dz = depth * np.cos(half), depth * np.sin(half)
+    x0, x1 = -length / 2, length / 2
+    v = np.array([[x0, 0, 0], [x1, 0, 0],                 # apex
+                  [x0, dy, -dz], [x1, dy, -dz],            # wall A rim
+                  [x0, dy, dz], [x1, dy, dz],              # wall B rim
+                  [x0, -0.3 * depth, -dz], [x1, -0.3 * depth, -dz],   # base
+                  [x0, -0.3 * depth, dz], [x1, -0.3 * depth, dz]], np.float64)
+    f = np.array([[0, 3, 1], [0, 2, 3],        # wall A (faces up into the groove)
+                  [0, 1, 5], [0, 5, 4],        # wall B
+                  [2, 6, 7], [2, 7, 3],        # outer side A
+                  [4, 5, 9], [4, 9, 8],        # outer side B
+                  [6, 8, 9], [6, 9, 7],        # base
+                  [0, 4, 8], [0, 8, 6], [0, 6, 2],    # end cap x0
+                  [1, 3, 7], [1, 7, 9], [1, 9, 5]])   # end cap x1
+    return Mesh(v, f, name='v_groove')

@@ -1,0 +1,128 @@
+/* The hybrid estimator: an exact near field by short rays against the triangles, the voxel
+ * far field of ao.h beyond it, combined per direction bin so no direction counts twice.
+ *
+ * Why: conservative voxels fill creases and contacts narrower than a voxel, and the receiver
+ * bias (lift, escape) then carries the receiver out of them, so the pure voxel estimators
+ * come out bright exactly where AO matters most. Below a few voxels the triangles themselves
+ * are cheap to ask: a ray of length r0 (VOXAO_NEAR_RADIUS voxels, near_world in world units)
+ * visits only the few BVH nodes around the receiver.
+ *
+ * For receiver x on the true surface (the G-buffer position) with unit normal n:
+ *   near:  per direction bin k (the binned method's VOXAO_BIN_RINGS x VOXAO_BIN_SECTORS cells
+ *          of equal cosine-weighted measure), VOXAO_NEAR_RAYS_PER_BIN cosine-distributed rays
+ *          stratified inside the cell, any hit with 0 < t < r0: h_k = hits / rays.
+ *   far:   the form factors f_k of the voxel elements at distances in [r0, R] from x (the
+ *          receiver is not lifted: everything closer than r0, its own voxel band included,
+ *          belongs to the near field), by the element pyramid and its far-field aggregates.
+ *   bin:   occ_k = share h_k + min(f_k, share (1 - h_k)), share = 1 / bins. The far field may
+ *          only fill the part of the bin the near field left open: a direction closed below
+ *          r0 adds nothing beyond it.
+ * Rays are stratified per bin with a per-pixel Cranley-Patterson rotation from a hash of the
+ * pixel index and the seed: deterministic per pixel, independent of the batching.
+ */
+#include "bvh.h"
+#include "ao.h"
+
+#ifndef VOXAO_NEAR_RAYS_PER_BIN
+#define VOXAO_NEAR_RAYS_PER_BIN 1
+#endif
+#if VOXAO_METHOD != VOXAO_METHOD_BINNED
+#error "the hybrid estimator needs the direction bins (VOXAO_METHOD 1)"
+#endif
+
+#define VOXAO_GOLDEN 0.61803398875f
+
+/* Cosine-distributed unit direction in bin (ring, sector) at (u, v) in [0, 1)^2: the bin is
+ * the cell [ring, ring + 1) / rings in rho^2 and [sector, sector + 1) / sectors in azimuth
+ * (from -pi, as voxao_sector) of the unit disk the hemisphere projects onto. */
+inline float3 voxao_bin_direction(int bin, float u, float v, float3 n, float3 t, float3 b) {
+    const int ring = bin / VOXAO_BIN_SECTORS, sector = bin % VOXAO_BIN_SECTORS;
+    const float rho2 = ((float)ring + u) * (1.0f / VOXAO_BIN_RINGS);
+    const float phi = -VOXAO_PI + (2.0f * VOXAO_PI / VOXAO_BIN_SECTORS) * ((float)sector + v);
+    float c;
+    const float s = sincos(phi, &c);
+    const float rho = sqrt(rho2);
+    return rho * (c * t + s * b) + sqrt(max(0.0f, 1.0f - rho2)) * n;
+}
+
+/* 32-bit hash to [0, 1). */
+inline float voxao_hash_unit(uint h) {
+    return (float)(h >> 8) * (1.0f / 16777216.0f);
+}
+
+/* Near-field hit fractions per bin for the receiver at org (BVH local frame, already offset
+ * along n) with frame (n, t, b); returns the rays traced. */
+inline uint voxao_near_field(__global const float4 *nodes, __global const float4 *tris,
+                             float3 org, float3 n, float3 t, float3 b, float near_world,
+                             uint key, float *near) {
+    const uint h = voxao_hash(key);
+    const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
+    for (int k = 0; k < VOXAO_BINS; ++k) {
+        int hits = 0;
+        for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
+            /* a rank-1 lattice in the cell, rotated per pixel and bin */
+            const float rot = (float)k * VOXAO_GOLDEN;
+            float u = ((float)j + 0.5f) / VOXAO_NEAR_RAYS_PER_BIN + ru + rot;
+            float v = (float)j * VOXAO_GOLDEN + rv + rot * VOXAO_GOLDEN;
+            u -= floor(u);
+            v -= floor(v);
+            const float3 dir = voxao_bin_direction(k, u, v, n, t, b);
+            hits += voxao_bvh_any(nodes, tris, org, dir, 0.0f, near_world);
+        }
+        near[k] = (float)hits * (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
+    }
+    return (uint)(VOXAO_BINS * VOXAO_NEAR_RAYS_PER_BIN);
+}
+
+/* The bins combined: the far field fills only what the near field left open. */
+inline float voxao_resolve_hybrid(const float *near, const float *far) {
+    const float share = 1.0f / (float)VOXAO_BINS;
+    float total = 0.0f;
+    for (int k = 0; k < VOXAO_BINS; ++k)
+        total += share * near[k] + min(far[k], share * (1.0f - near[k]));
+    return total;
+}
+
+/* One work-item per listed receiver. pos_voxel: true surface points in voxel coordinates;
+ * grid_local: xyz = grid origin minus BVH origin (world units), w = voxel size, so the BVH
+ * local position is grid_local.xyz + w * pos_voxel; eps_world: the ray origin offset along
+ * n; pixel_list: the pixel index of each receiver (the key of its sample rotation). Work
+ * counters: voxel lookups, far-field aggregate terms, near rays, nodes visited. */
+__kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const float4 *normal,
+                              const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
+                              const float radius, __global float *occlusion,
+                              __global uint4 *work, __global const int4 *levels,
+                              __global const float4 *oct_vec, __global const float4 *oct_pos,
+                              __global const uint *count, __global const float4 *nodes,
+                              __global const float4 *tris, __global const int *pixel_list,
+                              const float4 grid_local, const float near_world,
+                              const float eps_world, const uint seed) {
+    const int k = get_global_id(0);
+    if (k >= n_list) return;
+    float far[VOXAO_BINS], comp[VOXAO_BINS], near[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q) far[q] = comp[q] = near[q] = 0.0f;
+    float3 x, n, t, b;
+    int4 lo, hi;
+    uint4 counters = (uint4)(0u);
+    const float4 p = pos_voxel[k];
+    const int rc = voxao_receiver(elements, p, normal[k], radius, dims, &x, &n, &lo, &hi);
+    if (all(isfinite(p.xyz)) && all(isfinite(normal[k].xyz))) {
+        n = normal[k].xyz;
+        voxao_tangent_frame(n, &t, &b);
+        const float3 org = grid_local.xyz + grid_local.w * p.xyz + eps_world * n;
+        counters.z = voxao_near_field(nodes, tris, org, n, t, b, near_world,
+                                      (uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u),
+                                      near);
+        if (rc == 1) {
+            const uint4 w = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x,
+                                           n, t, b, x - p.xyz, radius, lo, hi, 0, 1, far,
+                                           comp);
+            counters.x = w.x;
+            counters.y = w.y;
+            counters.w = w.w;
+        }
+    }
+    for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
+    occlusion[k] = voxao_resolve_hybrid(near, far);
+    work[k] = counters;
+}

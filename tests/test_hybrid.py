@@ -1,0 +1,102 @@
+"""The hybrid estimator: exact near field by short rays, voxel far field, the fill's seen air."""
+import numpy as np
+import pytest
+
+from voxao_cl.camera import Camera
+from voxao_cl.metrics import rmse
+from voxao_cl.reference import reference_ao
+from voxao_cl.scene import Scene
+from voxao_cl.scenes import (plane, room, room_camera, sphere, sphere_over_plane,
+                             sphere_over_plane_visibility, v_groove)
+
+
+@pytest.mark.parametrize('resolution', [32, 128])
+def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
+    for mesh, name in ((plane(1.0, thickness=0.04), 'plane'), (sphere(0.5), 'sphere')):
+        scene = Scene(mesh, resolution=resolution, radius=0.3, device=runtime, method='hybrid')
+        cam = Camera((0.4, 2.0, 1.2), (0.0, 0.0, 0.0), fov_deg=35, width=48, height=48)
+        v = scene.render(cam).visibility
+        fg = np.isfinite(v)
+        if name == 'plane':  # away from the slab's rim, a real occluder
+            fg[:8] = fg[-8:] = False
+            fg[:, :8] = fg[:, -8:] = False
+        assert fg.sum() > 100
+        assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
+
+
+@pytest.mark.parametrize('opening_deg', [60.0, 90.0, 120.0])
+def test_v_groove_apex_is_exact(runtime, opening_deg):
+    """At the apex of a V-groove V = sin(beta/2): a crease no voxel resolves."""
+    scene = Scene(v_groove(opening_deg, length=2.0, depth=1.0), resolution=64, radius=0.4,
+                  device=runtime, method='hybrid', near_rays=4)
+    x = np.linspace(-0.4, 0.4, 9)
+    pts = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+    occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(x), 1)))
+    expected = np.sin(np.radians(opening_deg) / 2)
+    assert np.abs((1.0 - occ) - expected).max() < 0.03, (1.0 - occ, expected)
+
+
+def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
+    """The same apex through the pure voxel method: the conservative voxels fill the crease
+    and the lift carries the receiver out of it (the defect the near field fixes)."""
+    scene = Scene(v_groove(60.0), resolution=64, radius=0.4, device=runtime, method='binned')
+    pts = np.array([[0.0, 0.0, 0.0]])
+    v_voxel = 1.0 - scene.estimator.occlusion_at(pts, [[0.0, 1.0, 0.0]])[0]
+    assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
+
+
+@pytest.mark.parametrize('resolution', [64, 128])
+def test_sphere_resting_on_a_plane_contact(runtime, resolution):
+    """Points on the plane around the contact of a resting sphere (h = a):
+    V = 1 - a^3 / (a^2 + d^2)^(3/2), down to 0 at the contact itself."""
+    a = 0.3
+    mesh = sphere_over_plane(a, a, half_size=0.8, thickness=0.05, subdivisions=6)
+    scene = Scene(mesh, resolution=resolution, radius=1.0, device=runtime, method='hybrid',
+                  near_rays=2)
+    d = np.linspace(0.02, 0.7, 18)
+    pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
+    occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
+    err = np.abs((1.0 - occ) - sphere_over_plane_visibility(d, a, a))
+    assert err.max() <= 0.03, (resolution, err.round(3))
+
+
+def test_hybrid_is_deterministic_and_seeded(runtime):
+    mesh = sphere_over_plane(0.3, 0.35, half_size=0.8)
+    scene = Scene(mesh, resolution=64, device=runtime, method='hybrid')
+    cam = scene.default_camera(64, 64)
+    a = scene.render(cam).visibility
+    b = scene.render(cam).visibility
+    c = scene.render(cam, scene.with_settings(seed=7)).visibility
+    assert np.array_equal(a, b, equal_nan=True)
+    fg = np.isfinite(a)
+    assert not np.array_equal(a[fg], c[fg])
+    assert abs(np.nanmean(a) - np.nanmean(c)) < 0.01
+
+
+@pytest.mark.parametrize('inward,ceiling', [(True, True), (False, True), (True, False)])
+def test_room_seen_from_inside(runtime, inward, ceiling):
+    """A closed room viewed from inside: the solid fill fills its air, and the fill regions
+    the camera sees into are carved back, whichever way the walls face."""
+    mesh = room(inward=inward, ceiling=ceiling)
+    cam = room_camera(64, 48)
+    scene = Scene(mesh, resolution=96, device=runtime)
+    result = scene.render(cam)
+    ref = reference_ao(mesh, cam, radius=scene.radius, samples=256, runtime=runtime)
+    err = rmse(result.visibility, ref.visibility)
+    assert err <= 0.03, (inward, ceiling, err, result.stats['air_carved_voxels'])
+    solid = Scene(mesh, resolution=96, device=runtime, fill='solid').render(cam)
+    assert rmse(solid.visibility, ref.visibility) > 0.3  # the defect, without the carving
+
+
+def test_fill_modes(runtime):
+    from voxao_cl import VoxaoError
+    mesh = room()
+    cam = room_camera(32, 24)
+    surface = Scene(mesh, resolution=48, device=runtime, fill='surface')
+    assert surface.render(cam).stats['air_carved_voxels'] == 0
+    auto = Scene(mesh, resolution=48, device=runtime)
+    first = auto.render(cam).stats['air_carved_voxels']
+    assert first > 0
+    assert auto.render(cam).stats['air_carved_voxels'] == 0  # carved once, kept
+    with pytest.raises(VoxaoError):
+        Scene(mesh, resolution=48, device=runtime, fill='hollow')

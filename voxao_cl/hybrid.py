@@ -1,0 +1,110 @@
+"""The hybrid estimator: exact near field by short rays, voxel far field (cl/hybrid.cl).
+
+The pure voxel estimators (:class:`voxao_cl.ao.AOEstimator`) cannot resolve creases and
+contacts narrower than a voxel: the conservative voxels fill them. Here every receiver sits on
+the true surface; rays of ``near_radius_vox`` voxels against the triangles (through the
+scene's BVH) close the directions blocked nearby, per direction bin, and the voxel element
+pyramid adds the occluders from there out to the AO radius, only into the part of each bin
+the near field left open.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .ao import AOEstimator
+from .runtime import event_ms, round_up
+
+try:
+    import pyopencl.array as cla
+except Exception:  # pragma: no cover - reported by runtime.get_runtime
+    cla = None
+
+HYBRID_LOCAL_SIZE = 64
+#: ray origin offset along the normal, times the scene diagonal (as the reference's default)
+NEAR_OFFSET = 1e-5
+#: plus this many float32 ulps of the eye distance, for positions unprojected in float32
+NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
+
+
+class HybridEstimator(AOEstimator):
+    """Near field from the triangles, far field from the voxels.
+
+    runtime, volume: as :class:`AOEstimator`; bvh: the :class:`voxao_cl.bvh.BVH` of the same
+    mesh; settings: :class:`voxao_cl.ao.AOSettings` with method 'hybrid'.
+    """
+
+    def __init__(self, runtime, volume, settings, bvh):
+        super().__init__(runtime, volume, settings)
+        self.bvh = bvh
+        grid = volume.grid
+        self.near_world = float(settings.near_radius_vox * grid.voxel_size)
+        self.grid_local = np.zeros(4, np.float32)
+        self.grid_local[:3] = grid.origin_world - bvh.origin_world
+        self.grid_local[3] = grid.voxel_size
+
+    def _defines(self, local_size, start_level=0):
+        d = super()._defines(local_size, start_level)
+        far_start = max(0.0, self.settings.near_radius_vox - self.settings.near_overlap_vox)
+        d.update(VOXAO_FAR_START=float(far_start),
+                 VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
+                 **self.bvh.program_defines())
+        return d
+
+    def eps_world(self, eye_distance_world: float) -> float:
+        """Ray origin offset for receivers up to ``eye_distance_world`` from the eye."""
+        return NEAR_OFFSET * self.bvh.diagonal + NEAR_OFFSET_ULPS * eye_distance_world
+
+    def run(self, pos_voxel, normal_list, n, pixel_list=None, eye_distance_world=0.0):
+        """Occlusion sums (n,) float32 (device array) and stats for n receivers on the true
+        surface. pixel_list: (n,) int32 device array of pixel indices (the sample keys;
+        default 0..n-1)."""
+        rt, queue = self.runtime, self.runtime.queue
+        occlusion = cla.zeros(queue, max(n, 1), np.float32)
+        work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
+        stats = {'schedule': 'item', 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0,
+                 'skip': True, 'far_field': float(self.settings.far_field),
+                 'near_radius_world': self.near_world}
+        if n == 0:
+            return occlusion, stats
+        if pixel_list is None:
+            pixel_list = cla.arange(queue, 0, max(n, 1), 1, dtype=np.int32)
+        storage, pyramid = self.volume.storage, self.volume.pyramid
+        nodes, tris = self.bvh.to_device(rt)
+        local = HYBRID_LOCAL_SIZE
+        kern = rt.kernel('hybrid.cl', 'voxao_ao_hybrid',
+                         **self._defines(local, pyramid.start_level(self.radius_vox, 1)))
+        evt = kern(queue, (round_up(n, local),), (local,), pos_voxel.data, normal_list.data,
+                   np.int32(n), storage.mem, np.asarray(storage.dims4, np.int32),
+                   np.float32(self.radius_vox), occlusion.data, work.data,
+                   pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
+                   pyramid.count.data, nodes, tris, pixel_list.data, self.grid_local,
+                   np.float32(self.near_world), np.float32(self.eps_world(eye_distance_world)),
+                   np.uint32(int(self.settings.seed) & 0xFFFFFFFF))
+        stats['ao_ms'] = event_ms(evt)
+        totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
+        stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
+                     near_rays=int(totals[2]), nodes_visited=int(totals[3]))
+        stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
+        return occlusion, stats
+
+    def occlusion_voxel(self, pos_voxel, normals):
+        n = len(pos_voxel)
+        p4 = np.zeros((n, 4), np.float32)
+        p4[:, :3] = pos_voxel
+        n4 = np.zeros((n, 4), np.float32)
+        n4[:, :3] = normals
+        queue = self.runtime.queue
+        grid = self.volume.grid
+        far = np.linalg.norm(np.asarray(pos_voxel, np.float64) * grid.voxel_size
+                             + grid.origin_world - self.bvh.origin_world, axis=1)
+        occ, stats = self.run(cla.to_device(queue, p4), cla.to_device(queue, n4), n,
+                              eye_distance_world=float(far.max()) if n else 0.0)
+        return occ.get()[:n], stats
+
+
+
+def make_estimator(runtime, volume, settings, bvh) -> AOEstimator:
+    """The estimator ``settings.method`` names, over ``volume`` (and ``bvh`` for the hybrid)."""
+    if settings.method == 'hybrid':
+        return HybridEstimator(runtime, volume, settings, bvh)
+    return AOEstimator(runtime, volume, settings)
