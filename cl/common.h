@@ -97,18 +97,11 @@ inline void voxao_tangent_frame(float3 n, float3 *t, float3 *b) {
 #ifndef VOXAO_FACE_OFFSET
 #define VOXAO_FACE_OFFSET 0.5f
 #endif
-/* VOXAO_ELEMENT_INSET moves every element that far (voxels) further in, against its normal:
- * the conservative voxel boundary stands about half a voxel outside the true surface, which
- * a receiver on the true surface (hybrid.cl) sees as a false rim on surfaces it views edge-on. */
-#ifndef VOXAO_ELEMENT_INSET
-#define VOXAO_ELEMENT_INSET 0.0f
-#endif
 inline float3 voxao_element_position(int4 v, float4 e) {
     const float len = length(e.xyz);
     const float3 centre = convert_float3(v.xyz) + 0.5f;
     if (len <= 0.0f) return centre;
-    return centre + ((e.w > 0.5f ? VOXAO_FACE_OFFSET : -VOXAO_FACE_OFFSET) - VOXAO_ELEMENT_INSET)
-                    * (e.xyz / len);
+    return centre + (e.w > 0.5f ? VOXAO_FACE_OFFSET : -VOXAO_FACE_OFFSET) * (e.xyz / len);
 }
 
 /* Integer hash ("lowbias32", C. Wellons): good avalanche, cheap. */

@@ -4,16 +4,18 @@
  * Why: conservative voxels fill creases and contacts narrower than a voxel, and the receiver
  * bias (lift, escape) then carries the receiver out of them, so the pure voxel estimators
  * come out bright exactly where AO matters most. Below a few voxels the triangles themselves
- * are cheap to ask: a ray of length r0 (VOXAO_NEAR_RADIUS voxels, near_world in world units)
+ * are cheap to ask: a ray of length r0 (near_world in world units, a few voxels)
  * visits only the few BVH nodes around the receiver.
  *
  * For receiver x on the true surface (the G-buffer position) with unit normal n:
  *   near:  per direction bin k (the binned method's VOXAO_BIN_RINGS x VOXAO_BIN_SECTORS cells
  *          of equal cosine-weighted measure), VOXAO_NEAR_RAYS_PER_BIN cosine-distributed rays
  *          stratified inside the cell, any hit with 0 < t < r0: h_k = hits / rays.
- *   far:   the form factors f_k of the voxel elements at distances in [r0, R] from x (the
- *          receiver is not lifted: everything closer than r0, its own voxel band included,
- *          belongs to the near field), by the element pyramid and its far-field aggregates.
+ *   far:   the form factors f_k of the voxel elements at distances in [VOXAO_FAR_START, R]
+ *          from x (a little inside r0: conservative voxels stand up to a voxel in front of
+ *          the true surface), by the element pyramid and its far-field aggregates. The
+ *          receiver is not lifted by default (VOXAO_LIFT 0): everything closer than r0, its
+ *          own voxel band included, belongs to the near field.
  *   bin:   occ_k = share h_k + min(f_k, share (1 - h_k)), share = 1 / bins. The far field may
  *          only fill the part of the bin the near field left open: a direction closed below
  *          r0 adds nothing beyond it.
@@ -51,8 +53,8 @@ inline float voxao_hash_unit(uint h) {
 }
 
 /* Near-field hit fractions per bin for the receiver at org (BVH local frame, already offset
- * along n) with frame (n, t, b); returns the rays traced. */
-inline uint voxao_near_field(__global const float4 *nodes, __global const float4 *tris,
+ * along n) with frame (n, t, b). */
+inline void voxao_near_field(__global const float4 *nodes, __global const float4 *tris,
                              float3 org, float3 n, float3 t, float3 b, float near_world,
                              uint key, float *near) {
     const uint h = voxao_hash(key);
@@ -71,7 +73,6 @@ inline uint voxao_near_field(__global const float4 *nodes, __global const float4
         }
         near[k] = (float)hits * (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
     }
-    return (uint)(VOXAO_BINS * VOXAO_NEAR_RAYS_PER_BIN);
 }
 
 /* The bins combined: the far field fills only what the near field left open. */
@@ -87,7 +88,8 @@ inline float voxao_resolve_hybrid(const float *near, const float *far) {
  * grid_local: xyz = grid origin minus BVH origin (world units), w = voxel size, so the BVH
  * local position is grid_local.xyz + w * pos_voxel; eps_world: the ray origin offset along
  * n; pixel_list: the pixel index of each receiver (the key of its sample rotation). Work
- * counters: voxel lookups, far-field aggregate terms, near rays, nodes visited. */
+ * counters: voxel lookups, far-field aggregate terms, nodes skipped as empty, nodes visited,
+ * as voxao_ao_tree_item. */
 __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const float4 *normal,
                               const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
                               const float radius, __global float *occlusion,
@@ -110,17 +112,11 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
         n = normal[k].xyz;
         voxao_tangent_frame(n, &t, &b);
         const float3 org = grid_local.xyz + grid_local.w * p.xyz + eps_world * n;
-        counters.z = voxao_near_field(nodes, tris, org, n, t, b, near_world,
-                                      (uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u),
-                                      near);
-        if (rc == 1) {
-            const uint4 w = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x,
-                                           n, t, b, x - p.xyz, radius, lo, hi, 0, 1, far,
-                                           comp);
-            counters.x = w.x;
-            counters.y = w.y;
-            counters.w = w.w;
-        }
+        voxao_near_field(nodes, tris, org, n, t, b, near_world,
+                         (uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u), near);
+        if (rc == 1)
+            counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t,
+                                      b, x - p.xyz, radius, lo, hi, 0, 1, far, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
     occlusion[k] = voxao_resolve_hybrid(near, far);

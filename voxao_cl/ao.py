@@ -40,13 +40,19 @@ COMPACT_LOCAL_SIZE = 64
 class AOSettings:
     """What the estimator computes. Lengths in world units unless the name says voxels.
 
-    radius_world: AO radius R. method: 'binned' (occlusion-aware, default) or 'formfactor'
-    (plain sum of the report). rings x sectors: the binned method's direction bins of equal
+    radius_world: AO radius R. method: 'hybrid' (default: exact near field by short rays,
+    voxel far field, see :mod:`voxao_cl.hybrid`), 'binned' (occlusion-aware voxel sum) or
+    'formfactor' (the plain sum of the report). rings x sectors: the direction bins of equal
     cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels (adapted
-    per receiver to the free space along the normal, see cl/ao.cl). tangent_slab_vox:
+    per receiver to the free space along the normal, see cl/ao.h); default 1.5 for the voxel
+    methods and 0 for the hybrid, whose near field covers the receiver's own voxel band (a
+    lifted receiver over-darkens creases, measured). tangent_slab_vox:
     elements closer than this to the lifted receiver's tangent plane are ignored.
     face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
-    stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume.
+    stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume;
+    default 'central' for the voxel methods and 'sobel' for the hybrid: its receivers on the
+    true surface see voxel staircases edge-on, where unsmoothed risers count and treads do not
+    (a 60-degree V-groove apex: V 0.34 with central, 0.49 with sobel; exact 0.5).
     schedule: 'auto', 'item' (work-item per pixel) or 'group' (work-group per pixel).
     group_size: work-items per pixel in the group schedule (power of two).
     skip: traverse the element pyramid, skipping empty and unreachable bricks (exact).
@@ -58,29 +64,33 @@ class AOSettings:
     ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
     front of the true surface, so an occluder just beyond the rays has its elements just
     inside them (the per-bin cap keeps the overlap from counting twice).
-    element_inset_vox: elements move this far further in, against their normals (see
-    cl/common.h). seed: the hybrid's per-pixel sample rotation.
+    seed: the hybrid's per-pixel sample rotation. The hybrid always walks the pyramid (its
+    empty-space skipping is exact); ``skip=False`` turns its far-field aggregates off.
     """
 
     radius_world: float
-    method: str = 'binned'
+    method: str = 'hybrid'
     rings: int = 4
     sectors: int = 8
-    lift_vox: float = 1.5
+    lift_vox: float = None
     tangent_slab_vox: float = 0.0
-    stencil: str = 'central'
+    stencil: str = None
     schedule: str = 'auto'
     group_size: int = 64
     face_offset_vox: float = 0.5
     skip: bool = True
     far_field: float = 2.0
-    near_radius_vox: float = 3.0
+    near_radius_vox: float = 4.0
     near_overlap_vox: float = 1.0
     near_rays: int = 1
-    element_inset_vox: float = 0.0
     seed: int = 0
 
     def __post_init__(self):
+        hybrid = self.method == 'hybrid'
+        if self.lift_vox is None:
+            object.__setattr__(self, 'lift_vox', 0.0 if hybrid else 1.5)
+        if self.stencil is None:
+            object.__setattr__(self, 'stencil', 'sobel' if hybrid else 'central')
         r = self.radius_world
         if not (isinstance(r, (int, float, np.floating, np.integer)) and not isinstance(r, bool)
                 and np.isfinite(r) and r > 0):
@@ -96,11 +106,9 @@ class AOSettings:
             raise VoxaoError(f'group size must be a power of two, got {self.group_size}')
         if not (np.isfinite(self.far_field) and self.far_field >= 0):
             raise VoxaoError(f'far-field kappa must be >= 0 (0 turns it off), got {self.far_field}')
-        if self.far_field > 0 and not self.skip:
+        if self.far_field > 0 and not self.skip and self.method != 'hybrid':
             raise VoxaoError('the far field needs the pyramid: use skip=True or far_field=0')
         if self.method == 'hybrid':
-            if not self.skip:
-                raise VoxaoError('the hybrid method needs the pyramid: use skip=True')
             if not (np.isfinite(self.near_radius_vox) and self.near_radius_vox > 0):
                 raise VoxaoError('near_radius_vox must be a positive number of voxels')
             if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
@@ -110,6 +118,11 @@ class AOSettings:
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
 
     def replace(self, **changes) -> 'AOSettings':
+        """A copy with ``changes``; a new method brings its own default lift and stencil
+        unless they are given too."""
+        if changes.get('method', self.method) != self.method:
+            changes.setdefault('lift_vox', None)
+            changes.setdefault('stencil', None)
         return dataclasses.replace(self, **changes)
 
 
@@ -314,7 +327,6 @@ class AOEstimator:
                     VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
                     VOXAO_LOCAL_SIZE=local_size, VOXAO_FAR_KAPPA=float(s.far_field),
                     VOXAO_FACE_OFFSET=float(s.face_offset_vox),
-                    VOXAO_ELEMENT_INSET=float(s.element_inset_vox),
                     VOXAO_BRICK=ElementPyramid.BRICK, VOXAO_GROUPS=ElementPyramid.GROUPS,
                     VOXAO_START_LEVEL=start_level)
 

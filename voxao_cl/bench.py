@@ -16,7 +16,8 @@ device memory held; the device name.
 Methods (``--methods``, names separated by spaces or commas; ``NAME=a,b`` sets a method's
 own parameter list):
 
-* ``binned``, ``formfactor``: the voxel estimators (far field kappa 2) at each resolution;
+* ``hybrid`` (the default estimator: exact near field, voxel far field), ``binned``,
+  ``formfactor``: the voxel estimators (far field kappa 2) at each resolution;
   ``binned-exact`` (pyramid skipping on, far field 0) and ``binned-full`` (no skipping: the
   whole neighbourhood). ``NAME=64,128`` restricts a voxel method to those resolutions.
 * ``ssao`` (samples, default 8,16,32) and ``gtao`` (slices x steps, default 2x4,4x8,8x16).
@@ -49,6 +50,7 @@ from .errors import VoxaoError
 HELP = 'benchmark every AO method: time against error, Pareto front, figures'
 
 VOXEL_METHODS = {  # name -> AOSettings changes
+    'hybrid': dict(method='hybrid', skip=True, far_field=2.0),
     'binned': dict(method='binned', skip=True, far_field=2.0),
     'formfactor': dict(method='formfactor', skip=True, far_field=2.0),
     'binned-exact': dict(method='binned', skip=True, far_field=0.0),

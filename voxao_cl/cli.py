@@ -101,6 +101,7 @@ def _add_scene_flags(p):
 
 def build_parser():
     from .ao import METHODS, SCHEDULES
+    from .scene import FILLS
     parser = _Parser(prog='voxao', description='Voxel-based screen-space ambient occlusion '
                      '(OpenCL).')
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
@@ -121,7 +122,12 @@ def build_parser():
     _add_scene_flags(p)
     p.add_argument('--resolution', type=_positive_int, default=128,
                    help='voxels along the longest axis (default 128)')
-    p.add_argument('--method', choices=METHODS, default='binned')
+    p.add_argument('--method', choices=METHODS, default='hybrid',
+                   help='hybrid (default: exact near field by short rays, voxel far field), '
+                   'binned or formfactor (the pure voxel methods)')
+    p.add_argument('--fill', choices=FILLS, default='auto',
+                   help='solid fill: auto (default; regions the camera sees into stay air), '
+                   'solid (as the mesh gives it) or surface (the shell only)')
     p.add_argument('--schedule', choices=SCHEDULES, default='auto')
     p.add_argument('--storage', choices=('auto', 'image3d', 'image2d_array', 'buffer'),
                    default='auto')
@@ -235,7 +241,7 @@ def cmd_render(args):
                                                for k in range(args.orbit)]
     t0 = time.perf_counter()
     scene = Scene(mesh, resolution=args.resolution, radius=args.radius, storage=args.storage,
-                  device=args.device, method=args.method, schedule=args.schedule,
+                  device=args.device, method=args.method, schedule=args.schedule, fill=args.fill,
                   skip=not args.no_skip, far_field=0.0 if args.no_skip else args.far_field,
                   view=cameras if args.view_limited else None)
     results, frame_ms = [], []

@@ -42,8 +42,14 @@ class HybridEstimator(AOEstimator):
         self.grid_local[:3] = grid.origin_world - bvh.origin_world
         self.grid_local[3] = grid.voxel_size
 
+    @property
+    def kappa(self) -> float:
+        """The far-field opening parameter in use (0 = exact, with ``skip=False``)."""
+        return float(self.settings.far_field) if self.settings.skip else 0.0
+
     def _defines(self, local_size, start_level=0):
         d = super()._defines(local_size, start_level)
+        d['VOXAO_FAR_KAPPA'] = self.kappa
         far_start = max(0.0, self.settings.near_radius_vox - self.settings.near_overlap_vox)
         d.update(VOXAO_FAR_START=float(far_start),
                  VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
@@ -62,7 +68,7 @@ class HybridEstimator(AOEstimator):
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
         stats = {'schedule': 'item', 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0,
-                 'skip': True, 'far_field': float(self.settings.far_field),
+                 'skip': bool(self.settings.skip), 'far_field': self.kappa,
                  'near_radius_world': self.near_world}
         if n == 0:
             return occlusion, stats
@@ -82,8 +88,10 @@ class HybridEstimator(AOEstimator):
                    np.uint32(int(self.settings.seed) & 0xFFFFFFFF))
         stats['ao_ms'] = event_ms(evt)
         totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
+        bins = self.settings.rings * self.settings.sectors
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
-                     near_rays=int(totals[2]), nodes_visited=int(totals[3]))
+                     nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
+                     near_rays=n * bins * int(self.settings.near_rays))
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
 
