@@ -6,9 +6,10 @@
  * occluders are missed; the depth buffer is taken as a height field).
  *
  * View space (set up by voxao_cl/baselines.py): x = camera right, y = camera up,
- * z = camera forward (depth > 0), eye at the origin, world units. A point projects to the
- * continuous pixel coordinate
- *     u = W/2 + f x / z,   v = H/2 - f y / z,   f = H / (2 tan(fov/2))   (square pixels)
+ * z = camera forward (depth > 0), eye at the origin, world units. With proj = (fx, fy, cx, cy)
+ * (Camera.pixel_mapping) a point projects to the continuous pixel coordinate
+ *     pinhole:       u = cx + fx x / z,   v = cy - fy y / z
+ *     orthographic:  u = cx + fx x,       v = cy - fy y        (ortho != 0)
  * and lands in pixel (floor(u), floor(v)), row 0 at the top (voxao_cl/camera.py).
  * Inputs per pixel: pos (x, y, z, w) with w = 1 on foreground, 0 on background; nrm (x, y, z, 0)
  * the unit geometric normal facing the camera. Output: visibility in [0, 1], NaN on background.
@@ -56,27 +57,46 @@ inline int pixel_at(float u, float v, int width, int height) {
     return (int)v * width + (int)u;
 }
 
-/* Pixel of a view-space point; -1 when behind the eye or off the screen. */
-inline int project_pixel(float3 p, int width, int height, float focal) {
-    if (!(p.z > 0.0f)) return -1;
-    return pixel_at(0.5f * (float)width + focal * p.x / p.z,
-                    0.5f * (float)height - focal * p.y / p.z, width, height);
+/* Pixel of a view-space point; -1 when behind the eye (pinhole) or off the screen. */
+inline int project_pixel(float3 p, int width, int height, float4 proj, int ortho) {
+    if (!ortho && !(p.z > 0.0f)) return -1;
+    const float w = ortho ? 1.0f : p.z;
+    return pixel_at(proj.z + proj.x * p.x / w, proj.w - proj.y * p.y / w, width, height);
 }
 
-/* The visible surface along the eye ray `dir` (any length) inside a pixel whose centre sees
- * point q with normal nq: the ray's intersection with that tangent plane (exact for planar
- * surfaces, so nothing self-occludes from sampling at pixel centres). Falls back to q itself
- * where the ray grazes the plane (|cos| < PLANE_MIN_COS) or the intersection lies more than
- * PLANE_MAX_PIXELS pixel footprints (q.z / focal) from q: at a silhouette the tangent plane
- * of a face seen edge-on would otherwise invent surface far from anything in the pixel. */
+/* The eye ray through continuous pixel (u, v): origin and direction (not unit), view space. */
+inline float3 pixel_ray(float u, float v, float4 proj, int ortho, float3 *origin) {
+    const float3 xy = (float3)((u - proj.z) / proj.x, (proj.w - v) / proj.y, 0.0f);
+    *origin = ortho ? xy : (float3)(0.0f);
+    return ortho ? (float3)(0.0f, 0.0f, 1.0f) : xy + (float3)(0.0f, 0.0f, 1.0f);
+}
+
+/* The eye ray through view-space point q: origin and direction (not unit). */
+inline float3 point_ray(float3 q, int ortho, float3 *origin) {
+    *origin = ortho ? (float3)(q.x, q.y, 0.0f) : (float3)(0.0f);
+    return ortho ? (float3)(0.0f, 0.0f, 1.0f) : q;
+}
+
+/* Side of a pixel in world units at depth z. */
+inline float pixel_footprint(float z, float4 proj, int ortho) {
+    return (ortho ? 1.0f : z) / proj.y;
+}
+
+/* The visible surface along the eye ray org + t dir (dir any length) inside a pixel whose
+ * centre sees point q with normal nq: the ray's intersection with that tangent plane (exact
+ * for planar surfaces, so nothing self-occludes from sampling at pixel centres). Falls back
+ * to q itself where the ray grazes the plane (|cos| < PLANE_MIN_COS) or the intersection lies
+ * more than PLANE_MAX_PIXELS pixel footprints from q: at a silhouette the tangent plane of a
+ * face seen edge-on would otherwise invent surface far from anything in the pixel. */
 #define PLANE_MIN_COS 0.1f
 #define PLANE_MAX_PIXELS 1.5f
-inline float3 surface_on_ray(float3 dir, float3 q, float3 nq, float focal) {
+inline float3 surface_on_ray(float3 org, float3 dir, float3 q, float3 nq, float4 proj,
+                             int ortho) {
     const float den = dot(dir, nq);
-    const float t = dot(q, nq) / den;
+    const float t = dot(q - org, nq) / den;
     if (!(fabs(den) >= PLANE_MIN_COS * length(dir)) || !(t > 0.0f)) return q;
-    const float3 s = t * dir;
-    return distance(s, q) <= PLANE_MAX_PIXELS * q.z / focal ? s : q;
+    const float3 s = org + t * dir;
+    return distance(s, q) <= PLANE_MAX_PIXELS * pixel_footprint(q.z, proj, ortho) ? s : q;
 }
 
 /* ---------------------------------------------------------------------------------------
@@ -92,7 +112,7 @@ inline float3 surface_on_ray(float3 dir, float3 q, float3 nq, float focal) {
  * in depth of the receiver (the range check).
  * ------------------------------------------------------------------------------------- */
 __kernel void voxao_ssao(__global const float4 *pos, __global const float4 *nrm,
-                         const int width, const int height, const float focal,
+                         const int width, const int height, const float4 proj, const int ortho,
                          const float radius, const float bias,
                          __global const float4 *kern, __global const float *noise,
                          __global float *out) {
@@ -114,11 +134,13 @@ __kernel void voxao_ssao(__global const float4 *pos, __global const float4 *nrm,
     for (int k = 0; k < SSAO_SAMPLES; ++k) {
         const float3 o = kern[k].xyz;
         const float3 q = p + radius * (o.x * t + o.y * bt + o.z * n);
-        const int pix = project_pixel(q, width, height, focal);
+        const int pix = project_pixel(q, width, height, proj, ortho);
         if (pix < 0) continue;                    /* off screen: no information */
         const float4 d = pos[pix];
         if (d.w == 0.0f) continue;                /* background: nothing there */
-        const float z = surface_on_ray(q, d.xyz, nrm[pix].xyz, focal).z;
+        float3 org;
+        const float3 dir = point_ray(q, ortho, &org);
+        const float z = surface_on_ray(org, dir, d.xyz, nrm[pix].xyz, proj, ortho).z;
         if (z < q.z - bias && fabs(p.z - z) < radius) ++occluded;
     }
     out[idx] = 1.0f - (float)occluded / (float)SSAO_SAMPLES;
@@ -151,7 +173,7 @@ inline float gtao_arc(float h, float gamma, float cos_gamma, float sin_gamma) {
 }
 
 __kernel void voxao_gtao(__global const float4 *pos, __global const float4 *nrm,
-                         const int width, const int height, const float focal,
+                         const int width, const int height, const float4 proj, const int ortho,
                          const float radius, __global const float *rotation,
                          __global const float *step_frac, __global float *out) {
     const int i = get_global_id(0), j = get_global_id(1);
@@ -161,8 +183,8 @@ __kernel void voxao_gtao(__global const float4 *pos, __global const float4 *nrm,
     if (p4.w == 0.0f) { out[idx] = NAN; return; }
     const float3 p = p4.xyz;
     const float3 n = normalize(nrm[idx].xyz);
-    const float3 v = normalize(-p);
-    const float radius_px = radius * focal / p.z;          /* R projected at the pixel's depth */
+    const float3 v = ortho ? (float3)(0.0f, 0.0f, -1.0f) : normalize(-p);
+    const float radius_px = radius / pixel_footprint(p.z, proj, ortho); /* R projected at p */
     const float min_s = GTAO_MIN_PIXELS / radius_px;
     /* falloff weight w(dist) = clamp((R - dist) / (GTAO_FALLOFF R), 0, 1) as a multiply-add */
     const float falloff_mul = GTAO_FALLOFF > 0.0f ? -1.0f / (GTAO_FALLOFF * radius) : 0.0f;
@@ -176,13 +198,16 @@ __kernel void voxao_gtao(__global const float4 *pos, __global const float4 *nrm,
     float visibility = 0.0f;
     for (int sl = 0; sl < GTAO_SLICES; ++sl) {
         const float phi = ((float)sl + rot) * (BASELINE_PI / (float)GTAO_SLICES);
-        const float3 ortho = cos(phi) * e1 + sin(phi) * e2;
-        const float2 omega = normalize((float2)(ortho.x - ortho.z * p.x / p.z,
-                                                -(ortho.y - ortho.z * p.y / p.z)));
-        const float3 axis = cross(ortho, v);               /* unit: ortho is normal to v */
+        const float3 tdir = cos(phi) * e1 + sin(phi) * e2;
+        /* d(pixel)/d(p + e tdir): the slice's screen trace */
+        const float2 omega = ortho
+            ? normalize((float2)(proj.x * tdir.x, -proj.y * tdir.y))
+            : normalize((float2)(proj.x * (tdir.x - tdir.z * p.x / p.z),
+                                 -proj.y * (tdir.y - tdir.z * p.y / p.z)));
+        const float3 axis = cross(tdir, v);                /* unit: tdir is normal to v */
         const float3 np = n - axis * dot(n, axis);
         const float np_len = length(np);
-        const float gamma = clamp(atan2(dot(np, ortho), dot(np, v)),
+        const float gamma = clamp(atan2(dot(np, tdir), dot(np, v)),
                                   -BASELINE_HALF_PI, BASELINE_HALF_PI);
         const float cos_g = cos(gamma), sin_g = sin(gamma);
         const float low1 = cos(gamma + BASELINE_HALF_PI);  /* empty horizon, +omega side */
@@ -197,9 +222,10 @@ __kernel void voxao_gtao(__global const float4 *pos, __global const float4 *nrm,
                 if (pix < 0 || pix == idx) continue;
                 const float4 q = pos[pix];
                 if (q.w == 0.0f) continue;
-                const float3 ray = (float3)((u - 0.5f * (float)width) / focal,
-                                            (0.5f * (float)height - vv) / focal, 1.0f);
-                const float3 delta = surface_on_ray(ray, q.xyz, nrm[pix].xyz, focal) - p;
+                float3 org;
+                const float3 ray = pixel_ray(u, vv, proj, ortho, &org);
+                const float3 delta = surface_on_ray(org, ray, q.xyz, nrm[pix].xyz, proj,
+                                                    ortho) - p;
                 const float dist = length(delta);
                 if (!(dist > 0.0f)) continue;
                 const float w = GTAO_FALLOFF > 0.0f

@@ -61,13 +61,30 @@ inline float4 voxao_read_h4(VOXAO_H4_VOLUME vol, int4 v, int4 dims) {
 #endif
 }
 
-/* Camera convention of voxao_cl/camera.py: pixel (i, j), row 0 at the top.
- * right_s = r tan(fov/2) W/H, up_s = u tan(fov/2), forward = f. */
+/* Camera convention of voxao_cl/camera.py (Camera.kernel_frame): pixel (i, j), row 0 at the
+ * top. right_s = (r / fx, cx), up_s = (u / fy, cy), forward = (f, ortho) with ortho 1 for an
+ * orthographic camera, 0 for a pinhole. The pixel's offset x r + y u, with
+ * x = ((i + 0.5) - cx) / fx and y = (cy - (j + 0.5)) / fy, bends a pinhole ray and shifts an
+ * orthographic ray's origin. */
+inline float3 voxao_pixel_offset(int i, int j, float4 right_s, float4 up_s) {
+    const float x = ((float)i + 0.5f) - right_s.w;
+    const float y = up_s.w - ((float)j + 0.5f);
+    return x * right_s.xyz + y * up_s.xyz;
+}
+
+/* Unit direction of pixel (i, j)'s primary ray. (width, height are kept for the callers'
+ * signature; the mapping lives in right_s/up_s.) */
 inline float3 voxao_ray_dir(int i, int j, int width, int height,
                             float4 right_s, float4 up_s, float4 forward) {
-    float sx = 2.0f * ((float)i + 0.5f) / (float)width - 1.0f;
-    float sy = 1.0f - 2.0f * ((float)j + 0.5f) / (float)height;
-    return normalize(forward.xyz + sx * right_s.xyz + sy * up_s.xyz);
+    if (forward.w > 0.5f) return forward.xyz;
+    return normalize(forward.xyz + voxao_pixel_offset(i, j, right_s, up_s));
+}
+
+/* Origin of pixel (i, j)'s primary ray: the eye, or its point on the eye plane (orthographic). */
+inline float3 voxao_ray_origin(int i, int j, float4 eye, float4 right_s, float4 up_s,
+                               float4 forward) {
+    if (forward.w > 0.5f) return eye.xyz + voxao_pixel_offset(i, j, right_s, up_s);
+    return eye.xyz;
 }
 
 /* World <-> continuous voxel coordinates: grid.xyz = world position of voxel (0,0,0)'s

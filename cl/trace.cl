@@ -35,8 +35,8 @@ __kernel void voxao_trace_any(__global const float4 *nodes, __global const float
 }
 
 /* One work-item per pixel (i = column, j = row from the top). eye is relative to the BVH
- * origin; right_s/up_s/forward as Camera.kernel_frame(). Writes per pixel: distance along the
- * unit ray (INFINITY on background), original face index (-1), the unit geometric normal
+ * origin; right_s/up_s/forward as Camera.kernel_frame() (pinhole or orthographic). Writes per
+ * pixel: distance along the unit ray from its origin (INFINITY on background), original face index (-1), the unit geometric normal
  * facing the camera (xyz, w = 0; NaN on background) and the hit position in the local frame
  * (xyz, w = distance; NaN on background). */
 __kernel void voxao_primary(__global const float4 *nodes, __global const float4 *tris,
@@ -49,8 +49,9 @@ __kernel void voxao_primary(__global const float4 *nodes, __global const float4 
     if (i >= width || j >= height) return;
     size_t p = (size_t)j * (size_t)width + (size_t)i;
     float3 dir = voxao_ray_dir(i, j, width, height, right_s, up_s, forward);
+    float3 org = voxao_ray_origin(i, j, eye, right_s, up_s, forward);
     float t = tmax;
-    int slot = voxao_bvh_closest_slot(nodes, tris, eye.xyz, dir, tmin, &t, (float2 *)0);
+    int slot = voxao_bvh_closest_slot(nodes, tris, org, dir, tmin, &t, (float2 *)0);
     if (slot < 0) {
         out_dist[p] = INFINITY;
         out_tri[p] = -1;
@@ -63,5 +64,5 @@ __kernel void voxao_primary(__global const float4 *nodes, __global const float4 
     out_dist[p] = t;
     out_tri[p] = voxao_bvh_face(tris, slot);
     out_normal[p] = (float4)(nrm, 0.0f);
-    out_pos[p] = (float4)(eye.xyz + t * dir, t);
+    out_pos[p] = (float4)(org + t * dir, t);
 }

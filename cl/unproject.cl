@@ -58,13 +58,16 @@ void voxao_compact_pixels(__global const float *depth, const int n_pixels,
     if (keep) pixel_list[base + flags[lid] - 1] = gid;
 }
 
-/* Eye-space z along the forward axis from the stored depth (VOXAO_DEPTH_WINDOW/REVERSE/LINEAR). */
-inline float voxao_view_z(float d, float near, float far) {
+/* Eye-space z along the forward axis from the stored depth (VOXAO_DEPTH_WINDOW/REVERSE/LINEAR);
+ * an orthographic projection stores depth affine in z (voxao_cl/camera.py view_z_from_depth). */
+inline float voxao_view_z(float d, float near, float far, int ortho) {
 #if VOXAO_DEPTH_KIND == VOXAO_DEPTH_WINDOW
+    if (ortho) return near + d * (far - near);
     /* = 2 f n / ((f + n) - (2d - 1)(f - n)), rearranged so no terms cancel: 1 - d is exact
      * for d in [0.5, 1], where the depth's precision goes (near/far 1e-6: 10x less error) */
     return near / ((1.0f - d) + (near / far) * d);
 #elif VOXAO_DEPTH_KIND == VOXAO_DEPTH_REVERSE
+    if (ortho) return far - d * (far - near);
     return isinf(far) ? near / d : near * far / (d * (far - near) + near);
 #else
     return d;
@@ -83,16 +86,17 @@ __kernel void voxao_unproject(__global const int *pixel_list, const int n_list,
     const int k = get_global_id(0);
     if (k >= n_list) return;
     const int pixel = pixel_list[k];
-    const float3 dir = voxao_ray_dir(pixel % width, pixel / width, width, height,
-                                     right_s, up_s, forward);
+    const int i = pixel % width, j = pixel / width;
+    const float3 dir = voxao_ray_dir(i, j, width, height, right_s, up_s, forward);
     const float d = depth[pixel];
 #if VOXAO_DEPTH_KIND == VOXAO_DEPTH_DISTANCE
     const float t = d;
 #else
     /* z is measured along forward; the unit ray covers dot(dir, forward) of it per unit. */
-    const float t = voxao_view_z(d, near, far) / dot(dir, forward.xyz);
+    const float t = voxao_view_z(d, near, far, forward.w > 0.5f) / dot(dir, forward.xyz);
 #endif
-    const float3 p_rel = eye_grid.xyz + t * dir; /* world position minus grid origin */
+    /* world position minus grid origin */
+    const float3 p_rel = voxao_ray_origin(i, j, eye_grid, right_s, up_s, forward) + t * dir;
     pos_voxel[k] = (float4)(p_rel / voxel_size, 0.0f);
     const float3 n = normal_image[pixel].xyz;
     normal_list[k] = (float4)(n * rsqrt(dot(n, n)), 0.0f);

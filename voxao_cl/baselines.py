@@ -41,7 +41,8 @@ def view_space(gbuffer):
     coordinates relative to the eye in world units, w = 1 on foreground and 0 on background
     (xyz 0 there); ``nrm4`` (H, W, 4) float32 unit normals in the same frame, facing the
     camera (estimated from the positions when the G-buffer has none); ``focal_px`` =
-    H / (2 tan(fov/2)), the projection's focal length in pixels.
+    fy of :meth:`~voxao_cl.camera.Camera.pixel_mapping` (H / (2 tan(fov/2)) for the default
+    mapping); the kernels take the whole mapping (:func:`projection`).
     """
     cam = gbuffer.camera
     r, u, f = cam.basis()
@@ -54,14 +55,19 @@ def view_space(gbuffer):
     normals = gbuffer.normal_world
     if normals is None:
         from .ao import normals_from_positions
-        normals = normals_from_positions(gbuffer.pos_world, cam.eye)
+        normals = normals_from_positions(gbuffer.pos_world, cam.ray_origins())
     nrm_w = np.asarray(normals, np.float64)
     bad = mask & ~np.isfinite(nrm_w).all(-1)
     nrm_w = np.where(bad[..., None], -cam.ray_directions(), nrm_w)   # no normal: face the eye
     nrm = np.zeros(mask.shape + (4,), np.float32)
     nrm[mask, :3] = nrm_w[mask] @ rot.T
-    focal = cam.height / (2.0 * cam.tan_half_fov)
-    return pos, nrm, float(focal)
+    return pos, nrm, float(cam.pixel_mapping()[1])
+
+
+def projection(camera):
+    """The kernels' projection arguments: (fx, fy, cx, cy) float32 (4,) and ortho int32."""
+    return (np.asarray(camera.pixel_mapping(), np.float32),
+            np.int32(1 if camera.orthographic else 0))
 
 
 def _check_radius(radius):
@@ -108,13 +114,13 @@ class _ScreenSpaceAO:
         radius = _check_radius(radius)
         cam = gbuffer.camera
         w, h = cam.width, cam.height
-        pos, nrm, focal = view_space(gbuffer)
+        pos, nrm, _ = view_space(gbuffer)
         ctx, queue = self.runtime.context, self.runtime.queue
         mf = cl.mem_flags
         b_pos = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pos)
         b_nrm = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
         b_out = cl.Buffer(ctx, mf.WRITE_ONLY, 4 * w * h)
-        self.kernel.set_args(b_pos, b_nrm, np.int32(w), np.int32(h), np.float32(focal),
+        self.kernel.set_args(b_pos, b_nrm, np.int32(w), np.int32(h), *projection(cam),
                              np.float32(radius), *self.extra_args(radius), b_out)
         lx, ly = self.local
         ev = cl.enqueue_nd_range_kernel(queue, self.kernel, (round_up(w, lx), round_up(h, ly)),

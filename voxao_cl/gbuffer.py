@@ -26,8 +26,9 @@ class GBuffer:
     * ``mask`` (H, W) bool: True where a surface is seen (foreground).
     * ``distance`` (H, W) float32: hit distance along the unit pixel ray, world units;
       +inf on background.
-    * ``pos_world`` (H, W, 3) float64: eye + distance * ray (computed in float64 on the
-      host); NaN on background.
+    * ``pos_world`` (H, W, 3) float64: ray origin + distance * ray (computed in float64 on
+      the host; the origin is the eye, or the pixel's point on the eye plane for an
+      orthographic camera); NaN on background.
     * ``normal_world`` (H, W, 3) float32 unit geometric normals facing the camera
       (normal . ray < 0); NaN on background; None when unknown (estimate them later).
     * ``tri_id`` (H, W) int32 face index into the mesh, -1 on background; None when unknown.
@@ -70,6 +71,9 @@ class GBuffer:
         c = self.camera
         arrays = dict(eye=c.eye, target=c.target, up=c.up,
                       cam=np.array([c.fov_deg, c.width, c.height], np.float64),
+                      intrinsics=np.asarray(c.pixel_mapping(), np.float64),
+                      ortho_height=np.float64(np.nan if c.ortho_height is None
+                                              else c.ortho_height),
                       near_far=np.array([self.near, self.far], np.float64),
                       mask=self.mask, distance=self.distance, pos_world=self.pos_world,
                       depth=self.depth)
@@ -88,7 +92,10 @@ class GBuffer:
         try:
             z = np.load(path)
             fov, w, h = z['cam']
-            camera = Camera(z['eye'], z['target'], z['up'], float(fov), int(w), int(h))
+            ortho = float(z['ortho_height']) if 'ortho_height' in z else np.nan
+            camera = Camera(z['eye'], z['target'], z['up'], float(fov), int(w), int(h),
+                            intrinsics=z['intrinsics'] if 'intrinsics' in z else None,
+                            ortho_height=ortho if np.isfinite(ortho) else None)
             return cls(camera=camera, mask=z['mask'], distance=z['distance'],
                        pos_world=z['pos_world'],
                        normal_world=z['normal_world'] if 'normal_world' in z else None,
@@ -103,11 +110,11 @@ def _finish(camera, mask, distance, normals, tri_id, near, far, stats=None) -> G
     """Build the GBuffer fields derived from the distance (float64 positions, window depth)."""
     dirs = camera.ray_directions()
     dist64 = np.where(mask, distance.astype(np.float64), np.nan)
-    pos = camera.eye + dist64[..., None] * dirs
+    pos = camera.ray_origins() + dist64[..., None] * dirs
     _, _, f = camera.basis()
     z = dist64 * (dirs @ f)
     with np.errstate(invalid='ignore', divide='ignore'):
-        depth = depth_from_view_z(z, 'window', near, far)
+        depth = depth_from_view_z(z, 'window', near, far, camera.orthographic)
     depth = np.where(mask, depth, 1.0).astype(np.float32)
     distance = np.where(mask, distance, np.inf).astype(np.float32)
     return GBuffer(camera=camera, mask=mask, distance=distance, pos_world=pos,
@@ -223,7 +230,7 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
         if kind == 'distance':
             dist = d
         else:
-            z = view_z_from_depth(d, kind, near, far)
+            z = view_z_from_depth(d, kind, near, far, camera.orthographic)
             dist = z / cos
     fg &= np.isfinite(dist) & (dist > 0)
     dist = np.where(fg, dist, np.inf)
@@ -253,5 +260,5 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
     # positions from the float64 distance (not the float32 copy kept in the G-buffer)
     gb = _finish(camera, fg, dist.astype(np.float32), nrm, None, near, far,
                  stats={'source': f'depth:{kind}', 'foreground': int(fg.sum())})
-    gb.pos_world = camera.eye + np.where(fg, dist, np.nan)[..., None] * dirs
+    gb.pos_world = camera.ray_origins() + np.where(fg, dist, np.nan)[..., None] * dirs
     return gb

@@ -20,8 +20,8 @@ def unproject(pixels, depth_values, camera, origin_world, voxel_size, kind='dist
         t = d
     else:
         _, _, f = camera.basis()
-        t = view_z_from_depth(d, kind, near, far) / (dirs @ f)
-    pos = camera.eye + t[:, None] * dirs
+        t = view_z_from_depth(d, kind, near, far, camera.orthographic) / (dirs @ f)
+    pos = camera.ray_origins().reshape(-1, 3)[pixels] + t[:, None] * dirs
     return (pos - np.asarray(origin_world)) / voxel_size
 
 

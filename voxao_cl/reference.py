@@ -264,7 +264,7 @@ def refine_positions(bvh, gbuffer):
     verts = np.asarray(bvh.mesh.vertices, np.float64)
     v = verts[np.asarray(faces)[tri]]                               # (M, 3, 3)
     nrm = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-    eye = gbuffer.camera.eye
+    eye = gbuffer.camera.ray_origins()[mask]
     d = gbuffer.camera.ray_directions()[mask]
     denom = (d * nrm).sum(1)
     num = ((v[:, 0] - eye) * nrm).sum(1)
@@ -274,7 +274,7 @@ def refine_positions(bvh, gbuffer):
     dist = gbuffer.distance[mask].astype(np.float64)
     # accept only a small correction (the plane the kernel hit, not a far-off one)
     ok &= np.isfinite(t) & (np.abs(t - dist) <= 1e-4 * np.maximum(dist, 1e-30) + 1e-6 * bvh.diagonal)
-    pos[ok] = eye + t[ok, None] * d[ok]
+    pos[ok] = eye[ok] + t[ok, None] * d[ok]
     refined[ok] = True
     return pos, refined
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
-from .camera import Camera, check_near_far, view_z_from_depth
+from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .mesh import as_mesh
 from .runtime import get_runtime
@@ -136,7 +136,7 @@ class Scene:
         check_frame_memory(camera, self.runtime)
         if normals is None:
             normals = normals_from_positions(_positions(camera, depth, kind, near, far),
-                                             camera.eye)
+                                             camera.ray_origins())
         return self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
 
     def _shade(self, camera, depth, kind, near, far, normals, estimator) -> AOResult:
@@ -186,13 +186,7 @@ def check_frame_memory(camera, runtime=None):
 
 
 def _positions(camera, depth, kind, near, far):
-    dirs = camera.ray_directions()
-    if kind == 'distance':
-        t = depth.astype(np.float64)
-    else:
-        _, _, f = camera.basis()
-        t = view_z_from_depth(depth, kind, near, far) / (dirs @ f)
-    return camera.eye + t[..., None] * dirs
+    return camera.unproject(depth, kind, near, far)
 
 
 def render_ao(mesh, camera=None, resolution=DEFAULT_RESOLUTION, radius=None, **kwargs):
