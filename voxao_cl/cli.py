@@ -18,7 +18,7 @@ import numpy as np
 from .errors import VoxaoError
 from .files import atomic_path
 
-VECTOR_FLAGS = ('--eye', '--target', '--up')
+VECTOR_FLAGS = ('--eye', '--target', '--up', '--view-matrix', '--proj-matrix', '--intrinsics')
 _NUMBER_LIST = re.compile(r'^-?[\d.eE+-]+(,-?[\d.eE+-]+)*$')
 
 
@@ -141,6 +141,7 @@ def build_parser():
     p.add_argument('--npy', help='also write the float32 (H, W) array, NaN background')
     p.add_argument('--composite', help='also write AO x diffuse shading as PNG')
     p.add_argument('--json', help='write the run statistics as JSON')
+    _add_renderer_flags(p)
 
     p = sub.add_parser('reference', help='ray-traced reference AO (Monte Carlo on the mesh)')
     _add_scene_flags(p)
@@ -180,9 +181,12 @@ def _load_mesh_arg(path):
     return demo_scene() if path is None else load_mesh(path)
 
 
-def _camera_from_args(args, bounds):
+def _camera_from_args(args, bounds, size=None):
     from .camera import Camera
-    width, height = args.size
+    width, height = args.size if size is None else size
+    if getattr(args, 'view_matrix', None) is not None or getattr(args, 'proj_matrix', None) \
+            is not None or getattr(args, 'intrinsics', None) is not None:
+        return _renderer_camera(args, bounds, width, height)
     return Camera.default_for_bounds(bounds, width, height, args.fov, eye=args.eye,
                                      target=args.target, up=args.up)
 
@@ -226,7 +230,10 @@ def cmd_render(args):
     from .images import composite, save_animation, save_npy, save_png
     from .scene import Scene
     mesh = _load_mesh_arg(args.mesh)
-    camera = _camera_from_args(args, mesh.bounds)
+    frame = _user_frame(args)  # --depth: shade the user's depth buffer instead of a G-buffer
+    camera = _camera_from_args(args, mesh.bounds, None if frame is None else frame['size'])
+    if frame is not None and args.orbit:
+        raise VoxaoError('--orbit renders its own views; it cannot be combined with --depth')
     if args.orbit is not None and args.orbit < 1:
         raise VoxaoError(f'--orbit needs at least one view, got {args.orbit}')
     if args.orbit and not args.anim.lower().endswith('.gif'):
@@ -241,7 +248,8 @@ def cmd_render(args):
     results, frame_ms = [], []
     for cam in _progress(cameras, args.orbit):
         t1 = time.perf_counter()
-        results.append(scene.render(cam))
+        results.append(scene.render(cam) if frame is None else
+                       _shade_frame(scene, cam, frame, mesh.bounds))
         frame_ms.append(1e3 * (time.perf_counter() - (t0 if not frame_ms else t1)))
     result = results[0]
     s = dict(result.stats)
@@ -275,6 +283,134 @@ def cmd_render(args):
             with open(tmp, 'w') as fh:
                 json.dump(_jsonable(s), fh, indent=1)
     return 0
+
+
+# -- another renderer's frame: its camera matrices and depth buffer ---------------------------
+def _add_renderer_flags(p):
+    g = p.add_argument_group("another renderer's frame (see the README: use it with your "
+                             'renderer)')
+    g.add_argument('--depth', metavar='DEPTH', help='shade this depth buffer (.npy, .exr or '
+                   '16-bit .png, (H, W), row 0 at the top) instead of rendering a G-buffer; '
+                   'the image size is its size')
+    g.add_argument('--depth-kind', choices=('window', 'reverse', 'linear', 'distance'),
+                   default='window', help='window: OpenGL depth in [0, 1] (needs near/far); '
+                   'reverse: reverse-Z; linear: eye-space z along the view axis (positive); '
+                   'distance: along each pixel ray (default window)')
+    g.add_argument('--near', type=_positive_float, help='near plane the depth was rendered '
+                   'with (default: from --proj-matrix)')
+    g.add_argument('--far', type=float, help='far plane (default: from --proj-matrix; inf '
+                   'for an infinite reverse-Z)')
+    g.add_argument('--normals', metavar='N.npy', help='world-space normals (H, W, 3) for '
+                   '--depth (default: from depth derivatives)')
+    g.add_argument('--depth-scale', type=_positive_float, default=1.0,
+                   help='world units per count of a linear/distance PNG depth (e.g. 0.001 '
+                   'for millimetres); 0 counts are background')
+    g.add_argument('--view-matrix', metavar='M', help='OpenGL world -> eye matrix: .npy or '
+                   '16 comma-separated numbers row by row (replaces --eye/--target/--up)')
+    g.add_argument('--proj-matrix', metavar='M', help='OpenGL projection (perspective or '
+                   'orthographic), .npy or 16 numbers row by row (replaces --fov)')
+    g.add_argument('--intrinsics', metavar='FX,FY,CX,CY', help='pinhole intrinsics in pixels, '
+                   'OpenCV convention (pixel centres at integers; replaces --fov)')
+
+
+def _matrix_arg(text, flag):
+    if text.lower().endswith('.npy'):
+        if not os.path.exists(text):
+            raise VoxaoError(f'{flag} file not found: {text}')
+        try:
+            m = np.load(text, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise VoxaoError(f'{text}: not a readable .npy array ({exc})') from None
+    else:
+        try:
+            m = np.array([float(v) for v in text.split(',')])
+        except ValueError:
+            raise VoxaoError(f'{flag} expects a .npy file or 16 comma-separated numbers, '
+                             f'got {text!r}') from None
+    if np.size(m) != 16:
+        raise VoxaoError(f'{flag} needs a 4x4 matrix (16 numbers), got {np.size(m)}')
+    return np.asarray(m, np.float64).reshape(4, 4)
+
+
+def _renderer_camera(args, bounds, width, height):
+    """The camera of --view-matrix/--proj-matrix/--intrinsics, the usual flags filling in."""
+    import dataclasses
+    from .camera import Camera
+    view = None if args.view_matrix is None else _matrix_arg(args.view_matrix, '--view-matrix')
+    proj = None if args.proj_matrix is None else _matrix_arg(args.proj_matrix, '--proj-matrix')
+    if proj is not None and args.intrinsics is not None:
+        raise VoxaoError('give either --proj-matrix or --intrinsics, not both')
+    if view is None:
+        base = Camera.default_for_bounds(bounds, width, height, args.fov, eye=args.eye,
+                                         target=args.target, up=args.up)
+        view = base.view_matrix()
+    if proj is not None:
+        return Camera.from_view_projection(view, proj, width, height)
+    try:
+        pose = np.linalg.inv(view)
+    except np.linalg.LinAlgError:
+        raise VoxaoError('--view-matrix is singular; give the world -> eye matrix') from None
+    camera = Camera.from_pose(pose, args.fov, width, height)
+    if args.intrinsics is not None:
+        try:
+            fx, fy, cx, cy = (float(v) for v in args.intrinsics.split(','))
+        except ValueError:
+            raise VoxaoError(f'--intrinsics expects FX,FY,CX,CY, got {args.intrinsics!r}') \
+                from None
+        camera = dataclasses.replace(camera, intrinsics=(fx, fy, cx + 0.5, cy + 0.5))
+    return camera
+
+
+def _user_frame(args):
+    """The --depth buffer and what goes with it, or None without --depth."""
+    from .gbuffer import check_depth_foreground, load_depth_file
+    if getattr(args, 'depth', None) is None:
+        for flag in ('normals', 'near', 'far'):
+            if getattr(args, flag, None) is not None:
+                raise VoxaoError(f'--{flag} belongs to --depth; give the depth buffer too')
+        return None
+    kind = args.depth_kind
+    depth = load_depth_file(args.depth, kind, args.depth_scale)
+    h, w = depth.shape
+    if tuple(args.size) not in ((512, 512), (w, h)):
+        raise VoxaoError(f'--size {args.size[0]}x{args.size[1]} does not match the depth '
+                         f'buffer ({w}x{h}); leave --size out')
+    near, far = args.near, args.far
+    if args.proj_matrix is not None and (near is None or far is None):
+        from .camera import near_far_from_projection
+        n0, f0 = near_far_from_projection(_matrix_arg(args.proj_matrix, '--proj-matrix'))
+        near = n0 if near is None else near
+        far = f0 if far is None else far
+    if kind in ('window', 'reverse') and (near is None or far is None):
+        raise VoxaoError(f'--depth-kind {kind} needs the --near and --far planes it was '
+                         'rendered with (or its --proj-matrix)')
+    check_depth_foreground(depth, kind, near, far)
+    normals = None
+    if args.normals is not None:
+        if not os.path.exists(args.normals):
+            raise VoxaoError(f'normals file not found: {args.normals}')
+        try:
+            normals = np.load(args.normals, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise VoxaoError(f'{args.normals}: not a readable .npy array ({exc})') from None
+        if normals.shape != (h, w, 3):
+            raise VoxaoError(f'{args.normals}: normals must be (H, W, 3) = {(h, w, 3)}, got '
+                             f'{normals.shape}')
+    return {'depth': depth, 'kind': kind, 'near': near, 'far': far, 'normals': normals,
+            'size': (w, h)}
+
+
+def _shade_frame(scene, camera, frame, bounds):
+    from .gbuffer import check_depth_near_mesh, depth_foreground
+    kind, near, far = frame['kind'], frame['near'], frame['far']
+    with np.errstate(invalid='ignore', divide='ignore'):
+        pos = camera.unproject(frame['depth'], kind, near, far)
+    check_depth_near_mesh(pos, depth_foreground(frame['depth'], kind) &
+                          np.isfinite(pos).all(-1), bounds)
+    result = scene.shade_depth(camera, frame['depth'].astype(np.float32), kind, near, far,
+                               normals=frame['normals'])
+    result.stats.update(gbuffer_ms=0.0, depth_source=f'{kind}')
+    return result
 
 
 def _progress(items, enabled):

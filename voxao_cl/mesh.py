@@ -108,11 +108,53 @@ def load_mesh(path) -> Mesh:
 
 
 def as_mesh(obj, name='mesh') -> Mesh:
-    """Accept a Mesh, a trimesh object, a path, or a (vertices, faces) pair."""
+    """Accept a Mesh, a trimesh object, a path, a (vertices, faces) pair, a PyVista
+    ``PolyData`` or an Open3D ``TriangleMesh`` (legacy or tensor). The last two are
+    recognised by their attributes, so neither package is needed to import voxao_cl."""
     if isinstance(obj, Mesh):
         return obj
     if isinstance(obj, (str, os.PathLike)):
         return load_mesh(obj)
     if isinstance(obj, tuple) and len(obj) == 2:
         return Mesh(obj[0], obj[1], name=name)
+    adapted = _from_pyvista(obj, name) or _from_open3d(obj, name)
+    if adapted is not None:
+        return adapted
     return Mesh.from_trimesh(obj, name=name)
+
+
+def _from_pyvista(obj, name):
+    """PyVista ``PolyData``: ``points`` (N, 3) and the flat VTK cell array ``faces``
+    ([n, i0, ..., i(n-1), n, ...]); polygons are fanned into triangles, lines and vertices
+    (cells with n < 3) dropped."""
+    if not (hasattr(obj, 'points') and hasattr(obj, 'faces') and hasattr(obj, 'n_points')):
+        return None
+    cells = np.asarray(obj.faces, np.int64).ravel()
+    if len(cells) and len(cells) % 4 == 0 and np.all(cells[::4] == 3):  # all triangles
+        return Mesh(np.asarray(obj.points, np.float64), cells.reshape(-1, 4)[:, 1:], name=name)
+    tris, k = [], 0
+    while k < len(cells):
+        n = int(cells[k])
+        if n <= 0 or k + 1 + n > len(cells):
+            raise VoxaoError(f'{name}: malformed PyVista face array at offset {k}')
+        poly = cells[k + 1:k + 1 + n]
+        tris.extend((poly[0], poly[m], poly[m + 1]) for m in range(1, n - 1))
+        k += 1 + n
+    if not tris:
+        raise VoxaoError(f'{name}: the PyVista mesh has no polygons (only points or lines); '
+                         'extract its surface first (mesh.extract_surface())')
+    return Mesh(np.asarray(obj.points, np.float64), np.asarray(tris, np.int64), name=name)
+
+
+def _from_open3d(obj, name):
+    """Open3D ``geometry.TriangleMesh`` (``vertices``/``triangles``) or
+    ``t.geometry.TriangleMesh`` (``vertex.positions``/``triangle.indices``)."""
+    if hasattr(obj, 'triangles') and hasattr(obj, 'vertices') and \
+            hasattr(obj, 'has_triangles'):
+        return Mesh(np.asarray(obj.vertices), np.asarray(obj.triangles), name=name)
+    vertex, triangle = getattr(obj, 'vertex', None), getattr(obj, 'triangle', None)
+    if vertex is not None and triangle is not None and hasattr(vertex, 'positions'):
+        def host(t):
+            return t.numpy() if hasattr(t, 'numpy') else np.asarray(t)
+        return Mesh(host(vertex.positions), host(triangle.indices), name=name)
+    return None

@@ -134,6 +134,8 @@ class Scene:
         if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
             check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
         check_frame_memory(camera, self.runtime)
+        from .gbuffer import check_depth_foreground  # no foreground: name the likely cause
+        check_depth_foreground(depth, kind, near, far)
         if normals is None:
             normals = normals_from_positions(_positions(camera, depth, kind, near, far),
                                              camera.ray_origins())
