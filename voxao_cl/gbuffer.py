@@ -325,6 +325,17 @@ def _read_exr(path) -> np.ndarray:
     return d[..., 0] if d.ndim == 3 else d
 
 
+def facing_camera(camera, normals) -> np.ndarray:
+    """(H, W, 3) float64 normals flipped where they point away from the camera (n . ray > 0)."""
+    n = np.asarray(normals, np.float64)
+    if n.shape != (camera.height, camera.width, 3):
+        raise VoxaoError(f'normals shape {n.shape} does not match the camera\'s '
+                         f'{(camera.height, camera.width, 3)}')
+    with np.errstate(invalid='ignore'):
+        away = (n * camera.ray_directions()).sum(-1, keepdims=True) > 0
+    return np.where(away, -n, n)
+
+
 def depth_foreground(depth, kind: str) -> np.ndarray:
     """(H, W) bool: the pixels ``kind`` reads as surface (the rule of ``cl/unproject.cl``)."""
     d = np.asarray(depth, np.float64)

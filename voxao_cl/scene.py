@@ -139,6 +139,9 @@ class Scene:
         if normals is None:
             normals = normals_from_positions(_positions(camera, depth, kind, near, far),
                                              camera.ray_origins())
+        else:  # the user's normals, turned to face the camera
+            from .gbuffer import facing_camera
+            normals = facing_camera(camera, normals)
         return self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
 
     def _shade(self, camera, depth, kind, near, far, normals, estimator) -> AOResult:
