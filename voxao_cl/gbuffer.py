@@ -34,6 +34,8 @@ class GBuffer:
     * ``tri_id`` (H, W) int32 face index into the mesh, -1 on background; None when unknown.
     * ``near``, ``far``: the clip planes ``depth`` uses (world units, along forward).
     * ``depth`` (H, W) float32 OpenGL window depth in [0, 1]; 1.0 on background.
+    * ``object_id`` (H, W) int32 object of the face seen (``Mesh.object_ids``), -1 on
+      background; None when unknown.
     * ``stats``: timings and counts (``gbuffer_ms``: kernel time in milliseconds).
     """
 
@@ -47,6 +49,7 @@ class GBuffer:
     far: float
     depth: np.ndarray
     stats: dict = field(default_factory=dict)
+    object_id: np.ndarray = None
 
     @property
     def shape(self) -> tuple:
@@ -180,9 +183,12 @@ def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=Non
     check_near_far(near, far)
     raw = trace_primary(bvh, camera, runtime)
     mask = raw['tri_id'] >= 0
-    return _finish(camera, mask, raw['distance'], raw['normal'], raw['tri_id'], near, far,
-                   stats={'gbuffer_ms': raw['ms'], 'rays': camera.width * camera.height,
-                          'foreground': int(mask.sum())})
+    gb = _finish(camera, mask, raw['distance'], raw['normal'], raw['tri_id'], near, far,
+                 stats={'gbuffer_ms': raw['ms'], 'rays': camera.width * camera.height,
+                        'foreground': int(mask.sum())})
+    if hasattr(bvh.mesh, 'face_objects'):
+        gb.object_id = bvh.mesh.face_objects(raw['tri_id'])
+    return gb
 
 
 def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, far=None,

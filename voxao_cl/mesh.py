@@ -16,16 +16,57 @@ class Mesh:
     """A triangle soup in the mesh's own world units.
 
     vertices: (V, 3) float64; faces: (F, 3) int64 indices into vertices.
+    object_ids: optional (F,) int32, the object each face belongs to (0..K-1; a scene's
+    geometries in order), with ``object_names`` (K,) naming them. None: one object.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     name: str = 'mesh'
+    object_ids: np.ndarray = None
+    object_names: tuple = None
 
     def __post_init__(self):
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
         self.faces = np.ascontiguousarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        if self.object_ids is not None:
+            ids = np.ascontiguousarray(self.object_ids, dtype=np.int32).reshape(-1)
+            if len(ids) != len(self.faces) or (len(ids) and ids.min() < 0):
+                raise VoxaoError(f'{self.name}: object_ids must give a non-negative id for '
+                                 f'each of the {len(self.faces)} faces')
+            self.object_ids = ids
+            count = int(ids.max()) + 1 if len(ids) else 0
+            names = self.object_names
+            self.object_names = tuple(names) if names is not None else \
+                tuple(f'object{k}' for k in range(count))
+            if len(self.object_names) < count:
+                raise VoxaoError(f'{self.name}: {count} object ids but only '
+                                 f'{len(self.object_names)} object names')
         validate(self)
+
+    # -- objects ---------------------------------------------------------------------------
+    def object_index(self, key) -> int:
+        """The id of an object given by name or id."""
+        names = self.object_names or ('mesh',)
+        if isinstance(key, (int, np.integer)) and 0 <= key < len(names):
+            return int(key)
+        if key in names:
+            return names.index(key)
+        raise VoxaoError(f'{self.name}: no object {key!r}; objects: {", ".join(names)}')
+
+    def face_objects(self, faces) -> np.ndarray:
+        """Object id per face index (any shape, int); -1 where the face index is negative."""
+        faces = np.asarray(faces)
+        ids = self.object_ids if self.object_ids is not None else \
+            np.zeros(len(self.faces), np.int32)
+        return np.where(faces >= 0, ids[np.clip(faces, 0, len(ids) - 1)], -1).astype(np.int32)
+
+    def casting_faces(self, receive_only=()) -> np.ndarray:
+        """(F,) bool: the faces that cast occlusion (those not in a receive-only object)."""
+        keep = np.ones(len(self.faces), bool)
+        for key in receive_only or ():
+            keep &= self.face_objects(np.arange(len(self.faces))) != self.object_index(key)
+        return keep
 
     @property
     def triangles(self) -> np.ndarray:
@@ -63,7 +104,13 @@ class Mesh:
             parts = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces)]
             if not parts:
                 raise VoxaoError(f'{name}: the scene holds no triangles; give a mesh with faces')
-            geometry = trimesh.util.concatenate(parts)
+            # one object per scene node, in order (ids kept for per-object masks/exclusion)
+            ids = np.repeat(np.arange(len(parts), dtype=np.int32), [len(p.faces) for p in parts])
+            names = [str(p.metadata.get('node') or p.metadata.get('name') or f'object{k}')
+                     for k, p in enumerate(parts)]
+            merged = trimesh.util.concatenate(parts)
+            return cls(np.asarray(merged.vertices), np.asarray(merged.faces), name=name,
+                       object_ids=ids, object_names=tuple(names))
         if not isinstance(geometry, trimesh.Trimesh):
             raise VoxaoError(f'{name}: not a triangle mesh ({type(geometry).__name__}); '
                              'give a file with faces (OBJ, PLY, STL, OFF, GLB)')

@@ -32,6 +32,7 @@ class AOResult:
     camera: Camera
     stats: dict = field(default_factory=dict)
     normals: np.ndarray = None
+    object_id: np.ndarray = None  # (H, W) int32 object seen (Mesh.object_ids), -1 background
 
     @property
     def mask(self) -> np.ndarray:
@@ -45,10 +46,12 @@ class Scene:
     the bounding box's longest axis. radius: AO radius in world units (default 0.1 x the
     bounding-box diagonal). storage: 'auto', 'image3d', 'image2d_array' or 'buffer'. Other
     keywords go to :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
+    receive_only: objects (names or ids of ``Mesh.object_names``, e.g. a GLB's nodes) that
+    are shaded but cast no occlusion: they are left out of the voxel grid.
     """
 
     def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
-                 solid=True, device=None, view=None, **settings):
+                 solid=True, device=None, view=None, receive_only=(), **settings):
         from .bvh import BVH
         from .voxels import voxelize
         self.runtime = get_runtime(device)
@@ -63,8 +66,9 @@ class Scene:
         # beyond the one-voxel border central differences read. A view-limited grid covers
         # what the given cameras see, grown by the AO radius.
         region = None if view is None else self.view_region(view, resolution)
+        casts = self.mesh.casting_faces(receive_only) if receive_only else None
         self.grid = voxelize(self.mesh, resolution, solid=solid, runtime=self.runtime,
-                             region=region)
+                             region=region, casts=casts)
         t2 = time.perf_counter()
         self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
         t3 = time.perf_counter()
@@ -118,7 +122,16 @@ class Scene:
                              gbuf.normal_world, estimator)
         result.stats.update(stats)
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
+        result.object_id = gbuf.object_id
         return result
+
+    def object_mask(self, result, key) -> np.ndarray:
+        """(H, W) bool: the pixels of ``result`` (from :meth:`render`) that see object
+        ``key`` (a name or id of ``self.mesh.object_names``)."""
+        if result.object_id is None:
+            raise VoxaoError('this result has no object ids (a depth buffer\'s); render it '
+                             'with Scene.render')
+        return result.object_id == self.mesh.object_index(key)
 
     def shade_depth(self, camera, depth, kind='window', near=None, far=None, normals=None,
                     estimator=None) -> AOResult:

@@ -378,12 +378,14 @@ def crop_to_region(origin_world, voxel_size, dims, region, align=8):
 
 
 def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
-             region=None) -> VoxelGrid:
+             region=None, casts=None) -> VoxelGrid:
     """Voxelize a triangle mesh on the OpenCL device.
 
     region: optional (2, 3) world box; only the part of the grid covering it is voxelized
     (view-limited voxelization, :func:`crop_to_region`), on the lattice and at the voxel size of
     the full grid, so voxels inside it are the ones the full grid would have.
+    casts: optional (F,) bool, the faces to voxelize (receive-only objects left out); the grid
+    still covers the whole mesh, so its lattice does not depend on the choice.
     mesh: a :class:`voxao_cl.mesh.Mesh` or anything ``mesh.as_mesh`` accepts. resolution:
     voxels along the longest bbox side (1..2048); margin_world: padding in world units (see
     :func:`grid_for_bounds`). solid=False keeps only the surface shell.
@@ -408,6 +410,10 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     m = as_mesh(mesh)
     origin, h, dims = grid_for_bounds(m.bounds, resolution, margin_world)
     tri = triangles_voxel(m, origin, h)
+    if casts is not None:
+        tri = tri[np.asarray(casts, bool)]
+        if not len(tri):
+            raise VoxaoError('no face casts occlusion (every object is receive-only)')
     # an exact duplicate of a face (same corners in any order) would cancel its twin in the
     # parity fill and hollow the solid out; the surface pass does not need it either
     corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)

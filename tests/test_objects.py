@@ -1,0 +1,98 @@
+"""Per-object scenes: a multi-object GLB keeps its object ids (per-object masks in the
+G-buffer and the AO result), and a receive-only object is shaded but casts nothing: it is
+not darkened by its own voxels and darkens nothing else."""
+import numpy as np
+import pytest
+
+from voxao_cl import VoxaoError
+from voxao_cl.camera import Camera
+from voxao_cl.gbuffer import render_gbuffer
+from voxao_cl.mesh import load_mesh
+from voxao_cl.scene import Scene
+from voxao_cl.scenes import sphere_over_plane_visibility
+
+A, H = 0.3, 0.6        # ball radius and centre height above the floor's top (y = 0)
+
+
+@pytest.fixture(scope='module')
+def two_objects(tmp_path_factory):
+    """A GLB with two nodes: 'floor' (a slab whose top is y = 0 plus a wall at x = -0.9,
+    one object) and 'ball' (a sphere of radius A at height H)."""
+    import trimesh
+    import trimesh.creation as tc
+    slab = tc.box((2.0, 0.05, 2.0))
+    slab.apply_translation((0.0, -0.025, 0.0))
+    wall = tc.box((0.05, 0.6, 2.0))
+    wall.apply_translation((-0.925, 0.3, 0.0))
+    floor = trimesh.util.concatenate([slab, wall])
+    ball = tc.icosphere(subdivisions=4, radius=A)
+    scene = trimesh.Scene()
+    scene.add_geometry(floor, node_name='floor', geom_name='floor')
+    scene.add_geometry(ball, node_name='ball', geom_name='ball',
+                       transform=trimesh.transformations.translation_matrix((0.0, H, 0.0)))
+    path = tmp_path_factory.mktemp('glb') / 'two.glb'
+    scene.export(path)
+    return load_mesh(path)
+
+
+def test_glb_keeps_object_ids(two_objects, runtime):
+    mesh = two_objects
+    assert sorted(mesh.object_names) == ['ball', 'floor']
+    ball = mesh.object_index('ball')
+    cam = Camera((1.5, 1.2, 1.8), (0.0, 0.3, 0.0), width=48, height=40)
+    gb = render_gbuffer(mesh, cam, runtime)
+    assert np.array_equal(gb.object_id, mesh.face_objects(gb.tri_id))
+    assert np.array_equal(gb.object_id >= 0, gb.mask)
+    # the ball's pixels are those within its radius of its centre
+    on_ball = np.linalg.norm(gb.pos_world - [0.0, H, 0.0], axis=-1) < A + 1e-3
+    assert np.array_equal(gb.object_id == ball, gb.mask & on_ball)
+    scene = Scene(mesh, resolution=32, device=runtime)
+    res = scene.render(cam)
+    masks = {k: scene.object_mask(res, k) for k in mesh.object_names}
+    assert all(m.sum() > 100 for m in masks.values())
+    assert not (masks['ball'] & masks['floor']).any()
+    assert np.array_equal(masks['ball'] | masks['floor'], res.mask)
+    with pytest.raises(VoxaoError, match='no object'):
+        scene.object_mask(res, 'table')
+    with pytest.raises(VoxaoError, match='no face casts'):
+        Scene(mesh, resolution=16, device=runtime, receive_only=['ball', 'floor'])
+
+
+def floor_errors(scene, runtime):
+    """|V - closed form of the ball alone| on floor pixels with d <= 0.7 (seen from above)."""
+    cam = Camera((0.3, 3.0, 0.5), (0.0, 0.0, 0.0), fov_deg=35, width=64, height=64)
+    gb = render_gbuffer(scene.bvh, cam, runtime)
+    v = scene.render(cam).visibility
+    p = gb.pos_world
+    d = np.hypot(p[..., 0], p[..., 2])
+    floor = (gb.object_id == scene.mesh.object_index('floor')) & (np.abs(p[..., 1]) < 1e-5) \
+        & (d <= 0.7)
+    assert floor.sum() > 500
+    return np.abs(v[floor] - sphere_over_plane_visibility(d[floor], A, H))
+
+
+def ball_underside(scene, runtime):
+    """V on the lower half of the ball, seen from low down."""
+    cam = Camera((2.0, 0.35, 0.4), (0.0, H, 0.0), fov_deg=30, width=64, height=64)
+    gb = render_gbuffer(scene.bvh, cam, runtime)
+    v = scene.render(cam).visibility
+    lower = (gb.object_id == scene.mesh.object_index('ball')) & (gb.pos_world[..., 1] < H)
+    assert lower.sum() > 300
+    return v[lower]
+
+
+def test_receive_only_floor(two_objects, runtime):
+    """Receive-only: the floor's AO is the ball's closed form alone (the floor's own wall
+    does not darken it; bound 0.03 as test_ao's 128 / far-field case) and the ball's
+    underside is unoccluded (>= 0.99 as a lone sphere). With the floor casting, both fail
+    (checked, so the test tells the two apart)."""
+    kw = dict(resolution=128, radius=1.0, device=runtime, far_field=2.0)
+    receive = Scene(two_objects, receive_only=['floor'], **kw)
+    err = floor_errors(receive, runtime)
+    assert err.max() < 0.03, err.max()
+    assert ball_underside(receive, runtime).min() >= 0.99
+    casting = Scene(two_objects, **kw)
+    assert floor_errors(casting, runtime).max() > 0.1
+    assert ball_underside(casting, runtime).mean() < 0.95
+    assert receive.grid.occupancy.sum() < casting.grid.occupancy.sum()
+    assert np.array_equal(receive.grid.dims, casting.grid.dims)   # same lattice
