@@ -19,11 +19,11 @@ SEED_BACKOFF_VOX = 2.0
 
 def seed_points(camera, pos_world, mask, voxel_size) -> np.ndarray:
     """(M, 3) world points known to be air: the eye, and each visible point moved
-    ``SEED_BACKOFF_VOX`` voxels back towards the eye along its ray (never past the eye).
+    ``SEED_BACKOFF_VOX`` voxels back towards its ray's origin (never past it).
 
     pos_world (H, W, 3) float64, mask (H, W) bool."""
     p = np.asarray(pos_world, np.float64)[mask]
-    to_eye = camera.eye - p
+    to_eye = camera.ray_origins()[mask] - p
     dist = np.linalg.norm(to_eye, axis=1, keepdims=True)
     step = np.minimum(SEED_BACKOFF_VOX * voxel_size, dist)
     with np.errstate(invalid='ignore', divide='ignore'):

@@ -16,16 +16,57 @@ class Mesh:
     """A triangle soup in the mesh's own world units.
 
     vertices: (V, 3) float64; faces: (F, 3) int64 indices into vertices.
+    object_ids: optional (F,) int32, the object each face belongs to (0..K-1; a scene's
+    geometries in order), with ``object_names`` (K,) naming them. None: one object.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     name: str = 'mesh'
+    object_ids: np.ndarray = None
+    object_names: tuple = None
 
     def __post_init__(self):
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
         self.faces = np.ascontiguousarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        if self.object_ids is not None:
+            ids = np.ascontiguousarray(self.object_ids, dtype=np.int32).reshape(-1)
+            if len(ids) != len(self.faces) or (len(ids) and ids.min() < 0):
+                raise VoxaoError(f'{self.name}: object_ids must give a non-negative id for '
+                                 f'each of the {len(self.faces)} faces')
+            self.object_ids = ids
+            count = int(ids.max()) + 1 if len(ids) else 0
+            names = self.object_names
+            self.object_names = tuple(names) if names is not None else \
+                tuple(f'object{k}' for k in range(count))
+            if len(self.object_names) < count:
+                raise VoxaoError(f'{self.name}: {count} object ids but only '
+                                 f'{len(self.object_names)} object names')
         validate(self)
+
+    # -- objects ---------------------------------------------------------------------------
+    def object_index(self, key) -> int:
+        """The id of an object given by name or id."""
+        names = self.object_names or ('mesh',)
+        if isinstance(key, (int, np.integer)) and 0 <= key < len(names):
+            return int(key)
+        if key in names:
+            return names.index(key)
+        raise VoxaoError(f'{self.name}: no object {key!r}; objects: {", ".join(names)}')
+
+    def face_objects(self, faces) -> np.ndarray:
+        """Object id per face index (any shape, int); -1 where the face index is negative."""
+        faces = np.asarray(faces)
+        ids = self.object_ids if self.object_ids is not None else \
+            np.zeros(len(self.faces), np.int32)
+        return np.where(faces >= 0, ids[np.clip(faces, 0, len(ids) - 1)], -1).astype(np.int32)
+
+    def casting_faces(self, receive_only=()) -> np.ndarray:
+        """(F,) bool: the faces that cast occlusion (those not in a receive-only object)."""
+        keep = np.ones(len(self.faces), bool)
+        for key in receive_only or ():
+            keep &= self.face_objects(np.arange(len(self.faces))) != self.object_index(key)
+        return keep
 
     @property
     def triangles(self) -> np.ndarray:
@@ -63,7 +104,13 @@ class Mesh:
             parts = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces)]
             if not parts:
                 raise VoxaoError(f'{name}: the scene holds no triangles; give a mesh with faces')
-            geometry = trimesh.util.concatenate(parts)
+            # one object per scene node, in order (ids kept for per-object masks/exclusion)
+            ids = np.repeat(np.arange(len(parts), dtype=np.int32), [len(p.faces) for p in parts])
+            names = [str(p.metadata.get('node') or p.metadata.get('name') or f'object{k}')
+                     for k, p in enumerate(parts)]
+            merged = trimesh.util.concatenate(parts)
+            return cls(np.asarray(merged.vertices), np.asarray(merged.faces), name=name,
+                       object_ids=ids, object_names=tuple(names))
         if not isinstance(geometry, trimesh.Trimesh):
             raise VoxaoError(f'{name}: not a triangle mesh ({type(geometry).__name__}); '
                              'give a file with faces (OBJ, PLY, STL, OFF, GLB)')
@@ -108,11 +155,53 @@ def load_mesh(path) -> Mesh:
 
 
 def as_mesh(obj, name='mesh') -> Mesh:
-    """Accept a Mesh, a trimesh object, a path, or a (vertices, faces) pair."""
+    """Accept a Mesh, a trimesh object, a path, a (vertices, faces) pair, a PyVista
+    ``PolyData`` or an Open3D ``TriangleMesh`` (legacy or tensor). The last two are
+    recognised by their attributes, so neither package is needed to import voxao_cl."""
     if isinstance(obj, Mesh):
         return obj
     if isinstance(obj, (str, os.PathLike)):
         return load_mesh(obj)
     if isinstance(obj, tuple) and len(obj) == 2:
         return Mesh(obj[0], obj[1], name=name)
+    adapted = _from_pyvista(obj, name) or _from_open3d(obj, name)
+    if adapted is not None:
+        return adapted
     return Mesh.from_trimesh(obj, name=name)
+
+
+def _from_pyvista(obj, name):
+    """PyVista ``PolyData``: ``points`` (N, 3) and the flat VTK cell array ``faces``
+    ([n, i0, ..., i(n-1), n, ...]); polygons are fanned into triangles, lines and vertices
+    (cells with n < 3) dropped."""
+    if not (hasattr(obj, 'points') and hasattr(obj, 'faces') and hasattr(obj, 'n_points')):
+        return None
+    cells = np.asarray(obj.faces, np.int64).ravel()
+    if len(cells) and len(cells) % 4 == 0 and np.all(cells[::4] == 3):  # all triangles
+        return Mesh(np.asarray(obj.points, np.float64), cells.reshape(-1, 4)[:, 1:], name=name)
+    tris, k = [], 0
+    while k < len(cells):
+        n = int(cells[k])
+        if n <= 0 or k + 1 + n > len(cells):
+            raise VoxaoError(f'{name}: malformed PyVista face array at offset {k}')
+        poly = cells[k + 1:k + 1 + n]
+        tris.extend((poly[0], poly[m], poly[m + 1]) for m in range(1, n - 1))
+        k += 1 + n
+    if not tris:
+        raise VoxaoError(f'{name}: the PyVista mesh has no polygons (only points or lines); '
+                         'extract its surface first (mesh.extract_surface())')
+    return Mesh(np.asarray(obj.points, np.float64), np.asarray(tris, np.int64), name=name)
+
+
+def _from_open3d(obj, name):
+    """Open3D ``geometry.TriangleMesh`` (``vertices``/``triangles``) or
+    ``t.geometry.TriangleMesh`` (``vertex.positions``/``triangle.indices``)."""
+    if hasattr(obj, 'triangles') and hasattr(obj, 'vertices') and \
+            hasattr(obj, 'has_triangles'):
+        return Mesh(np.asarray(obj.vertices), np.asarray(obj.triangles), name=name)
+    vertex, triangle = getattr(obj, 'vertex', None), getattr(obj, 'triangle', None)
+    if vertex is not None and triangle is not None and hasattr(vertex, 'positions'):
+        def host(t):
+            return t.numpy() if hasattr(t, 'numpy') else np.asarray(t)
+        return Mesh(host(vertex.positions), host(triangle.indices), name=name)
+    return None

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
-from .camera import Camera, check_near_far, view_z_from_depth
+from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .hybrid import HybridEstimator, make_estimator
 from .mesh import as_mesh
@@ -34,6 +34,7 @@ class AOResult:
     camera: Camera
     stats: dict = field(default_factory=dict)
     normals: np.ndarray = None
+    object_id: np.ndarray = None  # (H, W) int32 object seen (Mesh.object_ids), -1 background
 
     @property
     def mask(self) -> np.ndarray:
@@ -48,12 +49,14 @@ class Scene:
     bounding-box diagonal). storage: 'auto', 'image3d', 'image2d_array' or 'buffer'.
     fill: 'auto' (solid fill, then every region of it a camera sees into is carved back to
     air, see :mod:`voxao_cl.freespace`), 'solid' (the fill as the mesh gives it) or 'surface'
-    (the shell only); ``solid=False`` is the same as 'surface'. Other keywords go to
-    :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
+    (the shell only); ``solid=False`` is the same as 'surface'.
+    receive_only: objects (names or ids of ``Mesh.object_names``, e.g. a GLB's nodes) that
+    are shaded but cast no occlusion: they are left out of the voxel grid. Other keywords go
+    to :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
     """
 
     def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
-                 solid=True, device=None, view=None, fill='auto', **settings):
+                 solid=True, device=None, view=None, fill='auto', receive_only=(), **settings):
         from .bvh import BVH
         from .voxels import voxelize
         self.runtime = get_runtime(device)
@@ -72,8 +75,9 @@ class Scene:
             raise VoxaoError(f'unknown fill {fill!r}; use one of {", ".join(FILLS)}')
         self.fill = 'surface' if solid is False else fill
         self._region, self._storage, self._surface = region, storage, None
+        self._casts = self.mesh.casting_faces(receive_only) if receive_only else None
         self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
-                             runtime=self.runtime, region=region)
+                             runtime=self.runtime, region=region, casts=self._casts)
         t2 = time.perf_counter()
         self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
         t3 = time.perf_counter()
@@ -132,7 +136,16 @@ class Scene:
                              gbuf.normal_world, estimator)
         result.stats.update(stats)
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
+        result.object_id = gbuf.object_id
         return result
+
+    def object_mask(self, result, key) -> np.ndarray:
+        """(H, W) bool: the pixels of ``result`` (from :meth:`render`) that see object
+        ``key`` (a name or id of ``self.mesh.object_names``)."""
+        if result.object_id is None:
+            raise VoxaoError('this result has no object ids (a depth buffer\'s); render it '
+                             'with Scene.render')
+        return result.object_id == self.mesh.object_index(key)
 
     def shade_depth(self, camera, depth, kind='window', near=None, far=None, normals=None,
                     estimator=None) -> AOResult:
@@ -148,10 +161,15 @@ class Scene:
         if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
             check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
         check_frame_memory(camera, self.runtime)
+        from .gbuffer import check_depth_foreground  # no foreground: name the likely cause
+        check_depth_foreground(depth, kind, near, far)
         pos = _positions(camera, depth, kind, near, far)
         carved = self.carve_seen_air(camera, pos, np.isfinite(pos).all(axis=-1))
         if normals is None:
-            normals = normals_from_positions(pos, camera.eye)
+            normals = normals_from_positions(pos, camera.ray_origins())
+        else:  # the user's normals, turned to face the camera
+            from .gbuffer import facing_camera
+            normals = facing_camera(camera, normals)
         result = self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
         result.stats['air_carved_voxels'] = carved
         return result
@@ -171,7 +189,8 @@ class Scene:
             return 0
         if self._surface is None:
             self._surface = voxelize(self.mesh, self.setup_stats['resolution'], solid=False,
-                                     runtime=self.runtime, region=self._region).occupancy
+                                     runtime=self.runtime, region=self._region,
+                                     casts=self._casts).occupancy
         carve = fill_regions_seen(self.grid.occupancy, self._surface, seeds)
         carved = int(carve.sum())
         if carved:
@@ -246,13 +265,7 @@ def _max_eye_distance(camera, mesh) -> float:
 
 
 def _positions(camera, depth, kind, near, far):
-    dirs = camera.ray_directions()
-    if kind == 'distance':
-        t = depth.astype(np.float64)
-    else:
-        _, _, f = camera.basis()
-        t = view_z_from_depth(depth, kind, near, far) / (dirs @ f)
-    return camera.eye + t[..., None] * dirs
+    return camera.unproject(depth, kind, near, far)
 
 
 def render_ao(mesh, camera=None, resolution=DEFAULT_RESOLUTION, radius=None, **kwargs):
