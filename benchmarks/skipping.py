@@ -46,7 +46,7 @@ from voxao_cl.camera import Camera
 from voxao_cl.metrics import compare
 from voxao_cl.mesh import Mesh
 from voxao_cl.reference import reference_ao, refine_positions
-from voxao_cl.runtime import _define_flags, event_ms, kernel_dir, round_up
+from voxao_cl.runtime import event_ms, round_up, spliced_source
 from voxao_cl.scene import Scene
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -253,17 +253,16 @@ def item4(scene, cam, args):
     m = len(sel)
     pos_d, nrm_d = cla.to_device(queue, pos_h), cla.to_device(queue, nrm_h)
     est = scene.with_settings(**FULL)
-    defines = est._defines(ITEM_LOCAL_SIZE)
-    with kernel_dir() as folder:
-        options = [f'-I{folder}', '-cl-std=CL1.2'] + _define_flags(defines)
-        prg = cl.Program(rt.context, BARE_SOURCE).build(options=options)
+    defines = dict(est._defines(ITEM_LOCAL_SIZE), VOXAO_GROUP_KERNELS=0)
+    prg = rt.build(spliced_source('bare_rows.cl', source=BARE_SOURCE), 'bare_rows', **defines)
     bare = cl.Kernel(prg, 'bare_rows')
+    local = rt.local_size(ITEM_LOCAL_SIZE, bare)
     out = cla.zeros(queue, m, np.float32)
     count = cla.zeros(queue, m, np.uint32)
     storage = scene.volume.storage
 
     def run_bare():
-        evt = bare(queue, (round_up(m, ITEM_LOCAL_SIZE),), (ITEM_LOCAL_SIZE,), pos_d.data,
+        evt = bare(queue, (round_up(m, local),), (local,), pos_d.data,
                    nrm_d.data, np.int32(m), storage.mem, np.asarray(storage.dims4, np.int32),
                    np.float32(est.radius_vox), out.data, count.data)
         evt.wait()

@@ -9,6 +9,8 @@ from __future__ import annotations
 import functools
 import importlib.resources
 import os
+import pathlib
+import re
 import shutil
 import warnings
 
@@ -108,27 +110,55 @@ def list_devices() -> list:
     return out
 
 
+# Simulators and debugging devices that report themselves as GPUs (Oclgrind does): ~100x
+# slower than a CPU driver, so they are used only when a spec names them.
+SIMULATOR_NAMES = ('oclgrind',)
+
+
+def is_simulator(device) -> bool:
+    """Is ``device`` a simulator (Oclgrind), judged by its platform and device names?"""
+    names = f'{device.name} {device.platform.name}'.lower()
+    return any(s in names for s in SIMULATOR_NAMES)
+
+
+def _device_rank(device) -> int:
+    """Sort key of the automatic choice: real GPUs, then accelerators, then CPUs, then any
+    other device; simulators never (they are filtered out before ranking)."""
+    kind = device.type
+    if kind & cl.device_type.GPU:
+        return 0
+    if kind & cl.device_type.ACCELERATOR:
+        return 1
+    if kind & cl.device_type.CPU:
+        return 2
+    return 3
+
+
 def choose_device(spec: str | None = None):
     """Pick a device.
 
     ``spec`` may be ``"P:D"`` (platform and device index, as pyopencl's ``PYOPENCL_CTX``),
-    ``"P"``, ``"cpu"``, ``"gpu"``, or a case-insensitive substring of the device name. Without
-    it, ``PYOPENCL_CTX`` is honoured, else a GPU is preferred, else the first CPU device.
+    ``"P"``, ``"cpu"``, ``"gpu"``, or a case-insensitive substring of the device or platform
+    name. Without it, ``PYOPENCL_CTX`` is honoured, else real GPUs come first, then
+    accelerators, then CPUs. Simulators (Oclgrind, which reports itself as a GPU) are skipped
+    unless the spec names them (by name or "P:D"), and chosen last when nothing else exists.
     """
     pairs = all_devices()
     if not pairs:
         raise VoxaoError(f'no OpenCL platform or device found; {INSTALL_HINT}')
     spec = spec if spec not in (None, '') else os.environ.get('PYOPENCL_CTX') or None
     if spec is None:
-        gpus = [d for _, d in pairs if d.type & cl.device_type.GPU]
-        return gpus[0] if gpus else pairs[0][1]
+        real = [d for _, d in pairs if not is_simulator(d)] or [d for _, d in pairs]
+        return sorted(real, key=_device_rank)[0]  # stable: the first of each rank
     spec = str(spec).strip()
     if spec.lower() in ('cpu', 'gpu', 'accelerator'):
         wanted = getattr(cl.device_type, spec.upper())
-        hits = [d for _, d in pairs if d.type & wanted]
+        hits = [d for _, d in pairs if d.type & wanted and not is_simulator(d)]
         if not hits:
-            raise VoxaoError(f'no OpenCL {spec.upper()} device found; run `voxao devices` '
-                             'to see what is available')
+            skipped = [d.name.strip() for _, d in pairs if d.type & wanted and is_simulator(d)]
+            extra = f' (simulator {skipped[0]} skipped: name it to use it)' if skipped else ''
+            raise VoxaoError(f'no OpenCL {spec.upper()} device found{extra}; run `voxao '
+                             'devices` to see what is available')
         return hits[0]
     parts = spec.split(':')
     if all(p.strip().isdigit() for p in parts if p.strip()) and parts[0].strip():
@@ -171,6 +201,52 @@ def kernel_source(filename: str) -> str:
                          f'({exc}); reinstall voxao_cl with pip') from None
 
 
+_INCLUDE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*"([^"]+)"[ \t]*(?://.*|/\*.*\*/[ \t]*)?$')
+
+
+def spliced_source(filename: str, folder=None, source=None) -> str:
+    """Kernel source with its ``#include "..."`` headers spliced in on the host.
+
+    Why: an ``-I<folder>`` build option breaks when the folder holds a space (PoCL rejects
+    it, quoted or not; Oclgrind crashes), and include-path quoting differs between vendors.
+    Splicing needs no ``-I`` at all, and pyopencl's binary cache keys on the text, so a
+    changed header changes the key. Each header is spliced once (recursively, in order);
+    ``#line`` directives keep compiler messages pointing at the right file and line.
+    ``folder``: read the files from this folder instead of the installed package.
+    ``source``: the text of ``filename`` itself (a kernel that lives outside the folder).
+    """
+    def read(name):
+        if source is not None and name == filename:
+            return source
+        return kernel_source(name) if folder is None else \
+            _read_kernel_file(pathlib.Path(folder), name)
+    return _splice(filename, read, set())
+
+
+def _read_kernel_file(folder, name):
+    try:
+        return (folder / name).read_text()
+    except OSError as exc:
+        raise VoxaoError(f'kernel file {name} cannot be read from {folder} ({exc})') from None
+
+
+def _splice(filename, read, seen):
+    seen.add(filename)
+    out = [f'#line 1 "{filename}"']
+    for number, line in enumerate(read(filename).split('\n'), 1):
+        match = _INCLUDE.match(line)
+        if match is None:
+            out.append(line)
+            continue
+        header = match.group(1)
+        if header in seen:  # once per header, like an include guard
+            out.append(f'/* {header} already spliced */')
+            continue
+        out.append(_splice(header, read, seen))
+        out.append(f'#line {number + 1} "{filename}"')
+    return '\n'.join(out)
+
+
 def _define_flags(defines: dict) -> list:
     flags = []
     for key, value in sorted(defines.items()):
@@ -186,10 +262,12 @@ class Runtime:
     """A context, a profiling queue and a program cache on one OpenCL device.
 
     Pass ``context`` (and optionally ``queue``) to share your own; otherwise ``device`` is a
-    spec for :func:`choose_device` or a ``pyopencl.Device``.
+    spec for :func:`choose_device` or a ``pyopencl.Device``. ``max_work_group_size`` caps
+    every local size below the device's limit (default: the ``VOXAO_MAX_WORK_GROUP_SIZE``
+    environment variable, else no cap); tests use it to act as a device with a small limit.
     """
 
-    def __init__(self, device=None, context=None, queue=None):
+    def __init__(self, device=None, context=None, queue=None, max_work_group_size=None):
         _require_cl()
         if context is None:
             dev = device if (device is not None and not isinstance(device, str)) \
@@ -203,6 +281,17 @@ class Runtime:
                                     properties=cl.command_queue_properties.PROFILING_ENABLE)
         self.queue = queue
         self.properties = device_properties(self.device)
+        cap = max_work_group_size if max_work_group_size is not None else \
+            os.environ.get('VOXAO_MAX_WORK_GROUP_SIZE') or None
+        try:
+            cap = None if cap is None else int(cap)
+        except ValueError:
+            cap = 0
+        if cap is not None and cap < 1:
+            raise VoxaoError(f'work-group size cap must be a positive integer, got '
+                             f'{max_work_group_size or os.environ.get("VOXAO_MAX_WORK_GROUP_SIZE")!r}')
+        self.work_group_limit = int(self.device.max_work_group_size) if cap is None else \
+            min(cap, int(self.device.max_work_group_size))
         self._programs = {}
         self._kernels = {}
 
@@ -219,6 +308,19 @@ class Runtime:
     def image_support(self) -> bool:
         return self.properties['image_support']
 
+    @property
+    def is_simulator(self) -> bool:
+        return is_simulator(self.device)
+
+    def fill_zero(self, buffer, nbytes: int, pattern=np.uint8(0)):
+        """Zero the first ``nbytes`` of ``buffer``: clEnqueueFillBuffer, except on a simulator,
+        where a blocking copy of host zeros does it, because Oclgrind does not count a fill
+        as initialising and would flag every later read of the buffer."""
+        if self.is_simulator:
+            return cl.enqueue_copy(self.queue, buffer, np.zeros(int(nbytes), np.uint8),
+                                   is_blocking=True)
+        return cl.enqueue_fill_buffer(self.queue, buffer, pattern, 0, int(nbytes))
+
     def supports_image_format(self, channel_order, channel_type, image_type) -> bool:
         if not self.image_support:
             return False
@@ -227,13 +329,57 @@ class Runtime:
         return any(f.channel_order == channel_order and f.channel_data_type == channel_type
                    for f in formats)
 
-    def local_size(self, wanted: int) -> int:
-        """``wanted`` clipped to the device's work-group limit (a power of two)."""
-        limit = int(self.device.max_work_group_size)
+    def kernel_work_group_size(self, kernel) -> int:
+        """CL_KERNEL_WORK_GROUP_SIZE: the most work-items per group this built kernel runs
+        with on this device (often below the device limit after register use)."""
+        return int(kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE,
+                                              self.device))
+
+    def local_size(self, wanted: int, kernel=None) -> int:
+        """The largest power of two <= ``wanted`` within the device's work-group limit (and
+        the cap), and within ``kernel``'s own limit when a built kernel is given."""
+        limit = self.work_group_limit
+        if kernel is not None:
+            limit = min(limit, self.kernel_work_group_size(kernel))
         size = 1
         while size * 2 <= min(wanted, limit):
             size *= 2
         return size
+
+    def local_shape(self, wanted, kernel=None) -> tuple:
+        """A 1-3D local size: ``wanted`` (powers of two) halved along its largest axis until
+        it fits the work-group limits (device, cap, ``kernel``) and the per-axis item limits."""
+        limit = self.local_size(int(np.prod(wanted)), kernel)
+        axis_max = list(self.device.max_work_item_sizes)
+        shape = [min(int(w), int(m)) for w, m in zip(wanted, axis_max)]
+        while int(np.prod(shape)) > limit:
+            axis = max(range(len(shape)), key=lambda a: (shape[a], a))
+            shape[axis] //= 2
+        return tuple(max(1, s) for s in shape)
+
+    def fitted_kernel(self, filename: str, name: str, wanted: int, defines_for):
+        """A kernel whose local size is a compile-time define, and that size.
+
+        ``defines_for(local)`` gives the ``-D`` defines for a local size. Starts at
+        ``local_size(wanted)`` and halves (rebuilding) until the built kernel accepts that
+        many items (CL_KERNEL_WORK_GROUP_SIZE) and its local memory fits the device."""
+        local = self.local_size(wanted)
+        while True:
+            kern = self.kernel(filename, name, **defines_for(local))
+            fits = self.local_size(local, kern)
+            if fits == local or local == 1:
+                return kern, local
+            local = fits
+
+    def check_local_memory(self, kernel, label: str):
+        """Refuse a kernel whose __local arrays exceed CL_DEVICE_LOCAL_MEM_SIZE, by name,
+        instead of a raw launch error."""
+        used = int(kernel.get_work_group_info(cl.kernel_work_group_info.LOCAL_MEM_SIZE,
+                                              self.device))
+        have = int(self.properties['local_mem_bytes'])
+        if used > have:
+            raise VoxaoError(f'kernel {label} needs {used} bytes of local memory but '
+                             f'{self.name} has {have}; use fewer bins or a smaller group size')
 
     # -- programs -----------------------------------------------------------------------
     def program(self, filename: str, **defines):
@@ -241,17 +387,21 @@ class Runtime:
         key = (filename, tuple(sorted(defines.items())))
         prg = self._programs.get(key)
         if prg is None:
-            with kernel_dir() as folder:
-                options = [f'-I{folder}', '-cl-std=CL1.2'] + _define_flags(defines)
-                source = kernel_source(filename)
-                try:
-                    prg = cl.Program(self.context, source).build(options=options)
-                except cl.RuntimeError as exc:
-                    log = str(exc).strip().replace('\n', ' | ')
-                    raise VoxaoError(f'OpenCL build of {filename} failed on {self.name}: '
-                                     f'{log}') from None
+            prg = self.build(spliced_source(filename), filename, **defines)
             self._programs[key] = prg
         return prg
+
+    def build(self, source: str, label: str, **defines):
+        """Build OpenCL C 1.2 ``source`` (headers already spliced, see
+        :func:`spliced_source`) with ``-D`` defines; a failure is one VoxaoError line
+        carrying the build log. ``label`` names the source in that message."""
+        options = ['-cl-std=CL1.2'] + _define_flags(defines)
+        try:
+            return cl.Program(self.context, source).build(options=options)
+        except cl.RuntimeError as exc:
+            log = str(exc).strip().replace('\n', ' | ')
+            raise VoxaoError(f'OpenCL build of {label} failed on {self.name}: '
+                             f'{log}') from None
 
     def kernel(self, filename: str, name: str, **defines):
         """A cached ``cl.Kernel`` (cheaper than ``prg.name`` on every call)."""
@@ -259,6 +409,7 @@ class Runtime:
         kern = self._kernels.get(key)
         if kern is None:
             kern = cl.Kernel(self.program(filename, **defines), name)
+            self.check_local_memory(kern, f'{name} ({filename})')
             self._kernels[key] = kern
         return kern
 
