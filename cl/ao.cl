@@ -53,6 +53,12 @@
 #ifndef VOXAO_LOCAL_SIZE
 #define VOXAO_LOCAL_SIZE 64
 #endif
+/* The group kernels' __local arrays grow with bins x VOXAO_LOCAL_SIZE (64 KiB at 256 bins and
+ * 64 items); the host builds them only for the group schedule (VOXAO_GROUP_KERNELS 1), so a
+ * device with 48 KiB of local memory still builds the item schedule. */
+#ifndef VOXAO_GROUP_KERNELS
+#define VOXAO_GROUP_KERNELS 1
+#endif
 /* Bias in voxels, set by the host (voxao_cl/ao.py documents the defaults). */
 #ifndef VOXAO_LIFT
 #define VOXAO_LIFT 1.5f
@@ -277,6 +283,7 @@ __kernel void voxao_ao_item(__global const float4 *pos_voxel, __global const flo
     work[k] = (uint4)(lookups, 0u, 0u, 0u);
 }
 
+#if VOXAO_GROUP_KERNELS
 /* Tree reduction of the per-item bins in local memory, then the resolve by item 0. Called by
  * every item of the group (uniform control flow for the barriers). */
 inline void voxao_group_reduce(__local float *partial, const float *sum, const float *comp,
@@ -327,6 +334,7 @@ void voxao_ao_group(__global const float4 *pos_voxel, __global const float4 *nor
     voxao_group_reduce(partial, sum, comp, counters, (uint4)(lookups, 0u, 0u, 0u), k, n_list,
                        rc == 2, occlusion, work);
 }
+#endif /* VOXAO_GROUP_KERNELS */
 
 /* ---- Skipping what the scene does not need: traversal of the element pyramid -------------
  *
@@ -451,6 +459,7 @@ __kernel void voxao_ao_tree_item(__global const float4 *pos_voxel, __global cons
     work[k] = counters;
 }
 
+#if VOXAO_GROUP_KERNELS
 __kernel __attribute__((reqd_work_group_size(VOXAO_LOCAL_SIZE, 1, 1)))
 void voxao_ao_tree_group(__global const float4 *pos_voxel, __global const float4 *normal,
                          const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
@@ -474,3 +483,4 @@ void voxao_ao_tree_group(__global const float4 *pos_voxel, __global const float4
     }
     voxao_group_reduce(partial, sum, comp, counters, mine, k, n_list, rc == 2, occlusion, work);
 }
+#endif /* VOXAO_GROUP_KERNELS */

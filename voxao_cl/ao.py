@@ -31,7 +31,7 @@ METHOD_IDS = {'formfactor': 0, 'binned': 1}  # VOXAO_METHOD in cl/ao.cl
 SCHEDULES = ('auto', 'item', 'group')
 STENCILS = ('central', 'sobel')
 DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
-ITEM_LOCAL_SIZE = 64
+ITEM_LOCAL_SIZE = 64  # wanted sizes: Runtime.local_size clips them to the device and kernel
 COMPACT_LOCAL_SIZE = 64
 
 
@@ -111,8 +111,9 @@ class GradientVolume:
         kern = runtime.kernel('normals.cl', 'voxao_gradient_volume',
                               VOXAO_STORAGE=occupancy.define,
                               VOXAO_NORMAL_STENCIL=STENCILS.index(stencil))
-        global_size = tuple(round_up(n, l) for n, l in zip((nx, ny, nz), self.LOCAL))
-        evt = kern(runtime.queue, global_size, self.LOCAL, occupancy.mem,
+        local = runtime.local_shape(self.LOCAL, kern)
+        global_size = tuple(round_up(n, l) for n, l in zip((nx, ny, nz), local))
+        evt = kern(runtime.queue, global_size, local, occupancy.mem,
                    np.asarray(occupancy.dims4, np.int32), out.data)
         self.normals_ms = event_ms(evt)
         self.elements_buffer = out  # the pyramid is built from this copy
@@ -177,20 +178,23 @@ class ElementPyramid:
                        VOXAO_GROUPS=self.GROUPS)
         bricks = runtime.kernel('pyramid.cl', 'voxao_pyramid_bricks', **defines)
         parents = runtime.kernel('pyramid.cl', 'voxao_pyramid_parents', **defines)
-        events = [bricks(queue, self._global(level_dims[0]), self.LOCAL,
+        self.local = (runtime.local_shape(self.LOCAL, bricks), runtime.local_shape(self.LOCAL, parents))
+        events = [bricks(queue, self._global(level_dims[0], self.local[0]), self.local[0],
                          volume.elements_buffer.data, np.array([nx, ny, nz, 0], np.int32),
                          self.levels[0], self.oct_vec.data, self.oct_pos.data,
                          self.count.data)]
         for child, parent in zip(self.levels[:-1], self.levels[1:]):
-            events.append(parents(queue, self._global(parent[:3]), self.LOCAL, child, parent,
+            events.append(parents(queue, self._global(parent[:3], self.local[1]), self.local[1],
+                                  child, parent,
                                   self.oct_vec.data, self.oct_pos.data, self.count.data))
         self.build_ms = sum(event_ms(e) for e in events)
         counts = self.count.get()
         self.bricks = int(np.prod(level_dims[0]))
         self.empty_bricks = int((counts[:self.bricks] == 0).sum())
 
-    def _global(self, shape):
-        return tuple(round_up(int(n), l) for n, l in zip(shape, self.LOCAL))
+    @staticmethod
+    def _global(shape, local):
+        return tuple(round_up(int(n), l) for n, l in zip(shape, local))
 
     def start_level(self, radius_vox: float, items: int) -> int:
         """The level whose nodes spread one pixel's neighbourhood over ``items`` work-items:
@@ -228,15 +232,17 @@ class Unprojector:
             raise VoxaoError(f'unknown depth kind {kind!r}; use one of '
                              f'{", ".join(DEPTH_KIND_IDS)}')
         n_pix = camera.width * camera.height
-        defines = dict(VOXAO_DEPTH_KIND=DEPTH_KIND_IDS[kind], VOXAO_LOCAL_SIZE=COMPACT_LOCAL_SIZE)
+        def defines_for(local):  # the compaction's local size is a compile-time constant
+            return dict(VOXAO_DEPTH_KIND=DEPTH_KIND_IDS[kind], VOXAO_LOCAL_SIZE=local)
         depth_dev = cla.to_device(queue, np.ascontiguousarray(depth, np.float32).ravel())
         normal4 = np.zeros((n_pix, 4), np.float32)
         normal4[:, :3] = np.asarray(normals, np.float32).reshape(-1, 3)
         normal_dev = cla.to_device(queue, normal4)
         pixel_list = cla.empty(queue, n_pix, np.int32)
         count = cla.zeros(queue, 1, np.int32)
-        compact = rt.kernel('unproject.cl', 'voxao_compact_pixels', **defines)
-        e1 = compact(queue, (round_up(n_pix, COMPACT_LOCAL_SIZE),), (COMPACT_LOCAL_SIZE,),
+        compact, c_local = rt.fitted_kernel('unproject.cl', 'voxao_compact_pixels',
+                                            COMPACT_LOCAL_SIZE, defines_for)
+        e1 = compact(queue, (round_up(n_pix, c_local),), (c_local,),
                      depth_dev.data, np.int32(n_pix), pixel_list.data, count.data)
         n = int(count.get()[0])
         stats = {'compact_ms': event_ms(e1), 'pixels_shaded': n,
@@ -248,8 +254,9 @@ class Unprojector:
             eye, right_s, up_s, forward = camera.kernel_frame()
             eye_grid = np.zeros(4, np.float32)
             eye_grid[:3] = camera.eye - grid.origin_world  # in float64, then float32
-            unproject = rt.kernel('unproject.cl', 'voxao_unproject', **defines)
-            e2 = unproject(queue, (round_up(n, ITEM_LOCAL_SIZE),), (ITEM_LOCAL_SIZE,),
+            unproject = rt.kernel('unproject.cl', 'voxao_unproject', **defines_for(c_local))
+            u_local = rt.local_size(ITEM_LOCAL_SIZE, unproject)
+            e2 = unproject(queue, (round_up(n, u_local),), (u_local,),
                            pixel_list.data, np.int32(n), depth_dev.data, normal_dev.data,
                            np.int32(camera.width), np.int32(camera.height), eye_grid, right_s,
                            up_s, forward, np.float32(grid.voxel_size), np.float32(near),
@@ -322,19 +329,23 @@ class AOEstimator:
         args = [pos_voxel.data, normal_list.data, np.int32(n), storage.mem,
                 np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
                 occlusion.data, work.data]
-        local = ITEM_LOCAL_SIZE if schedule == 'item' else self.group_local_size()
         name = 'voxao_ao_item' if schedule == 'item' else 'voxao_ao_group'
-        start_level = 0
         if self.settings.skip:
             pyramid = self.volume.pyramid
-            start_level = pyramid.start_level(self.radius_vox, 1 if schedule == 'item' else local)
             args += [pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
                      pyramid.count.data]
             name = name.replace('voxao_ao_', 'voxao_ao_tree_')
-        kern = rt.kernel('ao.cl', name, **self._defines(local, start_level))
+
+        def defines_for(local):  # the group kernels are left out of the item build
+            start = 0 if not self.settings.skip else \
+                self.volume.pyramid.start_level(self.radius_vox, 1 if schedule == 'item' else local)
+            return dict(self._defines(local, start), VOXAO_GROUP_KERNELS=int(schedule == 'group'))
         if schedule == 'item':
+            kern = rt.kernel('ao.cl', name, **defines_for(ITEM_LOCAL_SIZE))
+            local = rt.local_size(ITEM_LOCAL_SIZE, kern)
             evt = kern(queue, (round_up(n, local),), (local,), *args)
         else:
+            kern, local = rt.fitted_kernel('ao.cl', name, self.group_local_size(), defines_for)
             evt = kern(queue, (n * local,), (local,), *args)
             stats['group_size'] = local
         stats['ao_ms'] = event_ms(evt)

@@ -84,9 +84,7 @@ class _ScreenSpaceAO:
         self.runtime = get_runtime(runtime)
         self.kernel = self.runtime.kernel(KERNEL_FILE, self.kernel_name,
                                           NOISE_TILE=NOISE_TILE, **self.defines())
-        lx = self.runtime.local_size(LOCAL[0])
-        ly = max(1, min(LOCAL[1], self.runtime.local_size(LOCAL[0] * LOCAL[1]) // lx))
-        self.local = (lx, ly)
+        self.local = self.runtime.local_shape(LOCAL, self.kernel)
         self._tables = None
 
     def defines(self) -> dict:

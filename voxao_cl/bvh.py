@@ -271,7 +271,7 @@ class Tracer:
         rt = self.runtime
         nodes, tris = self.bvh.to_device(rt)
         kern = rt.kernel(TRACE_FILE, name, **self.bvh.program_defines())
-        local = rt.local_size(TRACE_LOCAL)
+        local = rt.local_size(TRACE_LOCAL, kern)
         mf = cl.mem_flags
         n = len(ro)
         self.last_ms = 0.0

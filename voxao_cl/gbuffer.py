@@ -135,8 +135,7 @@ def trace_primary(bvh, camera: Camera, runtime=None) -> dict:
     b_nrm = cl.Buffer(rt.context, mf.WRITE_ONLY, 16 * n)
     b_pos = cl.Buffer(rt.context, mf.WRITE_ONLY, 16 * n)
     kern = rt.kernel(TRACE_FILE, 'voxao_primary', **bvh.program_defines())
-    lx = rt.local_size(PRIMARY_LOCAL[0])
-    ly = max(1, min(PRIMARY_LOCAL[1], rt.local_size(PRIMARY_LOCAL[0] * PRIMARY_LOCAL[1]) // lx))
+    lx, ly = rt.local_shape(PRIMARY_LOCAL, kern)
     kern.set_args(nodes, tris, np.int32(w), np.int32(h), eye, right_s, up_s, forward,
                   np.float32(0.0), np.float32(np.inf), b_dist, b_tri, b_nrm, b_pos)
     ev = cl.enqueue_nd_range_kernel(rt.queue, kern, (round_up(w, lx), round_up(h, ly)),

@@ -150,7 +150,7 @@ def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of,
     b_pts = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
     b_nrm = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
     kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_ao', **bvh.program_defines())
-    local = rt.local_size(REFERENCE_LOCAL)
+    local = rt.local_size(REFERENCE_LOCAL, kern)
 
     bar = None
     if progress is None:
@@ -335,7 +335,7 @@ def sample_directions(normal, count, key=0, seed=0, sample_start=0, runtime=None
     count = int(count)
     buf = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, 16 * max(count, 1))
     kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_dirs')
-    local = rt.local_size(REFERENCE_LOCAL)
+    local = rt.local_size(REFERENCE_LOCAL, kern)
     kern.set_args(to_float4(n), np.uint32(key), np.uint32(int(seed) & 0xFFFFFFFF),
                   np.uint32(sample_start), np.int32(count), buf)
     cl.enqueue_nd_range_kernel(rt.queue, kern, (round_up(count, local),), (local,))

@@ -356,7 +356,7 @@ def voxelize_surface_numpy(tri_vox, dims) -> np.ndarray:
 
 
 def _launch(runtime, kernel, n_items, *args):
-    local = runtime.local_size(LOCAL_SIZE)
+    local = runtime.local_size(LOCAL_SIZE, kernel)
     return kernel(runtime.queue, (round_up(max(n_items, 1), local),), (local,), *args)
 
 
@@ -435,7 +435,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     ev_up = cl.enqueue_copy(queue, d_tri, tri4, is_blocking=False)
     n_vox = nx * ny * nz
     d_occ = cl.Buffer(ctx, mf.READ_WRITE, size=n_vox)
-    ev_clear = cl.enqueue_fill_buffer(queue, d_occ, np.uint8(0), 0, n_vox)
+    ev_clear = rt.fill_zero(d_occ, n_vox)
     defines = {'VOXAO_BOX_HALF': float(BOX_HALF)}
     k_surf = rt.kernel('voxelize.cl', 'voxao_surface', **defines)
     ev_surf = _launch(rt, k_surf, ntri, d_tri, np.int32(ntri), dims4, d_occ)
@@ -456,7 +456,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
         for axis, (na, nb, nc) in enumerate(((nx, ny, nz), (ny, nx, nz), (nz, nx, ny))):
             nwords = (na + 1 + 31) // 32
             size = nb * nc * nwords * 4
-            fill_events.append(cl.enqueue_fill_buffer(queue, d_par, np.uint32(0), 0, size))
+            fill_events.append(rt.fill_zero(d_par, size, np.uint32(0)))
             fill_events.append(_launch(rt, k_flip, ntri, d_tri, np.int32(ntri), dims4,
                                        np.int32(axis), d_par))
             fill_events.append(_launch(rt, k_scan, nb * nc, d_par, dims4, np.int32(axis),
@@ -618,7 +618,7 @@ class VolumeStorage:
         out = np.empty((nz, ny, nx) if self.channels == 1 else (nz, ny, nx, 4),
                        np.uint8 if self.channels == 1 else np.float32)
         d_out = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, size=out.nbytes)
-        local = (16, 4, 1) if rt.local_size(64) >= 64 else (rt.local_size(64), 1, 1)
+        local = rt.local_shape((16, 4, 1), kern)
         glob = tuple(round_up(d, lsz) for d, lsz in zip((nx, ny, nz), local))
         kern(rt.queue, glob, local, self.mem, self.dims4, d_out)
         cl.enqueue_copy(rt.queue, out, d_out)
