@@ -259,7 +259,7 @@ def cmd_render(args):
     print(f"{args.out}: {camera.width}x{camera.height}, {s['pixels_shaded']} pixels shaded, "
           f"grid {nx}x{ny}x{nz} ({s['storage']}), radius {s['radius_world']:.4g} "
           f"({s['radius_voxels']:.1f} voxels), method {s['method']}, schedule {s['schedule']}")
-    print(f"  device {s['device']}; ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
+    print(f"  device {s['device']} ({s['device_platform']}); ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
           f"{s['normals_ms']:.1f}, gbuffer {s['gbuffer_ms']:.1f}, unproject "
           f"{s['compact_ms'] + s['unproject_ms']:.2f}, ao {s['ao_ms']:.1f}")
     print(f"  skipped: {s['pixels_skipped_background']} background pixels, "

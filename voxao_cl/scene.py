@@ -71,7 +71,8 @@ class Scene:
         self.estimator = AOEstimator(self.runtime, self.volume, self.settings)
         self.unprojector = Unprojector(self.runtime)
         self.setup_stats = {
-            'device': self.runtime.name, 'grid_dims': list(map(int, self.grid.dims)),
+            'device': self.runtime.name, 'device_platform': self.runtime.properties['platform'],
+            'work_group_limit': self.runtime.work_group_limit, 'grid_dims': list(map(int, self.grid.dims)),
             'voxel_size': float(self.grid.voxel_size), 'resolution': int(resolution),
             'occupied_voxels': int(self.grid.occupancy.sum()), 'view_limited': region is not None,
             'voxelize_wall_ms': 1e3 * (t2 - t1), 'normals_wall_ms': 1e3 * (t3 - t2),
