@@ -60,8 +60,8 @@ inline float3 voxao_cosine_dir(float3 n, float u1, float u2) {
     } else {
         r = b; phi = 1.57079632679489662f - 0.78539816339744831f * (a / b);
     }
-    float c;
-    float s = sincos(phi, &c);
+    /* sin and cos, not sincos: same values, and Oclgrind (the strict checker) aborts on sincos */
+    const float c = cos(phi), s = sin(phi);
     float x = r * c, y = r * s;
     float z = sqrt(fmax(0.0f, 1.0f - x * x - y * y));
     float3 t, bt;
