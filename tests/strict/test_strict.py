@@ -1,0 +1,184 @@
+"""Every kernel, storage and schedule on tiny inputs, on the VOXAO_STRICT_DEVICE device.
+
+Each test checks its result against a numpy reference or, where there is none, against the
+CPU driver (the ``reference`` fixture); under Oclgrind the conftest also fails any test that
+made Oclgrind log an error. Inputs are a few hundred voxels and a few dozen pixels: Oclgrind
+interprets every work-item.
+"""
+import numpy as np
+import pytest
+
+from voxao_cl import numpy_ref
+from voxao_cl.ao import AOEstimator, AOSettings, GradientVolume, Unprojector
+from voxao_cl.camera import Camera, depth_from_view_z
+from voxao_cl.scenes import demo_scene, sphere
+from voxao_cl.voxels import VolumeStorage, VoxelGrid, triangles_voxel, voxelize, \
+    voxelize_surface_numpy
+
+STORAGES = [pytest.param('image3d', marks=pytest.mark.image_storage),
+            pytest.param('image2d_array', marks=pytest.mark.image_storage), 'buffer']
+
+
+def blob_grid(shape=(10, 9, 12), seed=3):
+    """A lumpy solid with a one-voxel sheet, in a grid with an empty border."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.indices(shape)
+    c = np.array(shape) / 2.0
+    r = np.sqrt(((z - c[0]) / 3.5) ** 2 + ((y - c[1]) / 3.0) ** 2 + ((x - c[2]) / 4.0) ** 2)
+    occ = (r + 0.15 * rng.standard_normal(shape) < 1.0).astype(np.uint8)
+    occ[1, 2:-2, 2:-2] = 1
+    occ[[0, -1]] = 0
+    occ[:, [0, -1]] = 0
+    occ[:, :, [0, -1]] = 0
+    return VoxelGrid(occ, np.array([0.1, -0.2, 0.3]), 0.05)
+
+
+def receivers(grid, n=6, seed=5):
+    rng = np.random.default_rng(seed)
+    centre = np.array(grid.dims) / 2.0
+    dirs = rng.standard_normal((n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pos = centre + dirs * rng.uniform(2.5, 4.0, (n, 1))
+    normals = dirs + 0.3 * rng.standard_normal((n, 3))
+    return pos, normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def small_camera(width=8, height=6):
+    return Camera.default_for_bounds(demo_scene().bounds, width=width, height=height)
+
+
+@pytest.mark.parametrize('solid', [False, True])
+def test_voxelizer(strict, reference, solid):
+    mesh = sphere(0.5, subdivisions=1)
+    grid = voxelize(mesh, 10, solid=solid, runtime=strict)
+    surface = voxelize_surface_numpy(triangles_voxel(mesh, grid.origin_world, grid.voxel_size),
+                                     grid.dims)
+    if solid:
+        assert (grid.occupancy >= surface).all() and grid.count > surface.sum()
+        if reference is not None:
+            other = voxelize(mesh, 10, solid=True, runtime=reference)
+            assert np.array_equal(grid.occupancy, other.occupancy)
+    else:
+        assert np.array_equal(grid.occupancy, surface)
+
+
+@pytest.mark.parametrize('kind', STORAGES)
+def test_storage_read_back(strict, kind):
+    rng = np.random.default_rng(0)
+    occ = (rng.random((5, 6, 7)) < 0.5).astype(np.uint8)
+    h4 = rng.standard_normal((5, 6, 7, 4)).astype(np.float16)
+    for array in (occ, h4):
+        storage = VolumeStorage.upload(strict, array, kind)
+        back = storage.read_back(strict)
+        assert np.array_equal(back, array.astype(back.dtype))
+
+
+@pytest.mark.parametrize('storage', STORAGES)
+@pytest.mark.parametrize('stencil', ['central', 'sobel'])
+def test_gradient_volume_and_pyramid(strict, storage, stencil):
+    grid = blob_grid()
+    volume = GradientVolume(strict, grid, storage, stencil)
+    ref = numpy_ref.gradient_volume(grid.occupancy, stencil)
+    assert np.abs(volume.elements_host.astype(np.float64) - ref).max() < 2e-3
+    pyramid = volume.pyramid
+    counts = pyramid.count.get()
+    top = pyramid.levels[-1]
+    assert counts[top[3]:].sum() == volume.element_count > 0  # the top level holds them all
+
+
+@pytest.mark.parametrize('storage', STORAGES)
+@pytest.mark.parametrize('schedule', ['item', 'group'])
+@pytest.mark.parametrize('mode', ['plain', 'tree', 'far'])
+def test_ao_kernels(strict, reference, storage, schedule, mode):
+    grid = blob_grid()
+    volume = GradientVolume(strict, grid, storage)
+    pos, normals = receivers(grid)
+    settings = AOSettings(radius_world=0.3, schedule=schedule, group_size=16,
+                          skip=mode != 'plain', far_field=0.5 if mode == 'far' else 0.0)
+    got, stats = AOEstimator(strict, volume, settings).occlusion_voxel(pos, normals)
+    assert stats['schedule'] == schedule
+    exact = numpy_ref.occlusion(pos, normals, volume.elements_host, 0.3 / grid.voxel_size)
+    assert exact.max() > 0.05
+    if mode != 'far':
+        assert np.abs(got - exact).max() < 1e-4
+        return
+    # the far field approximates the exact sum; the CPU driver gives the same approximation
+    assert stats['far_terms'] > 0 and np.abs(got - exact).max() < 0.05
+    if reference is not None:
+        other = GradientVolume(reference, grid, storage)
+        want = AOEstimator(reference, other, settings).occlusion_voxel(pos, normals)[0]
+        assert np.abs(got - want).max() < 1e-5
+
+
+@pytest.mark.parametrize('kind', ['distance', 'window', 'reverse', 'linear'])
+def test_compaction_and_unprojection(strict, kind):
+    cam = Camera((0.4, 0.9, 2.5), (0.0, 0.1, 0.0), fov_deg=50, width=9, height=7)
+    rng = np.random.default_rng(1)
+    dist = rng.uniform(1.5, 3.0, (7, 9))
+    dist[rng.random((7, 9)) < 0.3] = np.inf
+    _, _, f = cam.basis()
+    near, far = 0.5, 10.0
+    depth = dist if kind == 'distance' else \
+        depth_from_view_z(dist * (cam.ray_directions() @ f), kind, near, far)
+    if kind in ('window', 'reverse'):
+        depth = np.where(np.isfinite(dist), depth, 1.0 if kind == 'window' else 0.0)
+    grid = VoxelGrid(np.zeros((4, 4, 4), np.uint8), np.array([-1.0, -1.0, -1.0]), 0.02)
+    normals = np.tile([0.0, 0.0, 1.0], (7, 9, 1))
+    plist, pos, _, n, _ = Unprojector(strict).run(cam, depth.astype(np.float32), normals, grid,
+                                                  kind, near, far)
+    fg = np.flatnonzero(np.isfinite(dist))
+    pixels = plist.get()[:n]
+    assert np.array_equal(pixels, fg)  # order-preserving compaction (one work-group here)
+    ref = numpy_ref.unproject(pixels, dist.ravel()[pixels], cam, grid.origin_world,
+                              grid.voxel_size)
+    got = pos.get().reshape(-1, 4)[:n, :3]
+    assert np.abs(got - ref).max() < (2e-2 if kind == 'window' else 2e-3)
+
+
+def test_trace_gbuffer_baselines_and_reference(strict, reference):
+    """BVH closest/any hit, the primary-ray G-buffer, SSAO, GTAO and the ray-traced reference;
+    compared with the CPU driver (bitwise where the arithmetic is the same)."""
+    from voxao_cl.baselines import gtao, ssao
+    from voxao_cl.bvh import BVH, Tracer
+    from voxao_cl.gbuffer import render_gbuffer
+    from voxao_cl.reference import reference_ao
+    mesh = demo_scene()
+    bvh = BVH(mesh)
+    cam = small_camera()
+    rng = np.random.default_rng(2)
+    org = rng.uniform(-1, 1, (12, 3)) + mesh.bounds.mean(axis=0)
+    dirs = rng.standard_normal((12, 3))
+
+    def run(rt):
+        tracer = Tracer(bvh, runtime=rt)
+        t, tri = tracer.closest(org, dirs)
+        hit = tracer.any_hit(org, dirs, 0.5)
+        gb = render_gbuffer(bvh, cam, runtime=rt)
+        return dict(t=t, tri=tri, hit=hit, dist=gb.distance,
+                    ssao=ssao(gb, 0.4, samples=8, runtime=rt).visibility,
+                    gtao=gtao(gb, 0.4, slices=2, steps=4, runtime=rt).visibility,
+                    ref=reference_ao(bvh, small_camera(4, 3), radius=0.4, samples=16,
+                                     runtime=rt).visibility)
+    got = run(strict)
+    assert np.isfinite(got['dist']).sum() > 10
+    for key in ('ssao', 'gtao', 'ref'):
+        v = got[key][np.isfinite(got[key])]
+        assert v.size and (v >= 0).all() and (v <= 1).all(), key
+    if reference is None:
+        pytest.skip('no second device to compare with (VOXAO_STRICT_REFERENCE)')
+    want = run(reference)
+    assert np.array_equal(got['tri'], want['tri']) and np.array_equal(got['hit'], want['hit'])
+    for key in ('t', 'dist', 'ssao', 'gtao', 'ref'):
+        assert np.allclose(got[key], want[key], rtol=1e-5, atol=1e-5, equal_nan=True), key
+
+
+@pytest.mark.image_storage  # "auto" storage is image3d on a GPU-typed device
+def test_scene_render_default_schedule(strict, reference):
+    """The whole frame with the device's own choices (Oclgrind reports a GPU: 'auto' may pick
+    the group schedule), against the CPU driver."""
+    from voxao_cl.scene import Scene
+    res = Scene(demo_scene(), resolution=24, device=strict).render(small_camera())
+    assert np.isfinite(res.visibility).sum() > 10
+    if reference is not None:
+        want = Scene(demo_scene(), resolution=24, device=reference).render(small_camera())
+        assert np.allclose(res.visibility, want.visibility, atol=1e-4, equal_nan=True)
