@@ -12,7 +12,7 @@
 # 4. Runs the core tests (AO, portability, trace, baselines) and tests/strict on that device.
 # 5. Times the default render (512x512 and 1920x1080) of the demo scene and the bunny on that
 #    device and on the CPU device, side by side (benchmarks/gpu_timing.py).
-# Environment: PYTHON (default python3), OUT, BUNNY (default ../shared/meshes/stanford-bunny.obj),
+# Environment: PYTHON (default python3), OUT, CORE_TIMEOUT (150 s), TIMING_TIMEOUT (120 s), BUNNY (default ../shared/meshes/stanford-bunny.obj),
 # WHEELS (a folder of wheels installed with --no-index when pyopencl cannot be imported).
 set -uo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -71,7 +71,7 @@ fi
 echo "$device" > "$out/device_kind.txt"
 
 say "core tests on $device"
-VOXAO_TEST_DEVICE=$device timeout 150 "$py" -m pytest -q -p no:cacheprovider \
+VOXAO_TEST_DEVICE=$device timeout "${CORE_TIMEOUT:-150}" "$py" -m pytest -q -p no:cacheprovider \
     "$root/tests/test_ao.py" "$root/tests/test_portability.py" "$root/tests/test_trace.py" \
     "$root/tests/test_baselines.py" > "$out/tests_core.txt" 2>&1
 core=$?
@@ -86,7 +86,8 @@ bunny="${BUNNY:-$root/../shared/meshes/stanford-bunny.obj}"
 [ -e "$bunny" ] || bunny="$root/shared/meshes/stanford-bunny.obj"
 [ -e "$bunny" ] || say "bunny not found (set BUNNY=path): timing the demo scene only"
 say "timing the default render ($sizes) on $device and the CPU"
-timeout 120 "$py" "$root/benchmarks/gpu_timing.py" --device "$device" --sizes "$sizes" \
+timeout "${TIMING_TIMEOUT:-120}" "$py" "$root/benchmarks/gpu_timing.py" --device "$device" \
+    --sizes "$sizes" --repeats 3 \
     --mesh "$bunny" --out "$out" 2>&1 | tee -a "$log"
 timing=${PIPESTATUS[0]}
 

@@ -39,7 +39,7 @@ def reference(strict):
 #: voxao_cl code, shows it; the first image in a process is clean). Tests that read image
 #: storage carry the ``image_storage`` mark and ignore only those reports; races,
 #: out-of-bounds accesses and API errors still fail them.
-IMAGE_FALSE_POSITIVE = 'Uninitialized value'
+IMAGE_FALSE_POSITIVE = 'uninitialized value'  # also 'Controlflow depends on uninitialized value'
 
 
 def pytest_configure(config):
@@ -72,6 +72,8 @@ def oclgrind_log_stays_empty(request):
         fh.seek(start)
         reports = _entries(fh.read())
     if request.node.get_closest_marker('image_storage'):
-        reports = [r for r in reports if not r.lstrip().startswith(IMAGE_FALSE_POSITIVE)]
+        reports = [r for r in reports
+                   if IMAGE_FALSE_POSITIVE not in r.lstrip().split('\n')[0].lower()
+                   and 'errors generated - suppressing' not in r]  # the count of those
     if reports:
         pytest.fail(f'Oclgrind reported {len(reports)} problem(s):\n' + '\n\n'.join(reports)[:6000])
