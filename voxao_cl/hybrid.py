@@ -19,7 +19,7 @@ try:
 except Exception:  # pragma: no cover - reported by runtime.get_runtime
     cla = None
 
-HYBRID_LOCAL_SIZE = 64
+HYBRID_LOCAL_SIZE = 64  # wanted; Runtime.local_size clips it
 #: ray origin offset along the normal, times the scene diagonal (as the reference's default)
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
@@ -76,9 +76,10 @@ class HybridEstimator(AOEstimator):
             pixel_list = cla.arange(queue, 0, max(n, 1), 1, dtype=np.int32)
         storage, pyramid = self.volume.storage, self.volume.pyramid
         nodes, tris = self.bvh.to_device(rt)
-        local = HYBRID_LOCAL_SIZE
         kern = rt.kernel('hybrid.cl', 'voxao_ao_hybrid',
-                         **self._defines(local, pyramid.start_level(self.radius_vox, 1)))
+                         **self._defines(HYBRID_LOCAL_SIZE,
+                                         pyramid.start_level(self.radius_vox, 1)))
+        local = rt.local_size(HYBRID_LOCAL_SIZE, kern)  # clipped to the device and kernel
         evt = kern(queue, (round_up(n, local),), (local,), pos_voxel.data, normal_list.data,
                    np.int32(n), storage.mem, np.asarray(storage.dims4, np.int32),
                    np.float32(self.radius_vox), occlusion.data, work.data,
