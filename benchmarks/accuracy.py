@@ -7,6 +7,7 @@ signed error on crease pixels (reference below 0.7), the fraction of pixels more
 bright, and the AO kernel time, measured side by side in one run.
 
     python benchmarks/accuracy.py [--size 512] [--configs default binned128 ...] [--out DIR]
+        [--meshes NAME ...] [--mesh-dir DIR]
         [--images]  # signed-error images per mesh and configuration (needs matplotlib)
 
 Writes DIR/accuracy.json and DIR/accuracy.md (default: benchmarks/results/).
@@ -53,11 +54,11 @@ def parse_config(text):
     return name, kw
 
 
-def meshes(names=None):
+def meshes(names=None, mesh_dir=MESH_DIR):
     out = [('demo', demo_scene())]
-    if os.path.isdir(MESH_DIR):
-        for f in sorted(os.listdir(MESH_DIR)):
-            out.append((os.path.splitext(f)[0], vx.load_mesh(os.path.join(MESH_DIR, f))))
+    if os.path.isdir(mesh_dir):
+        for f in sorted(os.listdir(mesh_dir)):
+            out.append((os.path.splitext(f)[0], vx.load_mesh(os.path.join(mesh_dir, f))))
     return [m for m in out if not names or m[0] in names]
 
 
@@ -149,6 +150,7 @@ def main(argv=None):
     p.add_argument('--size', type=int, default=512)
     p.add_argument('--configs', nargs='+', default=['default', 'binned128'])
     p.add_argument('--meshes', nargs='*')
+    p.add_argument('--mesh-dir', default=MESH_DIR, help='default: ../shared/meshes')
     p.add_argument('--cache', default=os.path.expanduser('~/.cache/voxao/refcache'))
     p.add_argument('--ref-se', type=float, default=0.004)
     p.add_argument('--out', default=os.path.join(HERE, 'results'))
@@ -161,7 +163,7 @@ def main(argv=None):
         os.makedirs(image_dir, exist_ok=True)
     rows = []
     device = vx.get_runtime().name
-    for name, mesh in meshes(a.meshes):
+    for name, mesh in meshes(a.meshes, a.mesh_dir):
         r, _ = run_mesh(name, mesh, configs, a.size, a.cache, a.ref_se, image_dir,
                         lambda s: print(s, flush=True))
         rows += r
