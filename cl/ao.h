@@ -348,6 +348,11 @@ inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const 
             const float3 gap = fmax(fmax(c_lo - x, x - c_hi), 0.0f);
             const float d2 = dot(gap, gap);
             if (d2 > radius * radius) continue;
+            if (VOXAO_FAR_START > 0.0f) { /* all within the exact near field (elements sit up
+                                             to a voxel from their voxel centres) */
+                const float3 far_corner = fmax(fabs(c_lo - (x - lift)), fabs(c_hi - (x - lift)));
+                if (length(far_corner) + 1.0f < VOXAO_FAR_START) continue;
+            }
             const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
             if (dot(n, mid - x) + dot(fabs(n), half_ext) <= VOXAO_TANGENT_SLAB) continue;
             if (VOXAO_FAR_KAPPA > 0.0f && d2 > (VOXAO_FAR_KAPPA * size) * (VOXAO_FAR_KAPPA * size)) {

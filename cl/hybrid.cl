@@ -52,27 +52,40 @@ inline float voxao_hash_unit(uint h) {
     return (float)(h >> 8) * (1.0f / 16777216.0f);
 }
 
-/* Near-field hit fractions per bin for the receiver at org (BVH local frame, already offset
- * along n) with frame (n, t, b). */
-inline void voxao_near_field(__global const float4 *nodes, __global const float4 *tris,
-                             float3 org, float3 n, float3 t, float3 b, float near_world,
-                             uint key, float *near) {
-    const uint h = voxao_hash(key);
-    const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
-    for (int k = 0; k < VOXAO_BINS; ++k) {
-        int hits = 0;
+/* Near field, one work-item per (receiver k, bin q): VOXAO_NEAR_RAYS_PER_BIN rays of length
+ * near_world from the true surface point (BVH local frame: grid_local.xyz + grid_local.w *
+ * pos_voxel, offset eps_world along n), stratified in the bin; writes the hits to
+ * near_hits[q * n_list + k]. A kernel of its own, apart from the far-field sum: PoCL
+ * vectorises the short loop of rays well and the long pyramid walk badly, and together they
+ * ran several times slower than apart. */
+__kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const float4 *normal,
+                              const int n_list, __global const float4 *nodes,
+                              __global const float4 *tris, __global const int *pixel_list,
+                              const float4 grid_local, const float near_world,
+                              const float eps_world, const uint seed,
+                              __global uchar *near_hits) {
+    const int k = get_global_id(0), q = get_global_id(1);
+    if (k >= n_list) return;
+    const float3 p = pos_voxel[k].xyz, n = normal[k].xyz;
+    int hits = 0;
+    if (all(isfinite(p)) && all(isfinite(n))) {
+        float3 t, b;
+        voxao_tangent_frame(n, &t, &b);
+        const float3 org = grid_local.xyz + grid_local.w * p + eps_world * n;
+        const uint h = voxao_hash((uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u));
+        const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
+        const float rot = (float)q * VOXAO_GOLDEN; /* decorrelates the bins of one pixel */
         for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
-            /* a rank-1 lattice in the cell, rotated per pixel and bin */
-            const float rot = (float)k * VOXAO_GOLDEN;
+            /* a rank-1 lattice in the bin's cell, rotated per pixel */
             float u = ((float)j + 0.5f) / VOXAO_NEAR_RAYS_PER_BIN + ru + rot;
             float v = (float)j * VOXAO_GOLDEN + rv + rot * VOXAO_GOLDEN;
             u -= floor(u);
             v -= floor(v);
-            const float3 dir = voxao_bin_direction(k, u, v, n, t, b);
-            hits += voxao_bvh_any(nodes, tris, org, dir, 0.0f, near_world);
+            hits += voxao_bvh_any(nodes, tris, org, voxao_bin_direction(q, u, v, n, t, b), 0.0f,
+                                  near_world);
         }
-        near[k] = (float)hits * (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
     }
+    near_hits[(size_t)q * (size_t)n_list + (size_t)k] = (uchar)hits;
 }
 
 /* The bins combined: the far field fills only what the near field left open. */
@@ -84,39 +97,32 @@ inline float voxao_resolve_hybrid(const float *near, const float *far) {
     return total;
 }
 
-/* One work-item per listed receiver. pos_voxel: true surface points in voxel coordinates;
- * grid_local: xyz = grid origin minus BVH origin (world units), w = voxel size, so the BVH
- * local position is grid_local.xyz + w * pos_voxel; eps_world: the ray origin offset along
- * n; pixel_list: the pixel index of each receiver (the key of its sample rotation). Work
- * counters: voxel lookups, far-field aggregate terms, nodes skipped as empty, nodes visited,
- * as voxao_ao_tree_item. */
+/* Far field and the combination, one work-item per listed receiver: pos_voxel are true
+ * surface points in voxel coordinates, near_hits what voxao_near_rays found. Work counters:
+ * voxel lookups, far-field aggregate terms, nodes skipped as empty, nodes visited, as
+ * voxao_ao_tree_item. */
 __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const float4 *normal,
                               const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
                               const float radius, __global float *occlusion,
                               __global uint4 *work, __global const int4 *levels,
                               __global const float4 *oct_vec, __global const float4 *oct_pos,
-                              __global const uint *count, __global const float4 *nodes,
-                              __global const float4 *tris, __global const int *pixel_list,
-                              const float4 grid_local, const float near_world,
-                              const float eps_world, const uint seed) {
+                              __global const uint *count, __global const uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     float far[VOXAO_BINS], comp[VOXAO_BINS], near[VOXAO_BINS];
-    for (int q = 0; q < VOXAO_BINS; ++q) far[q] = comp[q] = near[q] = 0.0f;
+    for (int q = 0; q < VOXAO_BINS; ++q) {
+        far[q] = comp[q] = 0.0f;
+        near[q] = (float)near_hits[(size_t)q * (size_t)n_list + (size_t)k] *
+                  (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
+    }
     float3 x, n, t, b;
     int4 lo, hi;
     uint4 counters = (uint4)(0u);
     const float4 p = pos_voxel[k];
-    const int rc = voxao_receiver(elements, p, normal[k], radius, dims, &x, &n, &lo, &hi);
-    if (all(isfinite(p.xyz)) && all(isfinite(normal[k].xyz))) {
-        n = normal[k].xyz;
+    if (voxao_receiver(elements, p, normal[k], radius, dims, &x, &n, &lo, &hi) == 1) {
         voxao_tangent_frame(n, &t, &b);
-        const float3 org = grid_local.xyz + grid_local.w * p.xyz + eps_world * n;
-        voxao_near_field(nodes, tris, org, n, t, b, near_world,
-                         (uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u), near);
-        if (rc == 1)
-            counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t,
-                                      b, x - p.xyz, radius, lo, hi, 0, 1, far, comp);
+        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+                                  x - p.xyz, radius, lo, hi, 0, 1, far, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
     occlusion[k] = voxao_resolve_hybrid(near, far);

@@ -76,20 +76,26 @@ class HybridEstimator(AOEstimator):
             pixel_list = cla.arange(queue, 0, max(n, 1), 1, dtype=np.int32)
         storage, pyramid = self.volume.storage, self.volume.pyramid
         nodes, tris = self.bvh.to_device(rt)
-        kern = rt.kernel('hybrid.cl', 'voxao_ao_hybrid',
-                         **self._defines(HYBRID_LOCAL_SIZE,
-                                         pyramid.start_level(self.radius_vox, 1)))
-        local = rt.local_size(HYBRID_LOCAL_SIZE, kern)  # clipped to the device and kernel
-        evt = kern(queue, (round_up(n, local),), (local,), pos_voxel.data, normal_list.data,
-                   np.int32(n), storage.mem, np.asarray(storage.dims4, np.int32),
-                   np.float32(self.radius_vox), occlusion.data, work.data,
-                   pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
-                   pyramid.count.data, nodes, tris, pixel_list.data, self.grid_local,
-                   np.float32(self.near_world), np.float32(self.eps_world(eye_distance_world)),
-                   np.uint32(int(self.settings.seed) & 0xFFFFFFFF))
-        stats['ao_ms'] = event_ms(evt)
-        totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
         bins = self.settings.rings * self.settings.sectors
+        near_hits = cla.empty(queue, max(n, 1) * bins, np.uint8)
+        defines = self._defines(HYBRID_LOCAL_SIZE, pyramid.start_level(self.radius_vox, 1))
+        near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
+        local = rt.local_size(HYBRID_LOCAL_SIZE, near)  # clipped to the device and kernel
+        e_near = near(queue, (round_up(n, local), bins), (local, 1), pos_voxel.data,
+                      normal_list.data, np.int32(n), nodes, tris, pixel_list.data,
+                      self.grid_local, np.float32(self.near_world),
+                      np.float32(self.eps_world(eye_distance_world)),
+                      np.uint32(int(self.settings.seed) & 0xFFFFFFFF), near_hits.data)
+        far = rt.kernel('hybrid.cl', 'voxao_ao_hybrid', **defines)
+        local = rt.local_size(HYBRID_LOCAL_SIZE, far)
+        e_far = far(queue, (round_up(n, local),), (local,), pos_voxel.data, normal_list.data,
+                    np.int32(n), storage.mem, np.asarray(storage.dims4, np.int32),
+                    np.float32(self.radius_vox), occlusion.data, work.data,
+                    pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
+                    pyramid.count.data, near_hits.data)
+        stats.update(near_ms=event_ms(e_near), far_ms=event_ms(e_far))
+        stats['ao_ms'] = stats['near_ms'] + stats['far_ms']
+        totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
                      near_rays=n * bins * int(self.settings.near_rays))
