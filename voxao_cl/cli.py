@@ -10,13 +10,15 @@ import importlib
 import json
 import os
 import re
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
 
 from .errors import VoxaoError
-from .files import atomic_path
+from .files import OutputSet, atomic_path, remove_temporaries
 
 VECTOR_FLAGS = ('--eye', '--target', '--up')
 _NUMBER_LIST = re.compile(r'^-?[\d.eE+-]+(,-?[\d.eE+-]+)*$')
@@ -135,8 +137,11 @@ def build_parser():
     p.add_argument('--orbit', type=int, metavar='K',
                    help='render K views around the target (the grid is kept on the device)')
     p.add_argument('--anim', default='orbit.gif', help='animation output for --orbit (GIF)')
-    p.add_argument('--fps', type=float, default=12.0, help='animation frame rate')
-    p.add_argument('--out', default='ao.png', help='PNG output (default ao.png)')
+    p.add_argument('--fps', type=_positive_float, default=12.0, help='animation frame rate')
+    p.add_argument('--out', default='ao.png', help='PNG output (default ao.png; "-" writes '
+                   'no PNG)')
+    p.add_argument('--no-png', action='store_true',
+                   help='write no PNG (for runs that only want --npy, --json, ...)')
     p.add_argument('--png-bits', type=int, choices=(8, 16), default=8)
     p.add_argument('--npy', help='also write the float32 (H, W) array, NaN background')
     p.add_argument('--composite', help='also write AO x diffuse shading as PNG')
@@ -208,29 +213,61 @@ def cmd_devices(args):
     return 0
 
 
+def _check_outputs(*flag_paths) -> OutputSet:
+    """Every (flag, path) output checked before any work (files.check_output), no two the same
+    file."""
+    outputs = OutputSet()
+    for flag, path in flag_paths:
+        outputs.add(path, flag)
+    return outputs
+
+
 def cmd_voxelize(args):
     from .mesh import load_mesh
     from .runtime import get_runtime
     from .voxels import voxelize
+    outputs = _check_outputs(('--out', args.out))
     mesh = load_mesh(args.mesh)
     grid = voxelize(mesh, args.resolution, margin_world=args.margin, solid=args.solid,
                     runtime=get_runtime(args.device))
-    grid.save_binvox(args.out)
+    with outputs.writing():
+        grid.save_binvox(args.out)
     nx, ny, nz = grid.dims
     print(f'{args.out}: {nx}x{ny}x{nz} voxels of {grid.voxel_size:.6g}, '
           f'{int(grid.occupancy.sum())} set ({"solid" if args.solid else "surface"})')
     return 0
 
 
-def cmd_render(args):
-    from .images import composite, save_animation, save_npy, save_png
-    from .scene import Scene
-    mesh = _load_mesh_arg(args.mesh)
-    camera = _camera_from_args(args, mesh.bounds)
+def _check_render_options(args):
+    """Option checks that need no mesh, done before anything is loaded."""
     if args.orbit is not None and args.orbit < 1:
         raise VoxaoError(f'--orbit needs at least one view, got {args.orbit}')
     if args.orbit and not args.anim.lower().endswith('.gif'):
         raise VoxaoError(f'animations are written as GIF; name --anim *.gif, got {args.anim}')
+    png = None if args.no_png or args.out == '-' else args.out
+    return png, _check_outputs(('--out', png), ('--npy', args.npy),
+                               ('--composite', args.composite), ('--json', args.json),
+                               ('--anim', args.anim if args.orbit else None))
+
+
+def _check_render_memory(args, mesh, camera):
+    """Refuse, before the BVH or the grid exist, a run whose grid, gradient volume, pyramid,
+    frame buffers and kept orbit frames cannot fit (voxels.check_memory)."""
+    from .runtime import get_runtime
+    from .voxels import check_memory, grid_for_bounds
+    dims = grid_for_bounds(mesh.bounds, args.resolution)[2]
+    check_memory(dims, True, len(mesh.faces), get_runtime(args.device), elements=True,
+                 pyramid=not args.no_skip, frame_pixels=camera.width * camera.height,
+                 frames=args.orbit or 0)
+
+
+def cmd_render(args):
+    from .images import composite, save_animation, save_npy, save_png
+    from .scene import Scene
+    png, outputs = _check_render_options(args)
+    mesh = _load_mesh_arg(args.mesh)
+    camera = _camera_from_args(args, mesh.bounds)
+    _check_render_memory(args, mesh, camera)
     cameras = [camera] if not args.orbit else [camera.orbit(360.0 * k / args.orbit)
                                                for k in range(args.orbit)]
     t0 = time.perf_counter()
@@ -248,16 +285,29 @@ def cmd_render(args):
     if args.orbit:
         s['orbit'] = {'frames': len(results), 'first_frame_ms': frame_ms[0],
                       'next_frame_ms_median': float(np.median(frame_ms[1:])) if len(frame_ms) > 1
-                      else None}
-        save_animation(args.anim, [r.visibility for r in results], fps=args.fps)
-    save_png(args.out, result.visibility, args.png_bits)
-    if args.npy:
-        save_npy(args.npy, result.visibility)
-    if args.composite:
-        save_png(args.composite, composite(result.visibility, result.normals))
+                      else None,
+                      'empty_views': sum(r.stats['pixels_shaded'] == 0 for r in results)}
+    with outputs.writing():  # all written as temporaries first, then renamed together
+        if args.orbit:
+            save_animation(args.anim, [r.visibility for r in results], fps=args.fps)
+        if png:
+            save_png(png, result.visibility, args.png_bits)
+        if args.npy:
+            save_npy(args.npy, result.visibility)
+        if args.composite:
+            save_png(args.composite, composite(result.visibility, result.normals))
+        if args.json:
+            with atomic_path(args.json, '.json') as tmp:
+                with open(tmp, 'w') as fh:
+                    json.dump(_jsonable(s), fh, indent=1)
+    _print_render_summary(args, png, camera, s)
+    return 0
+
+
+def _print_render_summary(args, png, camera, s):
     nx, ny, nz = s['grid_dims']
-    print(f"{args.out}: {camera.width}x{camera.height}, {s['pixels_shaded']} pixels shaded, "
-          f"grid {nx}x{ny}x{nz} ({s['storage']}), radius {s['radius_world']:.4g} "
+    print(f"{png or '(no PNG)'}: {camera.width}x{camera.height}, {s['pixels_shaded']} pixels "
+          f"shaded, grid {nx}x{ny}x{nz} ({s['storage']}), radius {s['radius_world']:.4g} "
           f"({s['radius_voxels']:.1f} voxels), method {s['method']}, schedule {s['schedule']}")
     print(f"  device {s['device']}; ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
           f"{s['normals_ms']:.1f}, gbuffer {s['gbuffer_ms']:.1f}, unproject "
@@ -270,11 +320,11 @@ def cmd_render(args):
         o = s['orbit']
         print(f"  {args.anim}: {o['frames']} views, first frame {o['first_frame_ms']:.0f} ms "
               f"(with voxelization), next frames {o['next_frame_ms_median'] or 0:.0f} ms")
-    if args.json:
-        with atomic_path(args.json, '.json') as tmp:
-            with open(tmp, 'w') as fh:
-                json.dump(_jsonable(s), fh, indent=1)
-    return 0
+        if o['empty_views']:
+            print(f"voxao: warning: {o['empty_views']} of {o['frames']} views see none of the "
+                  'mesh; they are all background', file=sys.stderr)
+    elif s.get('warning'):
+        print(f"voxao: warning: {s['warning']}", file=sys.stderr)
 
 
 def _progress(items, enabled):
@@ -298,6 +348,8 @@ def cmd_reference(args):
     from .images import save_npy, save_png
     from .reference import reference_ao
     from .runtime import get_runtime
+    outputs = _check_outputs(('--npy', args.npy), ('--se-npy', args.se_npy),
+                             ('--out', args.out), ('--json', args.json))
     mesh = _load_mesh_arg(args.mesh)
     camera = _camera_from_args(args, mesh.bounds)
     progress = False if args.no_progress else None
@@ -306,21 +358,22 @@ def cmd_reference(args):
     res = reference_ao(mesh, camera, radius=args.radius, samples=args.samples,
                        target_se=args.target_se, se_of='max' if args.max_se else 'mean',
                        seed=args.seed, runtime=get_runtime(args.device), progress=progress)
-    save_npy(args.npy, res.visibility)
-    if args.se_npy:
-        save_npy(args.se_npy, res.std_error)
-    if args.out:
-        save_png(args.out, res.visibility, args.png_bits)
     s = res.stats
+    with outputs.writing():
+        save_npy(args.npy, res.visibility)
+        if args.se_npy:
+            save_npy(args.se_npy, res.std_error)
+        if args.out:
+            save_png(args.out, res.visibility, args.png_bits)
+        if args.json:
+            with atomic_path(args.json, '.json') as tmp:
+                with open(tmp, 'w') as fh:
+                    json.dump(_jsonable(dict(s, samples=res.samples)), fh, indent=1)
     print(f"{args.npy}: {camera.width}x{camera.height}, {s['foreground']} pixels, "
           f"{res.samples} samples/pixel ({s['passes']} passes, stopped by {s['stopped']}), "
           f"radius {s['radius']:.4g}; standard error mean {s['mean_se']:.4g} max "
           f"{s['max_se']:.4g}; {s['rays'] / 1e6:.1f} M rays at "
           f"{s['rays_per_s'] / 1e6:.2f} M rays/s on {s['device']}")
-    if args.json:
-        with atomic_path(args.json, '.json') as tmp:
-            with open(tmp, 'w') as fh:
-                json.dump(_jsonable(dict(s, samples=res.samples)), fh, indent=1)
     return 0
 
 
@@ -367,6 +420,7 @@ def _save_diff(path, test, ref):
 
 def cmd_compare(args):
     from .metrics import compare
+    outputs = _check_outputs(('--diff', args.diff))
     test = _load_npy(args.test, 'test image')
     ref = _load_npy(args.ref, 'reference')
     if test.shape != ref.shape:
@@ -380,7 +434,8 @@ def cmd_compare(args):
                              f'{ref.shape}')
     metrics = compare(test, ref, se)
     if args.diff:
-        _save_diff(args.diff, test, ref)
+        with outputs.writing():
+            _save_diff(args.diff, test, ref)
     print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else
                           (str(v) if isinstance(v, float) and np.isinf(v) else v))
                       for k, v in metrics.items()}))
@@ -394,8 +449,34 @@ COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_rend
 MODULE_COMMANDS = {'bench': 'voxao_cl.bench', 'stress': 'voxao_cl.stress'}
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised like Ctrl-C so every ``finally`` and temporary file cleanup
+    runs (``timeout``, ``docker stop`` and CI cancels send SIGTERM)."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def _install_signal_handlers():
+    """SIGTERM/SIGHUP -> Terminated; returns the previous handlers (none off the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    previous = {signal.SIGINT: signal.getsignal(signal.SIGINT)}
+    for name in ('SIGTERM', 'SIGHUP'):
+        if hasattr(signal, name):
+            previous[getattr(signal, name)] = signal.signal(getattr(signal, name),
+                                                            _raise_terminated)
+    return previous
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
+    previous = _install_signal_handlers()
     try:
         args = build_parser().parse_args(_join_vector_values(argv))
         if args.command in MODULE_COMMANDS:
@@ -404,7 +485,13 @@ def main(argv=None):
     except VoxaoError as exc:
         print(f'voxao: error: {exc}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        for sig in previous:  # a second signal must not cut the cleanup short
+            signal.signal(sig, signal.SIG_IGN)
+        remove_temporaries()
+        if isinstance(exc, Terminated):
+            print(f'voxao: terminated by {signal.Signals(exc.signum).name}', file=sys.stderr)
+            return 128 + exc.signum
         print('voxao: interrupted', file=sys.stderr)
         return 130
     except Exception as exc:  # an unexpected failure still gets one line
@@ -413,6 +500,10 @@ def main(argv=None):
         print(f'voxao: error: {_describe(exc)} (set VOXAO_DEBUG=1 for a traceback)',
               file=sys.stderr)
         return 1
+    finally:
+        remove_temporaries()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _describe(exc):

@@ -50,12 +50,16 @@ class Scene:
     def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
                  solid=True, device=None, view=None, **settings):
         from .bvh import BVH
-        from .voxels import voxelize
+        from .voxels import check_memory, grid_for_bounds, voxelize
         self.runtime = get_runtime(device)
         self.mesh = as_mesh(mesh)
         self.radius = (DEFAULT_RADIUS_FRACTION * self.mesh.diagonal if radius is None
                        else radius)
         self.settings = AOSettings(radius_world=self.radius, **settings)
+        # everything the scene will hold, estimated before the BVH or the grid exist
+        check_memory(grid_for_bounds(self.mesh.bounds, resolution)[2], solid,
+                     len(self.mesh.faces), self.runtime, elements=True,
+                     pyramid=self.settings.skip)
         t0 = time.perf_counter()
         self.bvh = BVH(self.mesh)
         t1 = time.perf_counter()
@@ -91,12 +95,11 @@ class Scene:
             gbuf = render_gbuffer(self.bvh, cam, runtime=self.runtime)
             points.append(gbuf.pos_world[gbuf.mask])
         points = np.concatenate(points)
-        if not len(points):
-            raise VoxaoError('the view sees none of the mesh; aim the camera at it or '
-                             'drop the view-limited voxelization')
         from .voxels import grid_for_bounds
         voxel = grid_for_bounds(self.mesh.bounds, resolution)[1]
         grow = self.radius + (self.settings.lift_vox + 2.0) * voxel
+        if not len(points):  # nothing visible: a small corner of the grid, never shaded
+            points = self.mesh.bounds[:1]
         return np.stack([points.min(axis=0) - grow, points.max(axis=0) + grow])
 
     def default_camera(self, width=512, height=512) -> Camera:
@@ -150,6 +153,10 @@ class Scene:
                                                               kind, near, far)
         occlusion, ao_stats = estimator.run(pos, nrm, n)
         stats.update(ao_stats)
+        if n == 0:  # an empty view is a defined result: all background, no work done
+            stats.update({k: stats.get(k, 0) for k in EMPTY_VIEW_ZERO_STATS})
+            stats['warning'] = ('no pixel of the view sees the mesh; the image is all '
+                                'background (check --eye, --target and --fov)')
         visibility = np.full(camera.width * camera.height, np.nan, np.float32)
         if n:
             visibility[pixel_list.get()[:n]] = 1.0 - np.clip(occlusion.get()[:n], 0.0, 1.0)
@@ -157,6 +164,10 @@ class Scene:
                      **self.setup_stats)
         return AOResult(visibility.reshape(camera.height, camera.width), camera, stats, normals)
 
+
+#: Work counters an AO run reports; an empty view reports them as 0.
+EMPTY_VIEW_ZERO_STATS = ('voxel_lookups', 'far_terms', 'nodes_skipped_empty', 'nodes_visited',
+                         'lookups_per_s')
 
 #: Host bytes one pixel of a frame costs at most (G-buffer, float64 rays and positions,
 #: unprojection and AO lists), and the largest per-pixel device buffer (float4).

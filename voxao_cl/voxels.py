@@ -108,26 +108,56 @@ def _physical_memory():
 #: element per voxel, kept twice on the device (the pyramid's source buffer and the storage
 #: the AO kernels read) and once on the host.
 ELEMENT_BYTES = 8
+#: Bytes per voxel of the element pyramid (voxao_cl.ao.ElementPyramid): one node per 4^3
+#: brick, 1/7 more for the coarser levels, each node 6 groups x 2 float4 and a uint32 count.
+PYRAMID_BYTES_PER_VOXEL = (6 * 2 * 16 + 4) * 8.0 / 7.0 / 64.0
+#: Host bytes per pixel of one frame (G-buffer, float64 rays and positions, unprojection and
+#: AO lists) and of one orbit frame kept for the GIF (float32 AO, float32 normals, gray byte).
+FRAME_BYTES_PER_PIXEL = 400
+ORBIT_FRAME_BYTES_PER_PIXEL = 4 + 12 + 1
 
 
-def check_memory(dims, solid=True, triangles=0, runtime=None, elements=False) -> dict:
-    """Refuse (VoxaoError) a grid that cannot fit the device's largest allocation, its global
-    memory, or half the host's physical memory. ``elements``: also count the AO stage's
-    gradient volume (ELEMENT_BYTES per voxel, twice on the device and once on the host).
-    Returns :func:`estimate_bytes`."""
+def check_memory(dims, solid=True, triangles=0, runtime=None, elements=False, pyramid=False,
+                 frame_pixels=0, frames=0) -> dict:
+    """Refuse (VoxaoError) a run that cannot fit the device's largest allocation, its global
+    memory, or half the host's physical memory, by arithmetic, before anything is allocated.
+
+    ``elements``: also count the AO stage's gradient volume (ELEMENT_BYTES per voxel, twice on
+    the device and once on the host); ``pyramid``: its element pyramid; ``frame_pixels``: one
+    frame of that many pixels; ``frames``: orbit frames kept until the GIF is written. On a
+    CPU device (PoCL) device buffers live in host memory, so they count there as well.
+    Returns :func:`estimate_bytes` plus ``elements``, ``pyramid``, ``frames`` (bytes).
+    The message gives the estimate and its largest parts."""
     est = estimate_bytes(dims, solid, triangles)
+    n_vox = int(np.prod([int(d) for d in dims]))
     if elements:
-        n_vox = int(np.prod([int(d) for d in dims]))
         est['elements'] = ELEMENT_BYTES * n_vox
         est['device_total'] = est['occupancy'] + 2 * est['elements'] + est['triangles']
         est['host'] += est['elements']
+    if pyramid:
+        est['pyramid'] = int(PYRAMID_BYTES_PER_VOXEL * n_vox)
+        est['device_total'] += est['pyramid']
+    est['frames'] = int(frame_pixels) * (FRAME_BYTES_PER_PIXEL
+                                         + ORBIT_FRAME_BYTES_PER_PIXEL * int(frames))
+    est['host'] += est['frames']
+    if runtime is not None and runtime.is_cpu:  # one element copy: the storage reuses it
+        est['host'] += est['device_total'] - est.get('elements', 0)
     shape = 'x'.join(str(int(d)) for d in dims)
     gib = 2.0 ** 30
     hint = 'choose a lower --resolution (or a smaller --margin)'
+    if est['frames'] > 0.5 * est['host']:
+        hint = 'choose a smaller --size or fewer --orbit views'
+    parts = ', '.join(f'{name} {est[key] / gib:.1f}' for name, key in (
+        ('occupancy', 'occupancy'), ('solid fill', 'parity'), ('gradient volume', 'elements'),
+        ('pyramid', 'pyramid'), ('frames', 'frames')) if est.get(key, 0) >= 0.05 * gib)
+    parts = f' ({parts} GiB)' if parts else ''
     phys = _physical_memory()
     if phys and est['host'] > HOST_MEMORY_FRACTION * phys:
-        raise VoxaoError(f'a {shape} grid needs {est["host"] / gib:.1f} GiB of host memory, more '
-                         f'than half of this machine\'s {phys / gib:.1f} GiB; {hint}')
+        what = f'a {shape} grid' + (f' with {max(int(frames), 1)} frame(s) of {frame_pixels} '
+                                    'pixels' if frame_pixels else '')
+        raise VoxaoError(f'{what} needs {est["host"] / gib:.1f} GiB of host memory'
+                         f'{parts}, more than half of this machine\'s {phys / gib:.1f} GiB; '
+                         f'{hint}')
     if runtime is not None:
         props = runtime.properties
         biggest = max(est['occupancy'], est['parity'], est['triangles'], est.get('elements', 0))
@@ -137,7 +167,7 @@ def check_memory(dims, solid=True, triangles=0, runtime=None, elements=False) ->
                              f'{props["max_alloc_bytes"] / gib:.2f} GiB at once; {hint}')
         if est['device_total'] > 0.9 * props['global_mem_bytes']:
             raise VoxaoError(f'a {shape} grid needs {est["device_total"] / gib:.2f} GiB of device '
-                             f'memory, more than {runtime.name} has; {hint}')
+                             f'memory{parts}, more than {runtime.name} has; {hint}')
     return est
 
 
