@@ -32,6 +32,10 @@ SCHEDULES = ('auto', 'item', 'group')
 STENCILS = ('central', 'sobel')
 DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
 ITEM_LOCAL_SIZE = 64
+#: The AO kernels run in chunks of receivers: the first this many, later ones sized to take
+#: about AO_CHUNK_MS each (an interrupt waits for the running chunk).
+AO_FIRST_CHUNK = 256
+AO_CHUNK_MS = 250.0
 COMPACT_LOCAL_SIZE = 64
 
 
@@ -332,12 +336,26 @@ class AOEstimator:
                      pyramid.count.data]
             name = name.replace('voxao_ao_', 'voxao_ao_tree_')
         kern = rt.kernel('ao.cl', name, **self._defines(local, start_level))
-        if schedule == 'item':
-            evt = kern(queue, (round_up(n, local),), (local,), *args)
-        else:
-            evt = kern(queue, (n * local,), (local,), *args)
+        if schedule == 'group':
             stats['group_size'] = local
-        stats['ao_ms'] = event_ms(evt)
+        # Receivers in chunks of about AO_CHUNK_MS each, so Ctrl-C (handled between launches)
+        # acts within a fraction of a second; each receiver's sum is independent of the chunk.
+        # The chunks are sub-buffers of the lists, aligned to the device's base alignment.
+        align = max(1, int(rt.device.mem_base_addr_align) // 8 // 4)  # in receivers
+        chunk, k0, stats['ao_launches'] = round_up(AO_FIRST_CHUNK, align), 0, 0
+        while k0 < n:
+            m = min(chunk, n - k0)
+            sub = [buf.get_sub_region(k0 * width, m * width) for buf, width in
+                   ((pos_voxel.data, 16), (normal_list.data, 16), (occlusion.data, 4),
+                    (work.data, 16))]
+            chunk_args = [sub[0], sub[1], np.int32(m), *args[3:6], sub[2], sub[3], *args[8:]]
+            glob = round_up(m, local) if schedule == 'item' else m * local
+            ms = event_ms(kern(queue, (glob,), (local,), *chunk_args))
+            stats['ao_ms'] += ms
+            stats['ao_launches'] += 1
+            k0 += m
+            grow = min(8.0, max(0.25, AO_CHUNK_MS / max(ms, 1e-3)))
+            chunk = round_up(int(m * grow), align)
         totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]))

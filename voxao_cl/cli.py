@@ -517,5 +517,17 @@ def _describe(exc):
     return f'{name}: {text}'
 
 
+def console_main():
+    """The ``voxao`` console script: :func:`main`, and after an interrupt a prompt exit. The
+    interpreter's and PoCL's teardown takes 1-3 s on a busy CPU (measured), longer than the
+    interrupt itself; by then the temporaries are gone and nothing else needs cleaning up."""
+    status = main()
+    if status >= 128:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(console_main())

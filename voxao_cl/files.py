@@ -104,6 +104,7 @@ class OutputSet:
 
     def __init__(self):
         self.outputs = []
+        self._current = None  # the output whose temporary is being written
 
     def __len__(self):
         return len(self.outputs)
@@ -137,10 +138,9 @@ class OutputSet:
             yield self
         except OSError as exc:
             self.discard()
-            current = next((o for o in reversed(self.outputs) if o.tmp), None)
-            where = current.label if current else 'an output'
-            raise VoxaoError(f'cannot write {where}: {exc.strerror or exc}; the old files '
-                             'were left as they were') from None
+            where = self._current.label if self._current else 'an output'
+            raise VoxaoError(f'cannot write {where}: {_reason(exc)}; the old files were left '
+                             'as they were') from None
         except BaseException:
             self.discard()
             raise
@@ -156,10 +156,11 @@ class OutputSet:
         try:
             fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX, suffix=suffix, dir=folder)
         except OSError as exc:
-            raise VoxaoError(f'cannot write {out.label}: {exc.strerror or exc}; the old files '
-                             'were left as they were') from None
+            raise VoxaoError(f'cannot write {out.label}: {_reason(exc)}; the old files were '
+                             'left as they were') from None
         _LIVE_TEMPS.add(tmp)
         os.close(fd)
+        self._current = out
         if out.tmp:
             _remove(out.tmp)
         out.tmp = tmp
@@ -176,7 +177,9 @@ class OutputSet:
     def commit(self):
         """Move every written temporary into place, with signals held back; if one move fails,
         undo the ones done (from hard-link backups) and raise VoxaoError."""
-        todo = [o for o in self.outputs if o.tmp]
+        # devices and FIFOs last, outside the hold: they cannot be undone, and a FIFO
+        # without a reader blocks (Ctrl-C must still work)
+        todo = [o for o in self.outputs if o.tmp and o.kind != 'through']
         with _signals_held():
             done = []
             try:
@@ -187,12 +190,19 @@ class OutputSet:
                 for out in reversed(done):
                     _undo(out)
                 self.discard()
-                raise VoxaoError(f'cannot write {out.label}: {exc.strerror or exc}; the old '
-                                 'files were left as they were') from None
+                raise VoxaoError(f'cannot write {out.label}: {_reason(exc)}; the old files '
+                                 'were left as they were') from None
             for out in done:
                 if out.backup:
                     _remove(out.backup)
                     out.backup = None
+        for out in self.outputs:
+            if out.tmp:
+                try:
+                    _finish(out)
+                except OSError as exc:
+                    self.discard()
+                    raise VoxaoError(f'cannot write {out.label}: {_reason(exc)}') from None
 
 
 def _finish(out: Output):
@@ -246,6 +256,12 @@ def remove_temporaries():
     """Remove every temporary file this process still holds (after an interrupt)."""
     for tmp in list(_LIVE_TEMPS):
         _remove(tmp)
+
+
+def _reason(exc: OSError) -> str:
+    if exc.strerror:
+        return exc.strerror
+    return f'{exc} (is the disk full?)'  # numpy's short writes carry no errno
 
 
 def _remove(tmp):
