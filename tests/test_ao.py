@@ -328,5 +328,7 @@ def test_view_limited_voxelization_matches_the_full_grid(runtime):
         assert np.array_equal(np.isfinite(a), np.isfinite(b))
         assert np.nanmax(np.abs(a - b)) <= tol, far_field
     away = Camera((0.0, 50.0, 0.0), (0.0, 60.0, 1.0), width=8, height=8)
-    with pytest.raises(Exception, match='sees none of the mesh'):
-        Scene(mesh, resolution=64, device=runtime, view=away)
+    empty = Scene(mesh, resolution=64, device=runtime, view=away)  # issue 17: defined, empty
+    assert np.isnan(empty.render(away).visibility).all()
+    kept = np.prod(empty.grid.dims)  # only a small corner of the grid is voxelized
+    assert kept < 0.1 * (kept + empty.setup_stats['voxelize_voxels_not_voxelized'])
