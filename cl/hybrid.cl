@@ -55,7 +55,7 @@ inline float voxao_hash_unit(uint h) {
 /* Near field, one work-item per (receiver k, bin q): VOXAO_NEAR_RAYS_PER_BIN rays of length
  * near_world from the true surface point (BVH local frame: grid_local.xyz + grid_local.w *
  * pos_voxel, offset eps_world along n), stratified in the bin; writes the hits to
- * near_hits[q * n_list + k]. A kernel of its own, apart from the far-field sum: PoCL
+ * near_hits[k * bins + q]. A kernel of its own, apart from the far-field sum: PoCL
  * vectorises the short loop of rays well and the long pyramid walk badly, and together they
  * ran several times slower than apart. */
 __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const float4 *normal,
@@ -85,7 +85,7 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                                   near_world);
         }
     }
-    near_hits[(size_t)q * (size_t)n_list + (size_t)k] = (uchar)hits;
+    near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)hits;
 }
 
 /* The bins combined: the far field fills only what the near field left open. */
@@ -112,7 +112,7 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
     float far[VOXAO_BINS], comp[VOXAO_BINS], near[VOXAO_BINS];
     for (int q = 0; q < VOXAO_BINS; ++q) {
         far[q] = comp[q] = 0.0f;
-        near[q] = (float)near_hits[(size_t)q * (size_t)n_list + (size_t)k] *
+        near[q] = (float)near_hits[(size_t)k * VOXAO_BINS + q] *
                   (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
     }
     float3 x, n, t, b;

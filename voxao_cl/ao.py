@@ -33,6 +33,10 @@ SCHEDULES = ('auto', 'item', 'group')
 STENCILS = ('central', 'sobel')
 DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
 ITEM_LOCAL_SIZE = 64  # wanted sizes: Runtime.local_size clips them to the device and kernel
+#: The AO kernels run in chunks of receivers: the first this many, later ones sized to take
+#: about AO_CHUNK_MS each (an interrupt waits for the running chunk).
+AO_FIRST_CHUNK = 256
+AO_CHUNK_MS = 250.0
 COMPACT_LOCAL_SIZE = 64
 
 
@@ -300,6 +304,30 @@ class Unprojector:
         return pixel_list, pos, nrm, n, stats
 
 
+def sub_region(buffer, first, count, width):
+    """The part of ``buffer`` holding items [first, first + count) of ``width`` bytes each."""
+    return buffer.get_sub_region(first * width, count * width)
+
+
+def run_in_chunks(runtime, n, launch, stats):
+    """Call ``launch(first, count)`` (it enqueues, waits and returns kernel milliseconds) over
+    receivers [0, n) in chunks of about AO_CHUNK_MS each, so Ctrl-C (handled between
+    launches) acts within a fraction of a second; each receiver's result is independent of
+    the chunk. Chunks start on the device's base alignment for items of any width (the
+    launches use sub-buffers). Adds ``ao_ms`` and ``ao_launches`` to ``stats``."""
+    align = max(1, int(runtime.device.mem_base_addr_align) // 8)  # bytes, so items of >= 1 B
+    chunk, first = round_up(AO_FIRST_CHUNK, align), 0
+    stats['ao_launches'] = 0
+    while first < n:
+        count = min(chunk, n - first)
+        ms = launch(first, count)
+        stats['ao_ms'] += ms
+        stats['ao_launches'] += 1
+        first += count
+        grow = min(8.0, max(0.25, AO_CHUNK_MS / max(ms, 1e-3)))
+        chunk = round_up(int(count * grow), align)
+
+
 class AOEstimator:
     """The analytic AO kernels over a :class:`GradientVolume` (see cl/ao.cl)."""
 
@@ -378,12 +406,17 @@ class AOEstimator:
         if schedule == 'item':
             kern = rt.kernel('ao.cl', name, **defines_for(ITEM_LOCAL_SIZE))
             local = rt.local_size(ITEM_LOCAL_SIZE, kern)
-            evt = kern(queue, (round_up(n, local),), (local,), *args)
         else:
             kern, local = rt.fitted_kernel('ao.cl', name, self.group_local_size(), defines_for)
-            evt = kern(queue, (n * local,), (local,), *args)
             stats['group_size'] = local
-        stats['ao_ms'] = event_ms(evt)
+        def launch(k0, m):
+            sub = [sub_region(buf, k0, m, width) for buf, width in
+                   ((pos_voxel.data, 16), (normal_list.data, 16), (occlusion.data, 4),
+                    (work.data, 16))]
+            chunk_args = [sub[0], sub[1], np.int32(m), *args[3:6], sub[2], sub[3], *args[8:]]
+            glob = round_up(m, local) if schedule == 'item' else m * local
+            return event_ms(kern(queue, (glob,), (local,), *chunk_args))
+        run_in_chunks(rt, n, launch, stats)
         totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .ao import AOEstimator
+from .ao import AOEstimator, run_in_chunks, sub_region
 from .runtime import event_ms, round_up
 
 try:
@@ -80,21 +80,31 @@ class HybridEstimator(AOEstimator):
         near_hits = cla.empty(queue, max(n, 1) * bins, np.uint8)
         defines = self._defines(HYBRID_LOCAL_SIZE, pyramid.start_level(self.radius_vox, 1))
         near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
-        local = rt.local_size(HYBRID_LOCAL_SIZE, near)  # clipped to the device and kernel
-        e_near = near(queue, (round_up(n, local), bins), (local, 1), pos_voxel.data,
-                      normal_list.data, np.int32(n), nodes, tris, pixel_list.data,
-                      self.grid_local, np.float32(self.near_world),
-                      np.float32(self.eps_world(eye_distance_world)),
-                      np.uint32(int(self.settings.seed) & 0xFFFFFFFF), near_hits.data)
         far = rt.kernel('hybrid.cl', 'voxao_ao_hybrid', **defines)
-        local = rt.local_size(HYBRID_LOCAL_SIZE, far)
-        e_far = far(queue, (round_up(n, local),), (local,), pos_voxel.data, normal_list.data,
-                    np.int32(n), storage.mem, np.asarray(storage.dims4, np.int32),
-                    np.float32(self.radius_vox), occlusion.data, work.data,
-                    pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
-                    pyramid.count.data, near_hits.data)
-        stats.update(near_ms=event_ms(e_near), far_ms=event_ms(e_far))
-        stats['ao_ms'] = stats['near_ms'] + stats['far_ms']
+        near_local = rt.local_size(HYBRID_LOCAL_SIZE, near)  # clipped to the device and kernel
+        far_local = rt.local_size(HYBRID_LOCAL_SIZE, far)
+        eps = np.float32(self.eps_world(eye_distance_world))
+        seed = np.uint32(int(self.settings.seed) & 0xFFFFFFFF)
+        stats['near_ms'] = stats['far_ms'] = 0.0
+
+        def launch(k0, m):
+            pos, nrm, pix, hits, occ, wrk = (
+                sub_region(buf, k0, m, width) for buf, width in
+                ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
+                 (near_hits.data, bins), (occlusion.data, 4), (work.data, 16)))
+            e_near = near(queue, (round_up(m, near_local), bins), (near_local, 1), pos, nrm,
+                          np.int32(m), nodes, tris, pix, self.grid_local,
+                          np.float32(self.near_world), eps, seed, hits)
+            e_far = far(queue, (round_up(m, far_local),), (far_local,), pos, nrm, np.int32(m),
+                        storage.mem, np.asarray(storage.dims4, np.int32),
+                        np.float32(self.radius_vox), occ, wrk, pyramid.levels_dev.data,
+                        pyramid.oct_vec.data, pyramid.oct_pos.data, pyramid.count.data, hits,
+                        wait_for=[e_near])
+            ms = event_ms(e_near), event_ms(e_far)
+            stats['near_ms'] += ms[0]
+            stats['far_ms'] += ms[1]
+            return sum(ms)
+        run_in_chunks(rt, n, launch, stats)
         totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
