@@ -438,19 +438,8 @@ def _voxel_config(scene, name, cam, radius_world, repeats, max_config_s, gb, bvh
                 mem_bytes_est=mem, _vis=runs[-1].visibility)
 
 
-def surface_voxels(volume):
-    """World centres (N, 3) and unit normals (N, 3) of the voxels with a non-zero gradient
-    element (the receivers of object-space AO)."""
-    el = volume.elements_host[..., :3].astype(np.float32)
-    area = np.abs(el).sum(axis=-1)
-    k, j, i = np.nonzero(area >= 1e-4)
-    pts = volume.grid.voxel_to_world(np.stack([i, j, k], axis=1) + 0.5)
-    nrm = el[k, j, i].astype(np.float64)
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    return pts, nrm
-
-
 def _objectspace(scene, radius_world, repeats, max_config_s):
+    from .bake import surface_voxels
     est = scene.with_settings(**VOXEL_METHODS['binned'], radius_world=radius_world)
     pts, nrm = surface_voxels(scene.volume)
     est = scene.with_settings(**VOXEL_METHODS['binned'], radius_world=radius_world,
