@@ -368,3 +368,24 @@ def test_cli_no_uvs_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and 'no UV coordinates' in err[0] and '--unwrap' in err[0]
     assert not out.exists()
+
+
+def test_preview_interpolates_the_bake(runtime):
+    from voxao_cl import Camera
+    from voxao_cl.bake import preview
+    v, f, uv = grid_plane(5)
+    mesh = Mesh(v, f)
+    cam = Camera(eye=(0, 0, 4.0), target=(0, 0, 0), up=(0, 1, 0), width=32, height=32)
+    vis = 0.5 + 0.1 * v[:, 0]  # linear in x: barycentric interpolation reproduces it
+    img = preview(mesh, visibility=vis, camera=cam, runtime=runtime)
+    from voxao_cl.gbuffer import render_gbuffer
+    gb = render_gbuffer(mesh, cam, runtime=runtime)
+    fg = np.isfinite(img)
+    assert fg.sum() > 100 and (fg == gb.mask).all()
+    np.testing.assert_allclose(img[fg], 0.5 + 0.1 * gb.pos_world[fg][:, 0], atol=1e-5)
+    tex = np.tile(np.linspace(0, 1, 8, dtype=np.float32), (8, 1))  # grows with u (and x)
+    img = preview(mesh, uv=uv, texture=tex, camera=cam, runtime=runtime)
+    u = (gb.pos_world[fg][:, 0] + PLANE_HALF) / (2 * PLANE_HALF)
+    np.testing.assert_allclose(img[fg], tex[0, np.clip((u * 8).astype(int), 0, 7)], atol=1e-6)
+    with pytest.raises(VoxaoError, match='not both'):
+        preview(mesh, camera=cam)

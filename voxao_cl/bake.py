@@ -461,6 +461,50 @@ def _check_size(size):
     return value
 
 
+
+# -- preview -----------------------------------------------------------------------------------
+def preview(mesh, visibility=None, uv=None, texture=None, camera=None, runtime=None):
+    """The baked AO seen by ``camera`` (default view, 512x512): (H, W) float32, NaN on
+    background. Primary rays find each pixel's triangle; the AO is the vertex visibility
+    (V,) interpolated barycentrically, or the ``texture`` sampled (nearest texel) at the
+    interpolated ``uv`` (V, 2)."""
+    from .camera import Camera
+    from .gbuffer import render_gbuffer
+    mesh = as_mesh(mesh)
+    if (visibility is None) == (texture is None):
+        raise VoxaoError('give the vertex visibility or a texture (with uv), not both')
+    camera = camera or Camera.default_for_bounds(mesh.bounds, 512, 512)
+    gbuf = render_gbuffer(mesh, camera, runtime=runtime)
+    mask = gbuf.mask & (gbuf.tri_id >= 0)
+    tri = mesh.vertices[mesh.faces[gbuf.tri_id[mask]]]             # (M, 3, 3)
+    bary = _barycentric(tri, gbuf.pos_world[mask])
+    out = np.full(gbuf.shape, np.nan, np.float32)
+    corners = mesh.faces[gbuf.tri_id[mask]]
+    if texture is None:
+        out[mask] = (bary * np.asarray(visibility, np.float64)[corners]).sum(1)
+    else:
+        tex = np.asarray(texture, np.float32)
+        t = np.einsum('mk,mkd->md', bary, np.asarray(uv, np.float64)[corners])
+        size_y, size_x = tex.shape
+        i = np.clip((t[:, 0] * size_x).astype(np.int64), 0, size_x - 1)
+        j = np.clip(((1.0 - t[:, 1]) * size_y).astype(np.int64), 0, size_y - 1)
+        out[mask] = tex[j, i]
+    return out
+
+
+def _barycentric(tri, p):
+    """(M, 3) barycentric weights of points p (M, 3) in triangles (M, 3, 3), clipped to the
+    triangle (points found by float32 rays lie within rounding of it)."""
+    e0, e1, d = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], p - tri[:, 0]
+    d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+    d20, d21 = (d * e0).sum(1), (d * e1).sum(1)
+    den = d00 * d11 - d01 ** 2
+    den = np.where(np.abs(den) > 0, den, 1.0)
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    w = np.clip(np.column_stack([1.0 - b1 - b2, b1, b2]), 0.0, 1.0)
+    return w / np.maximum(w.sum(1, keepdims=True), 1e-300)
+
 # -- `voxao bake` ------------------------------------------------------------------------------
 HELP = 'bake AO onto a mesh: per-vertex colours and an AO texture (PLY, GLB, OBJ)'
 
