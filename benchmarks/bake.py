@@ -7,7 +7,9 @@
   diagonal) of every mesh against a per-vertex ray-traced reference of the same definition
   (same points and normals, ``--ref-samples`` Sobol rays, seed 0; cached by mesh content).
   Also the RMSE over crease vertices (a face normal more than 30 degrees from the vertex
-  normal) and the reference's noise floor (root mean square standard error).
+  normal) and the others, the count of "dark" vertices (reference V < 0.05: buried inside
+  or under other geometry) with the RMSE without them (a diagnosis, not the target), and the
+  reference's noise floor (root mean square standard error).
 * Texture accuracy: ``bake_texture(spot)`` against per-texel ray tracing over covered texels.
 * Speed, bunny: the voxel bake against the ray-traced bake (``method='reference'``, seed 1)
   at equal RMSE (log-log interpolation of the rays curve), and against
@@ -37,6 +39,7 @@ from voxao_cl.reference import reference_points
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_MESHES = os.path.join(os.path.dirname(ROOT), 'shared', 'meshes')
 CREASE_DEG = 30.0
+DARK = 0.05  # reference visibility below this: a receiver buried in other geometry
 TARGET_RMSE = 0.02
 RT_SAMPLES = (4, 8, 16, 32, 64, 128, 256)
 # voxel configurations tried for the fastest bake at RMSE <= 0.02 (the default first)
@@ -107,6 +110,7 @@ def per_mesh(paths, args, rt):
         vis, stats = vis
         crease = crease_vertices(mesh, normals) & used
         err = vis[used] - ref[used]
+        dark = used & (ref < DARK)  # diagnosis: receivers inside or under other geometry
         rows.append(dict(mesh=mesh.name, vertices=len(mesh.vertices),
                          rmse=rmse(vis[used], ref[used]), bias=float(err.mean()),
                          p99_abs=float(np.percentile(np.abs(err), 99)),
@@ -114,6 +118,8 @@ def per_mesh(paths, args, rt):
                          rmse_crease=rmse(vis[crease], ref[crease]) if crease.any() else None,
                          rmse_smooth=rmse(vis[used & ~crease], ref[used & ~crease]),
                          ref_noise=float(np.sqrt(np.mean(se[used] ** 2))),
+                         dark_vertices=int(dark.sum()),
+                         rmse_not_dark=rmse(vis[used & ~dark], ref[used & ~dark]),
                          time_s=t, ao_ms=stats['ao_ms'], setup_ms=stats['setup_ms'],
                          **{k: stats[k] for k in ('boundary_edges', 'nonmanifold_edges',
                                                   'degenerate_faces', 'normal_cancelled',
@@ -179,12 +185,14 @@ def speed(path, args, rt):
 def markdown(rows, tex, spd) -> str:
     ok = lambda good: 'met' if good else 'MISSED'  # noqa: E731
     lines = ['| mesh | vertices | RMSE | bias | p99 abs | crease vertices | RMSE crease | '
-             'RMSE smooth | ref. noise | bake s | target |', '|' + ' --- |' * 11]
+             'RMSE smooth | dark vertices | RMSE not dark | ref. noise | bake s | target |',
+             '|' + ' --- |' * 13]
     for r in rows:
         rc = '-' if r['rmse_crease'] is None else f"{r['rmse_crease']:.4f}"
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['rmse']:.4f} | {r['bias']:+.4f} | "
                      f"{r['p99_abs']:.3f} | {r['crease_vertices']} | {rc} | "
-                     f"{r['rmse_smooth']:.4f} | {r['ref_noise']:.4f} | {r['time_s']:.2f} | "
+                     f"{r['rmse_smooth']:.4f} | {r['dark_vertices']} | "
+                     f"{r['rmse_not_dark']:.4f} | {r['ref_noise']:.4f} | {r['time_s']:.2f} | "
                      f"{ok(r['rmse'] <= TARGET_RMSE)} |")
     if tex:
         lines += ['', f"Texture ({tex['mesh']}, {tex['size']}x{tex['size']}, "

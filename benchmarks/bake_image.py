@@ -3,9 +3,10 @@
     python benchmarks/bake_image.py [--mesh ../shared/meshes/spot.obj] [--size 320]
         [--texture 1024] [--out docs/images/bake_spot.png]
 
-Both bakes use the defaults (binned, N = 128, R = 0.1 diagonal); each panel is
-:func:`voxao_cl.bake.preview` (primary rays, the baked values interpolated or sampled), not a
-new AO computation.
+Both bakes use the defaults (binned, N = 128, R = 0.1 diagonal; texels with their face's
+normal, hence the faint facets on the right); each panel is :func:`voxao_cl.bake.preview`
+(primary rays, the baked values interpolated or sampled) times a diffuse term
+(:func:`voxao_cl.images.composite`), not a new AO computation.
 """
 import argparse
 import os
@@ -14,7 +15,8 @@ import numpy as np
 
 from voxao_cl import Camera, Scene
 from voxao_cl.bake import bake_texture, bake_vertices, preview, textured_mesh
-from voxao_cl.images import save_png
+from voxao_cl.gbuffer import render_gbuffer
+from voxao_cl.images import composite, save_png
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -37,8 +39,9 @@ def main(argv=None):
         * 1.3 * mesh.diagonal
     cam = Camera(eye=eye, target=centre, up=(0, 1, 0), fov_deg=35.0, width=args.size,
                  height=args.size)
-    left = preview(mesh, visibility=vis, camera=cam)
-    right = preview(mesh, uv=uv, texture=tex, camera=cam)
+    normals = render_gbuffer(mesh, cam).normal_world  # diffuse shading, so the shape reads
+    left = composite(preview(mesh, visibility=vis, camera=cam), normals)
+    right = composite(preview(mesh, uv=uv, texture=tex, camera=cam), normals)
     gap = np.full((args.size, 8), np.nan, np.float32)
     save_png(args.out, np.hstack([left, gap, right]))
     print(args.out)

@@ -389,3 +389,21 @@ def test_preview_interpolates_the_bake(runtime):
     np.testing.assert_allclose(img[fg], tex[0, np.clip((u * 8).astype(int), 0, 7)], atol=1e-6)
     with pytest.raises(VoxaoError, match='not both'):
         preview(mesh, camera=cam)
+
+
+def test_smooth_texel_normals():
+    from voxao_cl.bake import texel_receivers
+    # a tent: two faces meeting at a ridge; smooth normals tilt between the face normals
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 1], [1, 1, 1], [0, 2, 0], [1, 2, 0.0]])
+    f = np.array([[0, 1, 3], [0, 3, 2], [2, 3, 5], [2, 5, 4]])
+    uv = v[:, [0, 1]] / [1, 2]
+    mesh = Mesh(v, f)
+    face, bary = rasterize_uv(mesh, uv, 16)
+    _, flat, _ = texel_receivers(mesh, face, bary)
+    _, smooth, degenerate = texel_receivers(mesh, face, bary, smooth=True)
+    np.testing.assert_allclose(np.linalg.norm(smooth, axis=1), 1.0)
+    np.testing.assert_allclose(flat, mesh.face_normals()[face[face >= 0]])
+    assert degenerate == 0 and np.abs(smooth - flat).max() > 0.1  # near the ridge
+    # between the slopes' normals (0, -+1, 1)/sqrt(2) at the eaves and (0, 0, 1) at the ridge
+    assert (np.abs(smooth[:, 1]) <= np.abs(flat[:, 1]) + 1e-12).all()
+    assert np.abs(smooth[:, 0]).max() < 1e-12 and (smooth[:, 2] >= flat[:, 2] - 1e-12).all()

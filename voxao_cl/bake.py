@@ -204,9 +204,18 @@ def _reference_estimator(bvh_or_mesh, radius, samples, seed, device, info):
 
 
 def _evaluate(estimator, points, normals, progress, label):
-    """Visibility (N,) float32 = 1 - clip(occlusion), chunk by chunk (progress bar)."""
+    """Visibility (N,) float32 = 1 - clip(occlusion), chunk by chunk (progress bar), the
+    points taken in Morton order."""
+    from .bvh import morton_codes
     n = len(points)
     out = np.ones(n, np.float32)
+    if n == 0:
+        return out
+    # neighbours in space, neighbours in the work list: 20% faster voxel AO on the bunny
+    # than the file's vertex order (2x faster than a random one)
+    order = np.argsort(morton_codes(points, points.min(axis=0), points.max(axis=0)),
+                       kind='stable')
+    points, normals = points[order], normals[order]
     chunks = range(0, n, CHUNK_POINTS)
     if progress is None:
         progress = sys.stderr.isatty() and n >= PROGRESS_MIN_POINTS
@@ -228,7 +237,9 @@ def _evaluate(estimator, points, normals, progress, label):
     finally:
         if bar is not None:
             bar.close()
-    return out
+    result = np.empty(n, np.float32)
+    result[order] = out
+    return result
 
 
 def _setup(mesh, method, radius, resolution, samples, seed, device, estimator, points,
@@ -376,10 +387,12 @@ def rasterize_uv(mesh, uv, size, chunk_texels=1 << 22):
     return face_of.reshape(size, size), bary_of.reshape(size, size, 3)
 
 
-def texel_receivers(mesh, face, bary):
+def texel_receivers(mesh, face, bary, smooth=False):
     """World points (M, 3) and unit normals (M, 3) of the covered texels (face >= 0), in
     row-major texel order, and how many fell on degenerate faces (those take the
-    interpolated vertex normal)."""
+    interpolated vertex normal). Normals: the face's geometric normal, or with ``smooth``
+    the interpolated area-weighted vertex normal (no facets in the map; on convex parts its
+    hemisphere dips slightly under the face's own plane)."""
     mesh = as_mesh(mesh)
     covered = face >= 0
     fid = face[covered]
@@ -387,13 +400,14 @@ def texel_receivers(mesh, face, bary):
     corners = mesh.vertices[mesh.faces[fid]]                        # (M, 3, 3)
     pts = np.einsum('mk,mkd->md', w, corners)
     fn = mesh.face_normals()[fid]
-    bad = np.linalg.norm(fn, axis=1) == 0
-    if bad.any():
+    degenerate = np.linalg.norm(fn, axis=1) == 0
+    redo = np.ones(len(fid), bool) if smooth else degenerate
+    if redo.any():
         vn = vertex_normals(mesh)[0]
-        smooth = np.einsum('mk,mkd->md', w[bad], vn[mesh.faces[fid[bad]]])
-        length = np.linalg.norm(smooth, axis=1, keepdims=True)
-        fn[bad] = np.where(length > 0, smooth / np.where(length > 0, length, 1), [0, 0, 1])
-    return pts, fn, int(bad.sum())
+        interp = np.einsum('mk,mkd->md', w[redo], vn[mesh.faces[fid[redo]]])
+        length = np.linalg.norm(interp, axis=1, keepdims=True)
+        fn[redo] = np.where(length > 0, interp / np.where(length > 0, length, 1), [0, 0, 1])
+    return pts, fn, int(degenerate.sum())
 
 
 def dilate(texture, covered, margin):
@@ -417,14 +431,17 @@ def default_margin(size) -> int:
 
 def bake_texture(mesh, size=1024, margin=None, unwrap=False, uv=None, radius=None,
                  method='binned', resolution=None, samples=None, seed=0, device=None,
-                 estimator=None, progress=None, return_stats=False, **settings):
+                 estimator=None, progress=None, return_stats=False, smooth_normals=False,
+                 **settings):
     """AO texture (size, size) float32: visibility per texel, NaN off the charts + margin.
 
     mesh: a mesh with UVs (a path or a trimesh object), or a ``Mesh`` / ``Scene`` with
     ``uv`` (V, 2); ``unwrap=True`` makes UVs with xatlas when there are none (then bake the
     returned mesh's vertices from :func:`textured_mesh` for exports). margin: texels of
     border dilation (default :func:`default_margin`). Row 0 is the top of the image (v = 1).
-    Other arguments as for :func:`bake_vertices`.
+    smooth_normals: texel hemispheres around the interpolated vertex normal instead of the
+    face's geometric normal (see :func:`texel_receivers`). Other arguments as for
+    :func:`bake_vertices`.
     """
     t0 = time.perf_counter()
     size = _check_size(size)
@@ -438,7 +455,7 @@ def bake_texture(mesh, size=1024, margin=None, unwrap=False, uv=None, radius=Non
     if not hasattr(mesh, 'estimator'):
         target = geometry
     face, bary = rasterize_uv(geometry, uv, size)
-    pts, nrm, degenerate = texel_receivers(geometry, face, bary)
+    pts, nrm, degenerate = texel_receivers(geometry, face, bary, smooth_normals)
     _, est, info = _setup(target, method, radius, resolution, samples, seed, device,
                           estimator, len(pts), settings)
     covered = face >= 0
