@@ -68,6 +68,8 @@ class AOSettings:
     ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
     front of the true surface, so an occluder just beyond the rays has its elements just
     inside them (the per-bin cap keeps the overlap from counting twice).
+    denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
+    pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
     seed: the hybrid's per-pixel sample rotation. The hybrid always walks the pyramid (its
     empty-space skipping is exact); ``skip=False`` turns its far-field aggregates off.
     """
@@ -87,6 +89,7 @@ class AOSettings:
     near_radius_vox: float = 4.0
     near_overlap_vox: float = 1.0
     near_rays: int = 1
+    denoise_px: int = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -115,6 +118,9 @@ class AOSettings:
         if self.method == 'hybrid':
             if not (np.isfinite(self.near_radius_vox) and self.near_radius_vox > 0):
                 raise VoxaoError('near_radius_vox must be a positive number of voxels')
+            if not (isinstance(self.denoise_px, (int, np.integer)) and 0 <= self.denoise_px <= 8):
+                raise VoxaoError(f'denoise_px must be a whole number from 0 to 8, got '
+                                 f'{self.denoise_px!r}')
             if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
                 raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
                                  f'{self.near_rays!r}')

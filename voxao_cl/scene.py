@@ -16,6 +16,7 @@ import numpy as np
 from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
 from .camera import Camera, check_near_far
 from .errors import VoxaoError
+from .denoise import denoise, pixel_footprint
 from .hybrid import HybridEstimator, make_estimator
 from .mesh import as_mesh
 from .runtime import get_runtime
@@ -137,7 +138,7 @@ class Scene:
         stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
         stats['air_carved_voxels'] = self.carve_seen_air(camera, gbuf.pos_world, gbuf.mask)
         result = self._shade(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
-                             gbuf.normal_world, estimator)
+                             gbuf.normal_world, estimator, gbuf.pos_world)
         result.stats.update(stats)
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
         result.object_id = gbuf.object_id
@@ -174,7 +175,8 @@ class Scene:
         else:  # the user's normals, turned to face the camera
             from .gbuffer import facing_camera
             normals = facing_camera(camera, normals)
-        result = self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
+        result = self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator,
+                             pos)
         result.stats['air_carved_voxels'] = carved
         return result
 
@@ -210,7 +212,8 @@ class Scene:
                 self.setup_stats.update(self.volume.pyramid.stats)
         return carved
 
-    def _shade(self, camera, depth, kind, near, far, normals, estimator) -> AOResult:
+    def _shade(self, camera, depth, kind, near, far, normals, estimator,
+               pos_world) -> AOResult:
         estimator = estimator or self.estimator
         if any(estimator.volume is v for v in self._stale_volumes):  # made before a carve
             estimator = make_estimator(self.runtime, self.volume, estimator.settings, self.bvh)
@@ -234,9 +237,15 @@ class Scene:
         visibility = np.full(camera.width * camera.height, np.nan, np.float32)
         if n:
             visibility[pixel_list.get()[:n]] = 1.0 - np.clip(occlusion.get()[:n], 0.0, 1.0)
+        visibility = visibility.reshape(camera.height, camera.width)
+        if n and isinstance(estimator, HybridEstimator) and estimator.settings.denoise_px:
+            t0 = time.perf_counter()
+            visibility = denoise(visibility, pos_world, normals,
+                                 pixel_footprint(camera, pos_world), estimator.settings.denoise_px)
+            stats['denoise_ms'] = 1e3 * (time.perf_counter() - t0)
         stats.update(method=estimator.settings.method, radius_world=float(self.radius),
                      **self.setup_stats)
-        return AOResult(visibility.reshape(camera.height, camera.width), camera, stats, normals)
+        return AOResult(visibility, camera, stats, normals)
 
 
 #: Work counters an AO run reports; an empty view reports them as 0.
