@@ -76,6 +76,19 @@ class AOSettings:
                                      ('stencil', self.stencil, STENCILS)):
             if value not in allowed:
                 raise VoxaoError(f'unknown {name} {value!r}; use one of {", ".join(allowed)}')
+        for name in ('rings', 'sectors', 'group_size'):  # they become -D integer defines
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise VoxaoError(f'{name} must be a whole number, got {value!r}')
+        for name in ('lift_vox', 'tangent_slab_vox', 'face_offset_vox', 'far_field'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                                 np.floating)):
+                raise VoxaoError(f'{name} must be a number, got {value!r}')
+            if not np.isfinite(value):
+                raise VoxaoError(f'{name} must be finite, got {value!r}')
+        if not isinstance(self.skip, (bool, np.bool_)):
+            raise VoxaoError(f'skip must be True or False, got {self.skip!r}')
         if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:
             raise VoxaoError('bins must be at least 1x1 and at most 256 in all')
         if self.group_size < 1 or self.group_size & (self.group_size - 1):
@@ -311,6 +324,8 @@ class AOEstimator:
         """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats
         (kernel time, schedule, and the work done and skipped)."""
         rt, queue = self.runtime, self.runtime.queue
+        if self.volume.storage.mem is None:  # a released buffer would be read by the kernel
+            raise VoxaoError('the voxel storage of this scene was released; build a new Scene')
         schedule = self.choose_schedule(n)
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)

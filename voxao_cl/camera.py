@@ -157,10 +157,22 @@ class Camera:
         centre = bounds.mean(axis=0)
         diag = float(np.linalg.norm(bounds[1] - bounds[0]))
         target = centre if target is None else target
-        if eye is None:
-            d = np.array([0.3, 0.4, 1.0])
+        if eye is not None:
+            return cls(eye=eye, target=target, up=up, fov_deg=fov_deg, width=width,
+                       height=height)
+        d = np.array([0.3, 0.4, 1.0])
+        with np.errstate(over='ignore', invalid='ignore'):
             eye = np.asarray(target, np.float64) + d / np.linalg.norm(d) * 1.5 * diag
-        return cls(eye=eye, target=target, up=up, fov_deg=fov_deg, width=width, height=height)
+        try:
+            return cls(eye=eye, target=target, up=up, fov_deg=fov_deg, width=width,
+                       height=height)
+        except VoxaoError as exc:
+            if 'camera eye' not in str(exc):
+                raise
+            # the eye was not given: say what made the default one unusable
+            raise VoxaoError(f'the default view cannot be placed for a mesh {diag:.3g} units '
+                             f'across centred at {np.round(centre, 6).tolist()}; give --eye and '
+                             '--target (Camera(eye, target, ...) in Python)') from None
 
     def orbit(self, angle_deg: float) -> 'Camera':
         """The same camera rotated about the target around the up axis."""

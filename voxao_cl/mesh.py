@@ -9,6 +9,10 @@ import numpy as np
 from .errors import VoxaoError
 
 SUPPORTED = ('.obj', '.ply', '.stl', '.off', '.glb', '.gltf')
+#: The bounding-box diagonals (world units) every stage handles. Measured on the demo scene
+#: (diagonal 3.6) scaled by 10^k: images agree to 4e-6 from 1e-12 to 1e12 and break at 1e+-13
+#: (absolute epsilons in float32 stages), so two decades of margin are kept.
+MIN_DIAGONAL, MAX_DIAGONAL = 1e-10, 1e10
 
 
 @dataclass
@@ -23,8 +27,11 @@ class Mesh:
     name: str = 'mesh'
 
     def __post_init__(self):
-        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
-        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        self.vertices = np.ascontiguousarray(
+            _as_array(self.vertices, 'vertices', self.name, '(V, 3) x, y, z'), np.float64)
+        self.faces = _as_faces(_as_array(self.faces, 'faces', self.name,
+                                         '(F, 3) triangle indices; split quads first, e.g. '
+                                         'with trimesh'), self.name)
         validate(self)
 
     @property
@@ -70,6 +77,39 @@ class Mesh:
         return cls(np.asarray(geometry.vertices), np.asarray(geometry.faces), name=name)
 
 
+def _as_array(value, what, name, layout) -> np.ndarray:
+    """A (N, 3) numeric array, refused (VoxaoError) rather than reshaped when it is not one:
+    a flat or (N, 4) array would silently become other triangles."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise VoxaoError(f'{name}: {what} must be a numeric array {layout}') from None
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number)
+                                   or arr.dtype == np.bool_):
+        raise VoxaoError(f'{name}: {what} must be a numeric array {layout}, got dtype '
+                         f'{arr.dtype}')
+    if np.issubdtype(arr.dtype, np.complexfloating):
+        raise VoxaoError(f'{name}: {what} must be real numbers, got dtype {arr.dtype}')
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise VoxaoError(f'{name}: {what} must have shape {layout}, got {arr.shape}')
+    return arr
+
+
+def _as_faces(arr, name) -> np.ndarray:
+    """(F, 3) int64 indices; float indices are accepted only when they are whole numbers."""
+    if arr.dtype == np.bool_:
+        raise VoxaoError(f'{name}: faces must be integer vertex indices, got booleans')
+    if not np.issubdtype(arr.dtype, np.integer):
+        finite = np.isfinite(arr).all()
+        if not finite or not np.array_equal(arr, np.round(arr)):
+            raise VoxaoError(f'{name}: faces must be whole-number vertex indices, got '
+                             f'fractional or non-finite values (dtype {arr.dtype})')
+        if arr.size and np.abs(arr).max() >= 2.0 ** 62:
+            raise VoxaoError(f'{name}: face indices point outside the vertex list; repair '
+                             'the file')
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
 def validate(mesh: Mesh) -> None:
     """Refuse what no stage can use: no faces, bad indices, non-finite coordinates, zero size."""
     name = mesh.name
@@ -84,6 +124,12 @@ def validate(mesh: Mesh) -> None:
     extent = used.max(axis=0) - used.min(axis=0)
     if extent.max() <= 0:
         raise VoxaoError(f'{name}: all vertices coincide (zero-size mesh); nothing to shade')
+    with np.errstate(over='ignore'):
+        diagonal = float(np.linalg.norm(extent))
+    if not (MIN_DIAGONAL <= diagonal <= MAX_DIAGONAL):
+        raise VoxaoError(f'{name}: the mesh is {diagonal:.3g} world units across, outside the '
+                         f'supported {MIN_DIAGONAL:g} to {MAX_DIAGONAL:g}; rescale it (for '
+                         'example to metres or millimetres) before loading')
 
 
 def load_mesh(path) -> Mesh:
@@ -99,12 +145,32 @@ def load_mesh(path) -> Mesh:
     if ext not in SUPPORTED:
         raise VoxaoError(f'{name}: unsupported mesh format {ext or "(none)"}; '
                          f'use one of {", ".join(SUPPORTED)}')
+    if ext == '.stl':
+        _check_binary_stl(path, name)
     try:
         geometry = trimesh.load(path, process=False)
     except Exception as exc:  # trimesh raises many types for bad files
         raise VoxaoError(f'{name}: cannot read the mesh ({type(exc).__name__}: '
                          f'{str(exc).splitlines()[0] if str(exc) else "no detail"})') from None
     return Mesh.from_trimesh(geometry, name=name)
+
+
+def _check_binary_stl(path, name) -> None:
+    """A binary STL is an 80-byte header, a uint32 triangle count and 50 bytes per triangle;
+    a truncated one would otherwise be parsed as (empty) ASCII STL."""
+    size = os.path.getsize(path)
+    with open(path, 'rb') as fh:
+        start = fh.read(4096)
+    text = start.lstrip()[:5].lower() == b'solid' and b'\0' not in start
+    if len(start) < 84 or text:
+        return  # ASCII STL (or too short to be binary): trimesh reports its own problems
+    head = start[:84]
+    count = int.from_bytes(head[80:84], 'little')
+    expected = 84 + 50 * count
+    if size < expected:
+        raise VoxaoError(f'{name}: truncated binary STL: the header announces {count} '
+                         f'triangles ({expected} bytes) but the file has {size} bytes; '
+                         're-export or re-download it')
 
 
 def as_mesh(obj, name='mesh') -> Mesh:

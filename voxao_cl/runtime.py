@@ -191,6 +191,13 @@ class Runtime:
 
     def __init__(self, device=None, context=None, queue=None):
         _require_cl()
+        if context is not None and not isinstance(context, cl.Context):
+            raise VoxaoError(f'context must be a pyopencl.Context, got '
+                             f'{type(context).__name__}')
+        if device is not None and not isinstance(device, (str, cl.Device)):
+            raise VoxaoError(f'device must be a spec string ("P:D" such as "0:0", "cpu", "gpu" '
+                             f'or part of a name), a pyopencl.Device or Context, or a Runtime; '
+                             f'got {type(device).__name__} {device!r}')
         if context is None:
             dev = device if (device is not None and not isinstance(device, str)) \
                 else choose_device(device)

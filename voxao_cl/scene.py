@@ -109,7 +109,10 @@ class Scene:
     def render(self, camera=None, estimator=None) -> AOResult:
         """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
         from .gbuffer import render_gbuffer
-        camera = camera or self.default_camera()
+        camera = self.default_camera() if camera is None else camera
+        if not isinstance(camera, Camera):
+            raise VoxaoError(f'render needs a Camera, got {type(camera).__name__}')
+        self._own_estimator(estimator)  # refused before the G-buffer is traced
         check_frame_memory(camera, self.runtime)
         t0 = time.perf_counter()
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
@@ -120,27 +123,60 @@ class Scene:
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
         return result
 
+    def _own_estimator(self, estimator):
+        """``estimator`` (default: the scene's), refused when it reads another scene's grid:
+        its receivers would be placed in this grid but summed over that one."""
+        if estimator is None:
+            return self.estimator
+        if not callable(getattr(estimator, 'run', None)) or not hasattr(estimator, 'volume'):
+            raise VoxaoError(f'estimator must come from scene.with_settings(...), got '
+                             f'{type(estimator).__name__}')
+        if estimator.volume is not self.volume:
+            raise VoxaoError('this estimator belongs to another Scene (another voxel grid); '
+                             'make one for this scene with scene.with_settings(...)')
+        return estimator
+
     def shade_depth(self, camera, depth, kind='window', near=None, far=None, normals=None,
                     estimator=None) -> AOResult:
         """AO for a depth buffer from the user's own renderer (kinds: window, reverse,
-        linear, distance). Without ``normals`` (H, W, 3) they come from depth derivatives."""
-        depth = np.asarray(depth, np.float32)
-        if depth.shape != (camera.height, camera.width):
-            raise VoxaoError(f'depth buffer is {depth.shape[::-1] if depth.ndim == 2 else depth.shape}'
-                             f' but the camera is {camera.width}x{camera.height}; '
-                             'pass a depth of shape (height, width)')
+        linear, distance). Without ``normals`` (H, W, 3) they come from depth derivatives;
+        given normals are normalised and flipped to face the camera.
+
+        A buffer no kind could use is refused (VoxaoError) before any work: integer depth,
+        window/reverse depth outside [0, 1], negative linear/distance depth, a buffer that
+        looks like the other Z convention, or one without a single foreground pixel inside
+        the scene's grid."""
+        if not isinstance(camera, Camera):
+            raise VoxaoError(f'shade_depth needs a Camera, got {type(camera).__name__}')
+        estimator = self._own_estimator(estimator)
+        depth = check_depth_buffer(camera, depth, kind, near, far)
         if kind in ('window', 'reverse') and (near is None or far is None):
             raise VoxaoError(f'{kind} depth needs the near and far planes of its projection')
         if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
             check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
         check_frame_memory(camera, self.runtime)
+        pos_world = _positions(camera, depth, kind, near, far)
+        self._check_inside_grid(pos_world, depth, kind)
         if normals is None:
-            normals = normals_from_positions(_positions(camera, depth, kind, near, far),
-                                             camera.eye)
+            normals = normals_from_positions(pos_world, camera.eye)
+        else:
+            normals = camera_facing_normals(camera, normals)
         return self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator)
 
+    def _check_inside_grid(self, pos_world, depth, kind):
+        """Refuse a buffer whose every foreground pixel lands outside the grid (grown by the
+        radius): then near/far or the camera are not those the buffer was rendered with."""
+        fg = foreground(depth, kind) & np.isfinite(pos_world).all(-1)
+        lo, hi = self.grid.bounds_world
+        grow = self.radius
+        inside = np.all((pos_world >= lo - grow) & (pos_world <= hi + grow), axis=-1) & fg
+        if fg.any() and not inside.any():
+            raise VoxaoError(f'none of the {int(fg.sum())} foreground pixels of the depth '
+                             'buffer lands on the scene: pass the camera and the near/far '
+                             'planes the buffer was rendered with (and check the depth kind)')
+
     def _shade(self, camera, depth, kind, near, far, normals, estimator) -> AOResult:
-        estimator = estimator or self.estimator
+        estimator = self._own_estimator(estimator)
         normals = np.asarray(normals, np.float32)
         bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
         if bad.any():  # a pixel without a usable normal faces the camera
@@ -183,6 +219,96 @@ def check_frame_memory(camera, runtime=None):
             raise VoxaoError(f'a {size} frame needs {FRAME_DEVICE_BYTES_PER_PIXEL * n_pix / gib:.2f}'
                              f' GiB buffers but {runtime.name} allocates at most '
                              f'{limit / gib:.2f} GiB at once; choose a smaller --size')
+
+
+#: Why a depth buffer of each kind shows no foreground, and what to check.
+_NO_FOREGROUND = {
+    'window': 'every window depth is >= 1 (the far plane) or not finite; a reverse-Z buffer '
+              '(background 0) needs kind="reverse", and near/far must be the planes it was '
+              'rendered with',
+    'reverse': 'every reverse-Z depth is <= 0 or not finite; an OpenGL window-depth buffer '
+               '(background 1) needs kind="window"',
+    'linear': 'every linear depth is <= 0 or not finite; linear depth is the distance along '
+              'the view direction, positive in front of the camera (pass -depth for an '
+              'eye-space z that is negative in front)',
+    'distance': 'every distance is <= 0 or not finite; distance is measured along each '
+                'pixel\'s ray from the eye, positive in front of the camera',
+}
+#: Share of pixels exactly on the near plane above which a buffer is taken for the other
+#: Z convention's background (0 in reverse-Z, 1 in window depth).
+OTHER_CONVENTION_SHARE = 0.01
+
+
+def foreground(depth, kind) -> np.ndarray:
+    """(H, W) bool: the pixels that are surface for ``kind`` (mirrors cl/unproject.cl)."""
+    d = np.asarray(depth)
+    with np.errstate(invalid='ignore'):
+        if kind == 'window':
+            return np.isfinite(d) & (d >= 0.0) & (d < 1.0)
+        if kind == 'reverse':
+            return np.isfinite(d) & (d > 0.0) & (d <= 1.0)
+        return np.isfinite(d) & (d > 0.0)
+
+
+def check_depth_buffer(camera, depth, kind, near=None, far=None) -> np.ndarray:
+    """The depth buffer as (H, W) float32, or a VoxaoError saying what is wrong with it."""
+    from .camera import DEPTH_KINDS
+    if kind not in DEPTH_KINDS:
+        raise VoxaoError(f'unknown depth kind {kind!r}; use one of {", ".join(DEPTH_KINDS)}')
+    try:
+        raw = np.asarray(depth)
+    except (TypeError, ValueError):
+        raise VoxaoError('depth must be a float (H, W) array') from None
+    if not np.issubdtype(raw.dtype, np.floating):
+        raise VoxaoError(f'depth must be a float32/float64 array, got {raw.dtype}: an integer '
+                         'or 8-bit image has lost the depth precision; read the renderer\'s '
+                         'float depth buffer (or divide a 16/24-bit buffer by its maximum and '
+                         'pass kind="window")')
+    if raw.shape != (camera.height, camera.width):
+        raise VoxaoError(f'depth buffer is {raw.shape[::-1] if raw.ndim == 2 else raw.shape}'
+                         f' but the camera is {camera.width}x{camera.height}; '
+                         'pass a depth of shape (height, width)')
+    d = raw.astype(np.float32)
+    finite = d[np.isfinite(d)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 0.0)
+    if kind in ('window', 'reverse'):
+        if lo < 0.0 or hi > 1.0:
+            raise VoxaoError(f'{kind} depth must lie in [0, 1], got {lo:.4g} to {hi:.4g}; '
+                             'pass kind="linear" or "distance" for depths in world units, '
+                             'or (z + 1) / 2 for NDC z in [-1, 1]')
+        near_plane = 0.0 if kind == 'window' else 1.0
+        share = float(np.count_nonzero(finite == near_plane)) / d.size
+        if share > OTHER_CONVENTION_SHARE:
+            other = 'reverse' if kind == 'window' else 'window'
+            raise VoxaoError(f'{100 * share:.0f}% of the pixels have {kind} depth exactly '
+                             f'{near_plane:g} (the near plane): this looks like a {other} '
+                             f'buffer, whose background is {near_plane:g}; pass kind="{other}"')
+    elif lo < 0.0:
+        raise VoxaoError(f'{int((finite < 0).sum())} pixels have negative {kind} depth (down to '
+                         f'{lo:.4g}); {kind} depth is positive in front of the camera, '
+                         'background NaN, inf or 0: pass -depth for an eye-space z that is '
+                         'negative in front (OpenGL, PyVista)')
+    if not foreground(d, kind).any():
+        raise VoxaoError(f'the depth buffer has no foreground pixel: {_NO_FOREGROUND[kind]}')
+    return d
+
+
+def camera_facing_normals(camera, normals) -> np.ndarray:
+    """User normals (H, W, 3) as float32 unit vectors facing the camera (NaN stays NaN: such
+    pixels get the view direction later)."""
+    try:
+        n = np.asarray(normals, np.float64)
+    except (TypeError, ValueError):
+        raise VoxaoError('normals must be a float (H, W, 3) array') from None
+    if n.shape != (camera.height, camera.width, 3):
+        raise VoxaoError(f'normals have shape {n.shape}, the camera needs '
+                         f'({camera.height}, {camera.width}, 3): one world-space normal per '
+                         'pixel')
+    with np.errstate(invalid='ignore', divide='ignore'):
+        n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        away = (n * camera.ray_directions()).sum(-1) > 0  # along the ray: seen from behind
+    n[away] = -n[away]
+    return n.astype(np.float32)
 
 
 def _positions(camera, depth, kind, near, far):
