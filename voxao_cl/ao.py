@@ -279,6 +279,12 @@ class AOEstimator:
         self.volume = volume
         self.settings = settings
         self.radius_vox = settings.radius_world / volume.grid.voxel_size
+        # No element lies farther from a receiver than the grid's diagonal plus the lift, so a
+        # larger radius changes nothing but overflows the kernels' integer voxel ranges
+        # (beyond ~2^31 voxels); clamp it.
+        reach = float(np.linalg.norm(volume.grid.dims)) + 2.0 * settings.lift_vox + 2.0
+        self.radius_clamped = self.radius_vox > reach
+        self.radius_vox = min(self.radius_vox, reach)
 
     def choose_schedule(self, n_pixels: int) -> str:
         """'item' unless the device cannot be filled by one item per pixel.

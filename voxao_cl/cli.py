@@ -6,6 +6,7 @@ set VOXAO_DEBUG=1 to see a traceback instead.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import os
@@ -223,7 +224,7 @@ def cmd_voxelize(args):
 
 
 def cmd_render(args):
-    from .images import composite, save_animation, save_npy, save_png
+    from .images import animation_writer, composite, save_npy, save_png
     from .scene import Scene
     mesh = _load_mesh_arg(args.mesh)
     camera = _camera_from_args(args, mesh.bounds)
@@ -238,18 +239,22 @@ def cmd_render(args):
                   device=args.device, method=args.method, schedule=args.schedule,
                   skip=not args.no_skip, far_field=0.0 if args.no_skip else args.far_field,
                   view=cameras if args.view_limited else None)
-    results, frame_ms = [], []
-    for cam in _progress(cameras, args.orbit):
-        t1 = time.perf_counter()
-        results.append(scene.render(cam))
-        frame_ms.append(1e3 * (time.perf_counter() - (t0 if not frame_ms else t1)))
-    result = results[0]
+    result, frame_ms = None, []
+    # orbit frames are streamed to the GIF as they are rendered: one frame in memory, not K
+    with (animation_writer(args.anim, args.fps) if args.orbit else
+          contextlib.nullcontext()) as anim:
+        for cam in _progress(cameras, args.orbit):
+            t1 = time.perf_counter()
+            frame = scene.render(cam)
+            result = frame if result is None else result
+            if anim is not None:
+                anim.append(frame.visibility)
+            frame_ms.append(1e3 * (time.perf_counter() - (t0 if not frame_ms else t1)))
     s = dict(result.stats)
     if args.orbit:
-        s['orbit'] = {'frames': len(results), 'first_frame_ms': frame_ms[0],
+        s['orbit'] = {'frames': len(frame_ms), 'first_frame_ms': frame_ms[0],
                       'next_frame_ms_median': float(np.median(frame_ms[1:])) if len(frame_ms) > 1
                       else None}
-        save_animation(args.anim, [r.visibility for r in results], fps=args.fps)
     save_png(args.out, result.visibility, args.png_bits)
     if args.npy:
         save_npy(args.npy, result.visibility)

@@ -5,6 +5,8 @@ an existing output truncated.
 """
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from .errors import VoxaoError
@@ -47,10 +49,57 @@ def composite(visibility, normals, light_dir=(0.3, 0.8, 0.5), ambient=0.6) -> np
 
 
 def save_animation(path, frames, fps=12.0) -> None:
-    """Write (H, W) visibility frames as an animated GIF (background white), atomically."""
-    import imageio.v3 as iio
+    """Write (H, W) visibility frames (any iterable) as an animated GIF (background white),
+    atomically; frames are encoded one at a time, never held together."""
+    with animation_writer(path, fps) as writer:
+        for frame in frames:
+            writer.append(frame)
+
+
+@contextlib.contextmanager
+def animation_writer(path, fps=12.0):
+    """A :class:`GifStream` on a temporary file beside ``path``, moved over ``path`` when the
+    block ends without an error (nothing is left behind otherwise)."""
     if not str(path).lower().endswith('.gif'):
         raise VoxaoError(f'animations are written as GIF; name the file .gif, got {path}')
+    if not (np.isfinite(fps) and fps > 0):
+        raise VoxaoError(f'the frame rate must be a positive number, got {fps}')
     with atomic_path(path, '.gif') as tmp:
-        iio.imwrite(tmp, np.stack([to_gray(f) for f in frames]), extension='.gif',
-                    duration=1000.0 / fps, loop=0)
+        with open(tmp, 'wb') as fh:
+            stream = GifStream(fh, fps)
+            yield stream
+            stream.close()
+
+
+class GifStream:
+    """Animated grayscale GIF written frame by frame (looping), so an orbit of K views costs
+    one frame of memory, not K. Uses Pillow's GIF encoder (``getheader``/``getdata``)."""
+
+    def __init__(self, fh, fps):
+        self.fh = fh
+        self.duration_ms = 1000.0 / fps
+        self.frames = 0
+        self.shape = None
+
+    def append(self, visibility) -> None:
+        """Encode one (H, W) visibility frame (NaN background, shown white)."""
+        from PIL import GifImagePlugin, Image
+        gray = to_gray(visibility)
+        if self.shape is None:
+            self.shape = gray.shape
+        elif gray.shape != self.shape:
+            raise VoxaoError(f'animation frames differ in size: {gray.shape} after '
+                             f'{self.shape}')
+        im = Image.fromarray(gray, 'L')
+        if self.frames == 0:
+            header, _ = GifImagePlugin.getheader(im, info={'loop': 0,
+                                                           'duration': self.duration_ms})
+            self.fh.write(b''.join(header))
+        for chunk in GifImagePlugin.getdata(im, duration=self.duration_ms):
+            self.fh.write(chunk)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self.frames == 0:
+            raise VoxaoError('an animation needs at least one frame')
+        self.fh.write(b';')  # GIF trailer
