@@ -165,10 +165,11 @@ def cached_reference(cache_dir, mesh_name, digest, bvh, camera, radius_world, gb
     from .reference import reference_ao
     path = reference_path(cache_dir, mesh_name, digest, camera, radius_world)
     if os.path.exists(path):
-        with np.load(path) as z:
-            if _good_enough(z, ref_samples, ref_se):
-                return z['V'], z['se'], {'ref_samples': int(z['samples']),
-                                         'ref_mean_se': float(z['mean_se']), 'ref_cached': True}
+        entry = read_cache_entry(path, camera, log)
+        if entry is not None and _good_enough(entry, ref_samples, ref_se):
+            return entry['V'], entry['se'], {'ref_samples': int(entry['samples']),
+                                             'ref_mean_se': float(entry['mean_se']),
+                                             'ref_cached': True}
     t0 = time.perf_counter()
     budget = REF_BUDGET if ref_se is not None else int(ref_samples)
     res = reference_ao(bvh, camera, radius=radius_world, samples=max(budget, ref_samples or 0),
@@ -185,6 +186,34 @@ def cached_reference(cache_dir, mesh_name, digest, bvh, camera, radius_world, gb
     return res.visibility, res.std_error, {'ref_samples': int(res.samples),
                                            'ref_mean_se': float(res.stats['mean_se']),
                                            'ref_cached': False}
+
+
+CACHE_KEYS = ('V', 'se', 'samples', 'mean_se')
+
+
+def read_cache_entry(path, camera, log=print):
+    """The arrays of one cached reference as a dict, or None (after removing the file) when
+    the entry is damaged: truncated or not a zip, keys missing, or images of the wrong shape
+    (an interrupted or foreign write must not break every later run)."""
+    shape = (camera.height, camera.width)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            entry = {k: z[k] for k in CACHE_KEYS}
+        problem = None
+        if entry['V'].shape != shape or entry['se'].shape != shape:
+            problem = f'images are {entry["V"].shape}, the view is {shape}'
+        elif not (np.isfinite(float(entry['mean_se'])) and int(entry['samples']) > 0):
+            problem = 'no valid sample count or standard error'
+    except Exception as exc:  # noqa: BLE001 - zipfile, numpy and OS errors all mean damaged
+        problem = f'{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc) else ""}'
+    if problem is None:
+        return entry
+    log(f'  reference cache entry {path} is damaged ({problem}); recomputing it')
+    try:
+        os.remove(path)
+    except OSError:
+        pass
+    return None
 
 
 def seed_reference(cache_dir, mesh, camera, radius_world, npz_path) -> str:
@@ -668,7 +697,11 @@ def markdown(rows, summary, error='rmse') -> str:
              f'(mean standard error <= {max(r.get("ref_mean_se", 0) or 0 for r in rows):.4f}).'
              if rows else 'No rows.', '']
     best = summary.get('best')
-    if best:
+    if best and not np.isfinite(best['speedup_vs_raytrace']):
+        lines += [f"**Best default**: `{best['method']} {best['config']}`, "
+                  f"{best['time_ms']:.1f} ms, {error} {best['error']:.4f}; "
+                  f"{speedup_text(best)}.", '']
+    elif best:
         tag = ' (extrapolated beyond the ray-traced curve)' if best['raytrace_extrapolated'] else ''
         lines += [f"**Best default** (voxel configuration on the Pareto front of all meshes at "
                   f"R = {summary['radius_frac']:g} x diagonal with the largest speed-up over ray "
@@ -870,17 +903,35 @@ def write_outputs(rows, out_dir, error='rmse', figures=True, prefix='') -> dict:
             w.writerow({k: ('' if _clean(r.get(k)) is None else r.get(k)) for k in cols})
     with open(paths['md'], 'w') as fh:
         fh.write(markdown(rows, summary, error) + '\n')
-    if figures:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise VoxaoError('the bench figures need matplotlib; `pip install matplotlib`') \
-                from None
+    if figures and figures_available():
         paths['pareto'] = os.path.join(out_dir, f'{prefix}bench_pareto.png')
         paths['scaling'] = os.path.join(out_dir, f'{prefix}bench_scaling.png')
         plot_pareto(summary, paths['pareto'], error)
         plot_scaling(rows, paths['scaling'])
     return paths
+
+
+FIGURES = ('bench_pareto.png', 'bench_scaling.png')
+FIGURES_HINT = 'install matplotlib (`pip install ".[plot]"`) to get them'
+
+
+def figures_available() -> bool:
+    """Is matplotlib importable (the figures need it; the tables do not)?"""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def speedup_text(best) -> str:
+    """'12.3x faster than ray-traced AO at equal RMSE', or why there is no such ratio."""
+    ratio = best.get('speedup_vs_raytrace')
+    if ratio is None or not np.isfinite(ratio):
+        return 'no speed-up against ray-traced AO (no ray-traced curve to compare with: add ' \
+               'raytrace to --methods)'
+    return (f"{ratio:.1f}x faster than ray-traced AO at equal RMSE"
+            f"{' (extrapolated)' if best['raytrace_extrapolated'] else ''}")
 
 
 # -- command line --------------------------------------------------------------------------------
@@ -939,19 +990,25 @@ def run(args) -> int:
         ref_samples = args.ref_samples or defaults['ref_samples']
         ref_se = None if ref_samples else DEFAULT_REF_SE
     cache = args.cache or os.path.join(args.out, 'refcache')
+    figures = not args.no_figures and figures_available()
+    if not args.no_figures and not figures:  # said before the sweep, not after it
+        print(f'matplotlib is not installed: the figures ({", ".join(FIGURES)}) will be '
+              f'skipped; {FIGURES_HINT}')
     t0 = time.perf_counter()
     rows = run_sweep(args.meshes or None, views=views, methods=methods,
                      resolutions=resolutions, radii=radii, size=size, repeats=repeats,
                      ref_samples=ref_samples, ref_se=ref_se, cache_dir=cache,
                      device=args.device)
-    paths = write_outputs(rows, args.out, figures=not args.no_figures)
+    paths = write_outputs(rows, args.out, figures=figures)
     s = summarize(rows)
     print(f'{len(rows)} configurations in {time.perf_counter() - t0:.0f} s on {rows[0]["device"]}'
           if rows else 'no configurations')
     if s.get('best'):
         b = s['best']
         print(f"best default: {b['method']} {b['config']} ({b['time_ms']:.1f} ms, RMSE "
-              f"{b['error']:.4f}), {b['speedup_vs_raytrace']:.1f}x faster than ray-traced AO at "
-              f"equal RMSE{' (extrapolated)' if b['raytrace_extrapolated'] else ''}")
+              f"{b['error']:.4f}), {speedup_text(b)}")
     print('wrote ' + ', '.join(paths.values()))
+    if not figures and not args.no_figures:
+        print(f'skipped the figures {", ".join(FIGURES)}: matplotlib is not installed; '
+              f'{FIGURES_HINT}')
     return 0
