@@ -371,7 +371,7 @@ def _sweep_mesh(mesh, rt, plan, views, radii, size, repeats, ref_samples, ref_se
         if vis is not None:
             from .metrics import compare
             c = ctx[v, frac]
-            row.update(compare(vis, c['V'], c['se']))
+            row.update(compare(vis, c['V'], c['se'], require_overlap=False))
             row.update(c['info'])
         rows.append(row)
         state['done'] += 1

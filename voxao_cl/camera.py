@@ -21,6 +21,8 @@ MAX_PIXELS = 16384 * 16384
 
 
 def _vec3(value, name) -> np.ndarray:
+    if np.iscomplexobj(value):
+        raise VoxaoError(f'camera {name} must be three real numbers, got {value!r}')
     try:
         v = np.asarray(value, dtype=np.float64).reshape(3)
     except (TypeError, ValueError):
@@ -62,6 +64,9 @@ class Camera:
         object.__setattr__(self, 'height', height)
         view = self.target - self.eye
         scale = max(np.abs(self.eye).max(), np.abs(self.target).max(), 1e-300)
+        if scale > 1e150:  # squared lengths would overflow float64
+            raise VoxaoError(f'camera eye {self.eye.tolist()} or target {self.target.tolist()} '
+                             'is too far from the origin; place the camera near the mesh')
         if np.linalg.norm(view) <= 1e-12 * scale:
             raise VoxaoError('camera eye and target coincide; move the eye away from the target')
         f = view / np.linalg.norm(view)

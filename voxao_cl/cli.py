@@ -104,6 +104,8 @@ def build_parser():
     from .ao import METHODS, SCHEDULES
     parser = _Parser(prog='voxao', description='Voxel-based screen-space ambient occlusion '
                      '(OpenCL).')
+    from . import __version__
+    parser.add_argument('--version', action='version', version=f'voxao {__version__}')
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
 
     p = sub.add_parser('devices', help='list OpenCL platforms and devices')
@@ -161,7 +163,10 @@ def build_parser():
     p.add_argument('--json', help='write the run statistics as JSON')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
 
-    p = sub.add_parser('compare', help='error metrics of an AO image against a reference')
+    p = sub.add_parser('compare', help='error metrics of an AO image against a reference',
+                       description='Prints one JSON line: pixels, rmse, mae, bias, max_abs, '
+                       'psnr (null when the images are identical), ssim (null below 7x7), '
+                       'mask_mismatch, and with --ref-se noise_floor and rmse_corrected.')
     p.add_argument('test', help='.npy (H, W) float visibility, NaN background')
     p.add_argument('ref', help='reference .npy of the same shape')
     p.add_argument('--ref-se', help="the reference's standard error .npy (adds the noise "
@@ -224,8 +229,11 @@ def cmd_voxelize(args):
 
 
 def cmd_render(args):
-    from .images import animation_writer, composite, save_npy, save_png
+    from .images import animation_writer, composite, image_format, save_npy, save_png
     from .scene import Scene
+    image_format(args.out, args.png_bits)  # an unknown image extension is refused up front
+    if args.composite:
+        image_format(args.composite)
     mesh = _load_mesh_arg(args.mesh)
     camera = _camera_from_args(args, mesh.bounds)
     if args.orbit is not None and args.orbit < 1:
@@ -300,9 +308,11 @@ def _jsonable(value):
 
 
 def cmd_reference(args):
-    from .images import save_npy, save_png
+    from .images import image_format, save_npy, save_png
     from .reference import reference_ao
     from .runtime import get_runtime
+    if args.out:
+        image_format(args.out, args.png_bits)  # refused before the rays, not after
     mesh = _load_mesh_arg(args.mesh)
     camera = _camera_from_args(args, mesh.bounds)
     progress = False if args.no_progress else None
@@ -334,11 +344,14 @@ def _load_npy(path, what):
         raise VoxaoError(f'{what} file not found: {path}')
     try:
         arr = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise VoxaoError(f'{path}: not a readable .npy array ({exc})') from None
-    if not isinstance(arr, np.ndarray) or arr.ndim != 2 or not np.issubdtype(arr.dtype,
-                                                                             np.number):
-        raise VoxaoError(f'{path}: expected a numeric (H, W) array, got '
+    except Exception as exc:  # noqa: BLE001 - a damaged header can raise almost anything
+        text = str(exc).strip().splitlines()
+        raise VoxaoError(f'{path}: not a readable .npy array ({type(exc).__name__}'
+                         f'{": " + text[0] if text else ""}); write it with numpy.save') \
+            from None
+    if not isinstance(arr, np.ndarray) or arr.ndim != 2 or not (
+            np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise VoxaoError(f'{path}: expected a real-valued (H, W) array, got '
                          f'{getattr(arr, "shape", "?")} {getattr(arr, "dtype", "")}')
     return arr
 
@@ -365,13 +378,21 @@ def _save_diff(path, test, ref):
     ax.set_axis_off()
     ax.set_title('test - reference (red: too bright)', fontsize=8)
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
-    with atomic_path(path, '.png') as tmp:
-        fig.savefig(tmp, format='png', bbox_inches='tight')
+    ext = DIFF_FORMATS[os.path.splitext(path)[1].lower()]
+    with atomic_path(path, '.' + ext) as tmp:
+        fig.savefig(tmp, format=ext, bbox_inches='tight')
     plt.close(fig)
 
 
+#: --diff formats matplotlib writes, by extension.
+DIFF_FORMATS = {'.png': 'png', '.jpg': 'jpg', '.jpeg': 'jpg', '.tif': 'tiff', '.tiff': 'tiff'}
+
+
 def cmd_compare(args):
+    from .images import image_format
     from .metrics import compare
+    if args.diff:
+        image_format(args.diff, formats={k: (8,) for k in DIFF_FORMATS})
     test = _load_npy(args.test, 'test image')
     ref = _load_npy(args.ref, 'reference')
     if test.shape != ref.shape:
@@ -386,9 +407,9 @@ def cmd_compare(args):
     metrics = compare(test, ref, se)
     if args.diff:
         _save_diff(args.diff, test, ref)
-    print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else
-                          (str(v) if isinstance(v, float) and np.isinf(v) else v))
-                      for k, v in metrics.items()}))
+    # valid JSON: no NaN or Infinity tokens; psnr is null for identical images (infinite)
+    print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                      for k, v in metrics.items()}, allow_nan=False))
     return 0
 
 
@@ -415,20 +436,25 @@ def main(argv=None):
     except Exception as exc:  # an unexpected failure still gets one line
         if os.environ.get('VOXAO_DEBUG'):
             raise
-        print(f'voxao: error: {_describe(exc)} (set VOXAO_DEBUG=1 for a traceback)',
-              file=sys.stderr)
-        return 1
+        message, status = _describe(exc)
+        print(f'voxao: error: {message} (set VOXAO_DEBUG=1 for a traceback)', file=sys.stderr)
+        return status
 
 
 def _describe(exc):
+    """(one-line message, exit status) for an exception no check anticipated: running out
+    of memory is the user's to fix (status 2, with the right advice); anything else is a bug
+    (status 1)."""
     text = str(exc).strip().splitlines()
     text = text[0] if text else ''
     name = type(exc).__name__
-    if 'MEM_OBJECT_ALLOCATION_FAILURE' in text or 'OUT_OF_RESOURCES' in text \
-            or isinstance(exc, MemoryError):
+    if 'MEM_OBJECT_ALLOCATION_FAILURE' in text or 'OUT_OF_RESOURCES' in text:
         return (f'out of device memory ({name}: {text}); lower --resolution or --size, '
-                'or pick another --device')
-    return f'{name}: {text}'
+                'or pick another --device'), 2
+    if isinstance(exc, MemoryError):
+        return (f'out of host memory ({name}: {text}); lower --resolution or --size, or '
+                'check the input files'), 2
+    return f'{name}: {text}', 1
 
 
 if __name__ == '__main__':

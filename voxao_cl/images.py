@@ -21,13 +21,34 @@ def to_gray(visibility, bits=8) -> np.ndarray:
     return np.round(v * top).astype(np.uint8 if bits == 8 else np.uint16)
 
 
+#: Image formats by file extension, with the bit depths each holds.
+IMAGE_FORMATS = {'.png': (8, 16), '.tif': (8, 16), '.tiff': (8, 16), '.jpg': (8,),
+                 '.jpeg': (8,), '.bmp': (8,)}
+
+
+def image_format(path, bits=8, formats=IMAGE_FORMATS) -> str:
+    """The extension (``.png``, ``.jpg`` ...) ``path`` names, checked before any work: an
+    unknown extension or a bit depth the format cannot hold is a VoxaoError."""
+    import os
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    if ext not in formats:
+        raise VoxaoError(f'cannot write {path}: unknown image extension {ext or "(none)"}; '
+                         f'name it {", ".join(formats)}')
+    if bits not in formats[ext]:
+        raise VoxaoError(f'{ext} images hold {" or ".join(map(str, formats[ext]))} bits, not '
+                         f'{bits}; use .png or .tif for 16-bit output')
+    return ext
+
+
 def save_png(path, visibility, bits=8) -> None:
-    """Write an AO buffer as a grayscale PNG (bits 8 or 16)."""
+    """Write an AO buffer as a grayscale image (bits 8 or 16) in the format the extension
+    names (PNG, TIFF, JPEG, BMP; see :data:`IMAGE_FORMATS`)."""
     import imageio.v3 as iio
     if bits not in (8, 16):
-        raise VoxaoError(f'PNG depth must be 8 or 16 bits, got {bits}')
-    with atomic_path(path, '.png') as tmp:
-        iio.imwrite(tmp, to_gray(visibility, bits), extension='.png')
+        raise VoxaoError(f'image depth must be 8 or 16 bits, got {bits}')
+    ext = image_format(path, bits)
+    with atomic_path(path, ext) as tmp:
+        iio.imwrite(tmp, to_gray(visibility, bits), extension=ext)
 
 
 def save_npy(path, array) -> None:

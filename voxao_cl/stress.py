@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -878,6 +879,22 @@ def no_opencl_platform():
 
 
 @contextlib.contextmanager
+def native_stderr_silenced():
+    """File descriptor 2 pointed at /dev/null: the OpenCL compiler (PoCL's clang) prints its
+    diagnostics there directly, below Python's sys.stderr; the build log reaches the user
+    in the VoxaoError instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, 'wb') as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+@contextlib.contextmanager
 def broken_kernel_source(text='__kernel void voxao_broken(__global float *x) '
                               '{ x[0] = undefined_identifier; }'):
     """Runtime.program builds ``text`` whatever file it is asked for."""
@@ -915,7 +932,7 @@ def case_bad_input(runtime=None, full=False):
                         (lines[-1] if lines else '')[:90]))
         # kernel build failure carries the build log
         fresh = Runtime(context=rt.context)
-        with broken_kernel_source():
+        with broken_kernel_source(), native_stderr_silenced():
             rows.append(_expect_error('bad_input/api kernel build failure',
                                       lambda: fresh.program('broken.cl'),
                                       'undefined_identifier'))

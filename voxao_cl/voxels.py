@@ -76,6 +76,9 @@ def grid_for_bounds(bounds, resolution, margin_world=0.0):
     if longest <= 0:
         raise VoxaoError('the bounds have zero size; nothing to voxelize')
     h = longest / res
+    if margin / h > MAX_RESOLUTION:  # would be a grid no device holds (and overflow float32)
+        raise VoxaoError(f'grid margin {margin:g} is {margin / h:.3g} voxels of {h:.3g}; at '
+                         f'most {MAX_RESOLUTION} voxels per side fit: choose a smaller --margin')
     pad = int(np.ceil(margin / h - 1e-9)) + 1
     origin = b[0] - (pad + 0.5) * h
     dims = tuple(int(np.floor(pad + 0.5 + e / h + 1e-9)) + 1 + pad for e in extent)
