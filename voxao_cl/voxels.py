@@ -254,15 +254,22 @@ class VoxelGrid:
         the longest axis's voxels span). Data: run-length (value, count) byte pairs with y
         varying fastest, then z, then x (the spec's index = x*d*d + z*d + y). Written to a
         temporary file then moved into place, so a failed write leaves an old file intact.
-        Non-cubic grids are written as is; other binvox readers may only accept cubes.
+        The grid is written cubic, d = max(dims), padded with empty voxels on the high side
+        of the shorter axes, as the binvox tool writes them: readers (trimesh among them)
+        derive one voxel size from ``scale`` and ``dim``, and a non-cubic header gives each
+        axis its own. Reading such a file back gives the padded grid (same world placement).
         """
         from trimesh.exchange.binvox import binvox_bytes
         from trimesh.voxel.runlength import dense_to_rle
         path = os.fspath(path)
-        xzy = np.ascontiguousarray(self.occupancy.transpose(2, 0, 1)).ravel()
-        rle = dense_to_rle((xzy != 0).astype(np.uint8), dtype=np.uint8)
-        scale = self.voxel_size * max(self.dims)
-        data = binvox_bytes(rle, shape=self.dims, translate=tuple(float(t) for t in
+        d = max(self.dims)
+        nz, ny, nx = self.occupancy.shape
+        cube = np.zeros((d, d, d), np.uint8)  # (z, y, x)
+        cube[:nz, :ny, :nx] = self.occupancy != 0
+        xzy = np.ascontiguousarray(cube.transpose(2, 0, 1)).ravel()
+        rle = dense_to_rle(xzy, dtype=np.uint8)
+        scale = self.voxel_size * d
+        data = binvox_bytes(rle, shape=(d, d, d), translate=tuple(float(t) for t in
                                                                  self.origin_world),
                             scale=repr(float(scale)))
         with atomic_path(path, '.binvox') as tmp:
@@ -272,7 +279,8 @@ class VoxelGrid:
     @classmethod
     def load_binvox(cls, path, solid=True) -> 'VoxelGrid':
         """Read a binvox file written by :meth:`save_binvox` or the binvox tool (see there for
-        the header and axis conventions). voxel_size = scale / max(dims)."""
+        the header and axis conventions), cubic or not (files this package wrote before it
+        padded to cubes). voxel_size = scale / max(dims)."""
         from trimesh.exchange.binvox import parse_binvox
         from trimesh.voxel.runlength import rle_to_dense
         path = os.fspath(path)
