@@ -257,19 +257,22 @@ def test_binvox_round_trip(runtime, tmp_path):
     path = tmp_path / 'g.binvox'
     grid.save_binvox(path)
     back = VoxelGrid.load_binvox(path)
-    assert back.dims == grid.dims
-    assert np.array_equal(back.occupancy, grid.occupancy)
+    d = max(grid.dims)
+    nz, ny, nx = grid.occupancy.shape
+    assert back.dims == (d, d, d)             # written cubic, padded on the high sides
+    assert np.array_equal(back.occupancy[:nz, :ny, :nx], grid.occupancy)
+    assert back.count == grid.count
     np.testing.assert_allclose(back.origin_world, grid.origin_world, rtol=0, atol=1e-12)
     assert back.voxel_size == pytest.approx(grid.voxel_size, rel=1e-12)
     np.testing.assert_allclose(back.centers_world(), grid.centers_world(), atol=1e-9)
     # header holds dim / translate / scale as the spec defines them
     head = path.read_bytes().split(b'data\n')[0].decode()
     assert head.startswith('#binvox 1')
-    assert f'dim {grid.dims[0]} {grid.dims[1]} {grid.dims[2]}' in head
+    assert f'dim {d} {d} {d}' in head
     # and trimesh's own reader agrees on which voxels are set (its transform differs)
     with open(path, 'rb') as f:
         tv = trimesh.exchange.binvox.load_binvox(f)
-    assert np.array_equal(np.asarray(tv.matrix, np.uint8), grid.occupancy.transpose(2, 1, 0))
+    assert np.array_equal(np.asarray(tv.matrix, np.uint8), back.occupancy.transpose(2, 1, 0))
 
 
 def test_binvox_hand_written_file(tmp_path):
