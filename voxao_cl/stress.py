@@ -593,6 +593,16 @@ def case_radii(runtime=None, full=False):
         rows.append(row(f'radii/{label}', spread, 1e-5,
                         f'{bad} invariant violations, min V {np.nanmin(base):.3f}',
                         ok=spread <= 1e-5 and bad == 0))
+    # beyond the grid's reach every radius gives the same AO (clamped, no integer overflow)
+    scene = Scene(mesh, resolution=res, radius=3 * mesh.diagonal, device=rt)
+    cam = scene.default_camera(32, 32)
+    base = scene.render(cam).visibility
+    for label, radius_vox in (('1e9 voxels', 1e9), ('3e9 voxels (> 2^31)', 3e9),
+                              ('1e30 voxels', 1e30)):
+        far_scene = Scene(mesh, resolution=res, radius=radius_vox * voxel, device=rt)
+        v = far_scene.render(cam).visibility
+        d = float(np.nanmax(np.abs(v - base)))
+        rows.append(row(f'radii/{label}', d, 1e-5, 'against R = 3 diagonals'))
     return rows
 
 
@@ -808,6 +818,7 @@ def bad_input_cli_cases(folder):
     with open(p('tri.obj'), 'w') as fh:
         fh.write('v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n')
     os.makedirs(p('folder.obj'), exist_ok=True)
+    _bad_input_files(folder)
     out = ['--out', p('out.png')]
     small = ['--size', '16x16', '--resolution', '8']
     return [
@@ -837,7 +848,67 @@ def bad_input_cli_cases(folder):
                                  p('r.npy')], 'positive'),
         ('output folder missing', ['render', p('tri.obj'), *small, '--out',
                                    p('nowhere/x.png')], 'does not exist'),
+        # non-UTF-8 and damaged files
+        ('truncated binary STL', ['render', p('cut.stl'), *small, *out], 'truncated binary STL'),
+        # extreme numbers
+        ('mesh scaled 1e15', ['render', p('huge.obj'), *small, *out], 'rescale'),
+        ('mesh scaled 1e-15', ['render', p('tiny.obj'), *small, *out], 'rescale'),
+        ('tiny mesh far from the origin', ['render', p('tiny_far.obj'), *small, *out],
+         'default view cannot be placed'),
+        ('eye 1e300', ['render', p('tri.obj'), *small, '--eye', '1e300,1e300,1e300', *out],
+         'too far'),
+        ('voxelize margin 1e300', ['voxelize', p('tri.obj'), '--resolution', '8', '--margin',
+                                   '1e300', '--out', p('v.binvox')], 'smaller --margin'),
+        # output formats
+        ('unknown image extension', ['render', p('tri.obj'), *small, '--out', p('o.xyz')],
+         'unknown image extension'),
+        ('16-bit JPEG', ['render', p('tri.obj'), *small, '--png-bits', '16', '--out',
+                         p('o.jpg')], '16-bit'),
+        # compare
+        ('compare no shared foreground', ['compare', p('left.npy'), p('right.npy')],
+         'share no foreground'),
+        ('compare 8-bit image', ['compare', p('u8.npy'), p('right.npy')], '8-bit'),
+        ('compare background 0', ['compare', p('bg0.npy'), p('right.npy')],
+         'no NaN background'),
+        ('compare negative se', ['compare', p('right.npy'), p('right.npy'), '--ref-se',
+                                 p('negse.npy')], 'negative'),
+        ('compare complex image', ['compare', p('complex.npy'), p('right.npy')],
+         'real-valued'),
+        ('compare damaged .npy', ['compare', p('huge.npy'), p('right.npy')],
+         'not a readable .npy'),
     ]
+
+
+def _bad_input_files(folder):
+    """The damaged, extreme and misused files of :func:`bad_input_cli_cases`."""
+    import trimesh
+    p = lambda name: os.path.join(folder, name)  # noqa: E731
+    box = trimesh.creation.box()
+    box.export(p('box.stl'))
+    with open(p('box.stl'), 'rb') as fh:
+        data = fh.read()
+    with open(p('cut.stl'), 'wb') as fh:
+        fh.write(data[:len(data) // 2])
+    with open(p('latin1.obj'), 'wb') as fh:
+        fh.write(b'# caf\xe9 cr\xe8me (Latin-1)\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n')
+    for name, scale in (('huge.obj', 1e15), ('tiny.obj', 1e-15)):
+        with open(p(name), 'w') as fh:
+            fh.write(f'v 0 0 0\nv {scale} 0 0\nv 0 {scale} 0\nf 1 2 3\n')
+    with open(p('tiny_far.obj'), 'w') as fh:
+        fh.write('v 1e5 0 0\nv 100000.00000001 0 0\nv 1e5 1e-8 0\nf 1 2 3\n')
+    left = np.full((16, 16), np.nan, np.float32)
+    left[:4] = 0.5
+    right = np.full((16, 16), np.nan, np.float32)
+    right[8:] = np.linspace(0.1, 0.9, 128).reshape(8, 16)
+    for name, arr in (('left', left), ('right', right), ('u8', np.nan_to_num(right * 255)
+                                                         .astype(np.uint8)),
+                      ('bg0', np.nan_to_num(right)), ('negse', -0.01 * np.nan_to_num(right)),
+                      ('complex', right.astype(np.complex64))):
+        np.save(p(f'{name}.npy'), arr)
+    with open(p('huge.npy'), 'wb') as fh:  # a header announcing 8 TB over 64 bytes of data
+        np.lib.format.write_array_header_1_0(fh, {'descr': '<f8', 'fortran_order': False,
+                                                  'shape': (10 ** 6, 10 ** 6)})
+        fh.write(b'\0' * 64)
 
 
 def run_cli(argv):
@@ -923,6 +994,13 @@ def case_bad_input(runtime=None, full=False):
             ok = cli_error_ok(status, lines, pattern)
             rows.append(row(f'bad_input/cli {label}', 0 if ok else 1, 0,
                             (lines[-1] if lines else f'exit {status}, no message')[:90]))
+        # a Latin-1 comment is not an error: the mesh renders
+        status, lines = run_cli(['render', os.path.join(folder, 'latin1.obj'), '--size',
+                                 '16x16', '--resolution', '8', '--out',
+                                 os.path.join(folder, 'latin1.png')])
+        ok = status == 0 and os.path.exists(os.path.join(folder, 'latin1.png'))
+        rows.append(row('bad_input/cli Latin-1 OBJ comment renders', 0 if ok else 1, 0,
+                        f'exit {status}' + (f': {lines[-1][:80]}' if lines else '')))
         # no OpenCL platform at all
         with no_opencl_platform():
             status, lines = run_cli(['render', os.path.join(folder, 'tri.obj'), '--out',
@@ -990,9 +1068,60 @@ def case_bad_input(runtime=None, full=False):
         ('group size 3', lambda: scene.with_settings(schedule='group', group_size=3),
          'power of two'),
     ]
+    api += api_misuse_cases(scene, cam, rt)
     for label, fn, pattern in api:
         rows.append(_expect_error(f'bad_input/api {label}', fn, pattern))
     return rows
+
+
+def api_misuse_cases(scene, cam, rt):
+    """(label, call, expected message part) for Python API misuse: arrays of the wrong shape
+    or type, objects of another scene, released storage, unusable depth buffers."""
+    from .camera import depth_from_view_z
+    from .gbuffer import render_gbuffer
+    from .mesh import Mesh
+    from .scene import Scene
+    from .scenes import demo_scene
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    other = Scene(demo_scene(), resolution=8, device=rt)
+    released = Scene(demo_scene(), resolution=8, device=rt)
+    released.volume.storage.release()
+    gb = render_gbuffer(scene.bvh, cam, runtime=rt)
+    near, far = cam.near_far_for_bounds(scene.mesh.bounds)
+    z = (gb.pos_world - cam.eye) @ cam.basis()[2]
+    window = np.where(gb.mask, depth_from_view_z(z, 'window', near, far), 1.0)
+    reverse = np.where(gb.mask, depth_from_view_z(z, 'reverse', near, far), 0.0)
+    linear = np.where(gb.mask, z, np.nan)
+    shade = scene.shade_depth
+    return [
+        ('Mesh with quads', lambda: Mesh(verts, [[0, 1, 3, 2]]), r'shape \(F, 3\)'),
+        ('Mesh with (n, 2) vertices', lambda: Mesh(verts[:, :2], [[0, 1, 2]]), r'\(V, 3\)'),
+        ('Mesh with (n, 4) vertices', lambda: Mesh(np.zeros((4, 4)), [[0, 1, 2]]), r'\(V, 3\)'),
+        ('Mesh with fractional indices', lambda: Mesh(verts, [[0, 1.5, 2]]), 'whole-number'),
+        ('Mesh scaled 1e14', lambda: Mesh(verts * 1e14, [[0, 1, 2]]), 'rescale'),
+        ('Mesh scaled 1e-14', lambda: Mesh(verts * 1e-14, [[0, 1, 2]]), 'rescale'),
+        ('Scene(device=0)', lambda: Scene(demo_scene(), resolution=8, device=0),
+         'device must be a spec'),
+        ('rings=2.5', lambda: scene.with_settings(rings=2.5), 'whole number'),
+        ('estimator of another scene', lambda: scene.render(cam, estimator=other.estimator),
+         'another Scene'),
+        ('render after releasing the storage', lambda: released.render(
+            released.default_camera(16, 12)), 'released'),
+        ('negative linear depth', lambda: shade(cam, -linear, 'linear'), 'negative'),
+        ('window depth above 1', lambda: shade(cam, window * 2, 'window', near, far),
+         r'\[0, 1\]'),
+        ('uint8 depth', lambda: shade(cam, (window * 255).astype(np.uint8), 'window', near,
+                                      far), 'float32'),
+        ('reverse-Z passed as window', lambda: shade(cam, reverse, 'window', near, far),
+         'kind="reverse"'),
+        ('depth without foreground', lambda: shade(cam, np.ones_like(window), 'window', near,
+                                                   far), 'no foreground'),
+        ('depth with other near/far', lambda: shade(cam, window, 'window', 50 * near,
+                                                    50 * far), 'near/far'),
+        ('normals of the wrong shape', lambda: shade(cam, window, 'window', near, far,
+                                                     normals=np.zeros((12, 16))),
+         'normals have shape'),
+    ]
 
 
 # -- running --------------------------------------------------------------------------------
