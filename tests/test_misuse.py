@@ -474,6 +474,8 @@ def test_memory_error_is_not_blamed_on_the_device():
     (['render', '{tri}', *SMALL, '--eye', '1e300,1e300,1e300', '--out', 'o.png'],
      'too far from the origin'),
     (['render', '{tiny_far}', *SMALL, '--out', 'o.png'], 'default view cannot be placed'),
+    (['render', '{tri}', *SMALL, '--far-field', '1e300', '--out', 'o.png'], 'at most'),
+    (['voxelize', '{tri}', '--resolution', '8', '--out', 'v.xyz'], r'\.binvox'),
 ])
 def test_no_warning_leaks_and_the_right_thing_is_blamed(tmp_path, tri, monkeypatch, argv,
                                                         pattern):
@@ -493,3 +495,17 @@ def test_stress_bad_input_prints_no_compiler_chatter(capfd, runtime):
     assert all(r.ok for r in rows), stress.format_table([r for r in rows if not r.ok])
     captured = capfd.readouterr()
     assert 'error generated' not in captured.err + captured.out
+
+
+def test_reference_radius_beyond_float32_is_every_hit(runtime, tmp_path):
+    """No overflow warning; an infinite-for-float32 radius counts every hit, like 1e30."""
+    out = {}
+    for radius in ('1e300', '1e30'):
+        npy = tmp_path / f'r{radius}.npy'
+        status, lines = _cli(['reference', '--size', '12x12', '--samples', '16',
+                              '--radius', radius, '--npy', str(npy), '--no-progress',
+                              '--device', runtime.name])
+        assert status == 0, lines
+        out[radius] = np.load(npy)
+    assert np.array_equal(out['1e300'], out['1e30'], equal_nan=True)
+    assert np.nanmin(out['1e30']) < 0.9   # the demo scene occludes itself

@@ -32,6 +32,9 @@ SCHEDULES = ('auto', 'item', 'group')
 STENCILS = ('central', 'sobel')
 DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
 ITEM_LOCAL_SIZE = 64
+#: Largest magnitude of a float setting: it becomes a float32 literal of the kernel build,
+#: and 1e6 voxels (or a kappa of 1e6) is already far beyond any grid.
+MAX_SETTING = 1e6
 COMPACT_LOCAL_SIZE = 64
 
 
@@ -85,8 +88,10 @@ class AOSettings:
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
                                                                  np.floating)):
                 raise VoxaoError(f'{name} must be a number, got {value!r}')
-            if not np.isfinite(value):
-                raise VoxaoError(f'{name} must be finite, got {value!r}')
+            if not np.isfinite(value) or abs(value) > MAX_SETTING:  # a float32 -D literal
+                raise VoxaoError(f'{name} must be finite and at most {MAX_SETTING:g}, got '
+                                 f'{value!r}' + (' (0 gives the exact sum)'
+                                                 if name == 'far_field' else ''))
         if not isinstance(self.skip, (bool, np.bool_)):
             raise VoxaoError(f'skip must be True or False, got {self.skip!r}')
         if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:

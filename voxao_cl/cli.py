@@ -218,6 +218,9 @@ def cmd_voxelize(args):
     from .mesh import load_mesh
     from .runtime import get_runtime
     from .voxels import voxelize
+    if not args.out.lower().endswith('.binvox'):
+        raise VoxaoError(f'voxelize writes .binvox files; name the output *.binvox, got '
+                         f'{args.out}')
     mesh = load_mesh(args.mesh)
     grid = voxelize(mesh, args.resolution, margin_world=args.margin, solid=args.solid,
                     runtime=get_runtime(args.device))

@@ -132,6 +132,8 @@ def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of,
         batch_rays = BATCH_RAYS_CPU if rt.is_cpu else BATCH_RAYS_GPU
     batch_rays = max(int(batch_rays), PER_ITEM)
     hits = np.zeros(n, np.int64)
+    # beyond float32 a radius is infinite for the rays (every hit counts), not an overflow
+    ray_radius = np.float32(min(radius, float(np.finfo(np.float32).max)))
     stats = {'rays': 0, 'ms': 0.0, 'passes': 0, 'radius': radius, 'seed': seed,
              'device': rt.name, 'target_se': target_se,
              'offset_world': float(np.median(eps)) if n else 0.0}
@@ -182,7 +184,7 @@ def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of,
                 m = k1 - k0
                 b_hits = cl.Buffer(rt.context, mf.WRITE_ONLY, 4 * m * groups_total)
                 kern.set_args(nodes, tris, b_pts, b_nrm, np.int32(m), np.uint32(k0), np.uint32(done), np.int32(todo),
-                              np.int32(PER_ITEM), np.float32(radius), np.uint32(seed),
+                              np.int32(PER_ITEM), ray_radius, np.uint32(seed),
                               b_hits)
                 ev = cl.enqueue_nd_range_kernel(rt.queue, kern,
                                                 (round_up(m, local), groups_total),

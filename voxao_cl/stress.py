@@ -859,6 +859,10 @@ def bad_input_cli_cases(folder):
          'too far'),
         ('voxelize margin 1e300', ['voxelize', p('tri.obj'), '--resolution', '8', '--margin',
                                    '1e300', '--out', p('v.binvox')], 'smaller --margin'),
+        ('far field 1e300', ['render', p('tri.obj'), *small, '--far-field', '1e300', *out],
+         'at most'),
+        ('voxelize to .xyz', ['voxelize', p('tri.obj'), '--resolution', '8', '--out',
+                              p('v.xyz')], r'\.binvox'),
         # output formats
         ('unknown image extension', ['render', p('tri.obj'), *small, '--out', p('o.xyz')],
          'unknown image extension'),
