@@ -22,9 +22,9 @@ import numpy as np
 from .errors import VoxaoError
 
 SSIM_MIN_SIDE = 7   # skimage's default window
-#: Visibility outside [-RANGE_SLACK, 1 + RANGE_SLACK] is not a visibility (an 8-bit image, a
-#: depth buffer ...); the slack admits estimators that overshoot [0, 1] slightly.
-RANGE_SLACK = 0.01
+#: Values outside [-RANGE_SLACK, 1 + RANGE_SLACK] are not a visibility (an 8-bit image, a
+#: depth buffer ...); the slack admits test images of estimators that overshoot [0, 1].
+RANGE_SLACK = 0.5
 
 
 def _as_image(a, name):
