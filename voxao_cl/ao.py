@@ -37,6 +37,9 @@ ITEM_LOCAL_SIZE = 64  # wanted sizes: Runtime.local_size clips them to the devic
 #: about AO_CHUNK_MS each (an interrupt waits for the running chunk).
 AO_FIRST_CHUNK = 256
 AO_CHUNK_MS = 250.0
+#: Largest magnitude of a float setting: it becomes a float32 literal of the kernel build,
+#: and 1e6 voxels (or a kappa of 1e6) is already far beyond any grid.
+MAX_SETTING = 1e6
 COMPACT_LOCAL_SIZE = 64
 
 
@@ -107,6 +110,21 @@ class AOSettings:
                                      ('stencil', self.stencil, STENCILS)):
             if value not in allowed:
                 raise VoxaoError(f'unknown {name} {value!r}; use one of {", ".join(allowed)}')
+        for name in ('rings', 'sectors', 'group_size'):  # they become -D integer defines
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise VoxaoError(f'{name} must be a whole number, got {value!r}')
+        for name in ('lift_vox', 'tangent_slab_vox', 'face_offset_vox', 'far_field'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                                 np.floating)):
+                raise VoxaoError(f'{name} must be a number, got {value!r}')
+            if not np.isfinite(value) or abs(value) > MAX_SETTING:  # a float32 -D literal
+                raise VoxaoError(f'{name} must be finite and at most {MAX_SETTING:g}, got '
+                                 f'{value!r}' + (' (0 gives the exact sum)'
+                                                 if name == 'far_field' else ''))
+        if not isinstance(self.skip, (bool, np.bool_)):
+            raise VoxaoError(f'skip must be True or False, got {self.skip!r}')
         if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:
             raise VoxaoError('bins must be at least 1x1 and at most 256 in all')
         if self.group_size < 1 or self.group_size & (self.group_size - 1):
@@ -342,6 +360,12 @@ class AOEstimator:
         self.volume = volume
         self.settings = settings
         self.radius_vox = settings.radius_world / volume.grid.voxel_size
+        # No element lies farther from a receiver than the grid's diagonal plus the lift, so a
+        # larger radius changes nothing but overflows the kernels' integer voxel ranges
+        # (beyond ~2^31 voxels); clamp it.
+        reach = float(np.linalg.norm(volume.grid.dims)) + 2.0 * settings.lift_vox + 2.0
+        self.radius_clamped = self.radius_vox > reach
+        self.radius_vox = min(self.radius_vox, reach)
 
     def choose_schedule(self, n_pixels: int) -> str:
         """'item' unless the device cannot be filled by one item per pixel.
@@ -387,6 +411,8 @@ class AOEstimator:
         """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats
         (kernel time, schedule, and the work done and skipped)."""
         rt, queue = self.runtime, self.runtime.queue
+        if self.volume.storage.mem is None:  # a released buffer would be read by the kernel
+            raise VoxaoError('the voxel storage of this scene was released; build a new Scene')
         schedule = self.choose_schedule(n)
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)

@@ -32,6 +32,8 @@ MAX_PIXELS = 16384 * 16384
 
 
 def _vec3(value, name) -> np.ndarray:
+    if np.iscomplexobj(value):
+        raise VoxaoError(f'camera {name} must be three real numbers, got {value!r}')
     try:
         v = np.asarray(value, dtype=np.float64).reshape(3)
     except (TypeError, ValueError):
@@ -82,6 +84,9 @@ class Camera:
         self._check_mapping()
         view = self.target - self.eye
         scale = max(np.abs(self.eye).max(), np.abs(self.target).max(), 1e-300)
+        if scale > 1e150:  # squared lengths would overflow float64
+            raise VoxaoError(f'camera eye {self.eye.tolist()} or target {self.target.tolist()} '
+                             'is too far from the origin; place the camera near the mesh')
         if np.linalg.norm(view) <= 1e-12 * scale:
             raise VoxaoError('camera eye and target coincide; move the eye away from the target')
         f = view / np.linalg.norm(view)
@@ -255,10 +260,22 @@ class Camera:
         centre = bounds.mean(axis=0)
         diag = float(np.linalg.norm(bounds[1] - bounds[0]))
         target = centre if target is None else target
-        if eye is None:
-            d = np.array([0.3, 0.4, 1.0])
+        if eye is not None:
+            return cls(eye=eye, target=target, up=up, fov_deg=fov_deg, width=width,
+                       height=height)
+        d = np.array([0.3, 0.4, 1.0])
+        with np.errstate(over='ignore', invalid='ignore'):
             eye = np.asarray(target, np.float64) + d / np.linalg.norm(d) * 1.5 * diag
-        return cls(eye=eye, target=target, up=up, fov_deg=fov_deg, width=width, height=height)
+        try:
+            return cls(eye=eye, target=target, up=up, fov_deg=fov_deg, width=width,
+                       height=height)
+        except VoxaoError as exc:
+            if 'camera eye' not in str(exc):
+                raise
+            # the eye was not given: say what made the default one unusable
+            raise VoxaoError(f'the default view cannot be placed for a mesh {diag:.3g} units '
+                             f'across centred at {np.round(centre, 6).tolist()}; give --eye and '
+                             '--target (Camera(eye, target, ...) in Python)') from None
 
     def orbit(self, angle_deg: float) -> 'Camera':
         """The same camera rotated about the target around the up axis."""

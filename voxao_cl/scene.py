@@ -17,6 +17,7 @@ from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_fr
 from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .denoise import denoise, pixel_footprint
+from .gbuffer import depth_foreground, explain_empty_depth
 from .hybrid import HybridEstimator, make_estimator
 from .mesh import as_mesh
 from .runtime import get_runtime
@@ -131,7 +132,10 @@ class Scene:
     def render(self, camera=None, estimator=None) -> AOResult:
         """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
         from .gbuffer import render_gbuffer
-        camera = camera or self.default_camera()
+        camera = self.default_camera() if camera is None else camera
+        if not isinstance(camera, Camera):
+            raise VoxaoError(f'render needs a Camera, got {type(camera).__name__}')
+        self._own_estimator(estimator)  # refused before the G-buffer is traced
         check_frame_memory(camera, self.runtime)
         t0 = time.perf_counter()
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
@@ -152,33 +156,64 @@ class Scene:
                              'with Scene.render')
         return result.object_id == self.mesh.object_index(key)
 
+    def _own_estimator(self, estimator):
+        """``estimator`` (default: the scene's), refused when it reads another scene's grid:
+        its receivers would be placed in this grid but summed over that one."""
+        if estimator is None:
+            return self.estimator
+        if not callable(getattr(estimator, 'run', None)) or not hasattr(estimator, 'volume'):
+            raise VoxaoError(f'estimator must come from scene.with_settings(...), got '
+                             f'{type(estimator).__name__}')
+        if any(estimator.volume is v for v in self._stale_volumes):
+            # made before seen air was carved: the same settings over the carved grid
+            return make_estimator(self.runtime, self.volume, estimator.settings, self.bvh)
+        if estimator.volume is not self.volume:
+            raise VoxaoError('this estimator belongs to another Scene (another voxel grid); '
+                             'make one for this scene with scene.with_settings(...)')
+        return estimator
+
     def shade_depth(self, camera, depth, kind='window', near=None, far=None, normals=None,
                     estimator=None) -> AOResult:
         """AO for a depth buffer from the user's own renderer (kinds: window, reverse,
-        linear, distance). Without ``normals`` (H, W, 3) they come from depth derivatives."""
-        depth = np.asarray(depth, np.float32)
-        if depth.shape != (camera.height, camera.width):
-            raise VoxaoError(f'depth buffer is {depth.shape[::-1] if depth.ndim == 2 else depth.shape}'
-                             f' but the camera is {camera.width}x{camera.height}; '
-                             'pass a depth of shape (height, width)')
+        linear, distance). Without ``normals`` (H, W, 3) they come from depth derivatives;
+        given normals are normalised and flipped to face the camera.
+
+        A buffer no kind could use is refused (VoxaoError) before any work: integer depth,
+        window/reverse depth outside [0, 1], negative linear/distance depth, a buffer that
+        looks like the other Z convention, or one without a single foreground pixel inside
+        the scene's grid."""
+        if not isinstance(camera, Camera):
+            raise VoxaoError(f'shade_depth needs a Camera, got {type(camera).__name__}')
+        estimator = self._own_estimator(estimator)
+        depth = check_depth_buffer(camera, depth, kind, near, far)
         if kind in ('window', 'reverse') and (near is None or far is None):
             raise VoxaoError(f'{kind} depth needs the near and far planes of its projection')
         if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
             check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
         check_frame_memory(camera, self.runtime)
-        from .gbuffer import check_depth_foreground  # no foreground: name the likely cause
-        check_depth_foreground(depth, kind, near, far)
-        pos = _positions(camera, depth, kind, near, far)
-        carved = self.carve_seen_air(camera, pos, np.isfinite(pos).all(axis=-1))
+        pos_world = _positions(camera, depth, kind, near, far)
+        self._check_inside_grid(pos_world, depth, kind)
+        carved = self.carve_seen_air(camera, pos_world, np.isfinite(pos_world).all(axis=-1))
         if normals is None:
-            normals = normals_from_positions(pos, camera.ray_origins())
-        else:  # the user's normals, turned to face the camera
-            from .gbuffer import facing_camera
-            normals = facing_camera(camera, normals)
+            normals = normals_from_positions(pos_world, camera.ray_origins())
+        else:
+            normals = camera_facing_normals(camera, normals)
         result = self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator,
-                             pos)
+                             pos_world)
         result.stats['air_carved_voxels'] = carved
         return result
+
+    def _check_inside_grid(self, pos_world, depth, kind):
+        """Refuse a buffer whose every foreground pixel lands outside the grid (grown by the
+        radius): then near/far or the camera are not those the buffer was rendered with."""
+        fg = depth_foreground(depth, kind) & np.isfinite(pos_world).all(-1)
+        lo, hi = self.grid.bounds_world
+        grow = self.radius
+        inside = np.all((pos_world >= lo - grow) & (pos_world <= hi + grow), axis=-1) & fg
+        if fg.any() and not inside.any():
+            raise VoxaoError(f'none of the {int(fg.sum())} foreground pixels of the depth '
+                             'buffer lands on the scene: pass the camera and the near/far '
+                             'planes the buffer was rendered with (and check the depth kind)')
 
     def carve_seen_air(self, camera, pos_world, mask) -> int:
         """With fill 'auto': carve the fill regions this view sees into back to air and
@@ -214,9 +249,7 @@ class Scene:
 
     def _shade(self, camera, depth, kind, near, far, normals, estimator,
                pos_world) -> AOResult:
-        estimator = estimator or self.estimator
-        if any(estimator.volume is v for v in self._stale_volumes):  # made before a carve
-            estimator = make_estimator(self.runtime, self.volume, estimator.settings, self.bvh)
+        estimator = self._own_estimator(estimator)
         normals = np.asarray(normals, np.float32)
         bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
         if bad.any():  # a pixel without a usable normal faces the camera
@@ -283,6 +316,73 @@ def _max_eye_distance(camera, mesh) -> float:
     """The farthest the mesh's bounding box reaches from the eye (world units)."""
     corners = np.array(np.meshgrid(*mesh.bounds.T)).reshape(3, -1).T
     return float(np.linalg.norm(corners - camera.eye, axis=1).max())
+
+
+#: Share of pixels exactly on the near plane above which a buffer is taken for the other
+#: Z convention's background (0 in reverse-Z, 1 in window depth).
+OTHER_CONVENTION_SHARE = 0.01
+
+
+def check_depth_buffer(camera, depth, kind, near=None, far=None) -> np.ndarray:
+    """The depth buffer as (H, W) float32, or a VoxaoError saying what is wrong with it."""
+    from .camera import DEPTH_KINDS
+    if kind not in DEPTH_KINDS:
+        raise VoxaoError(f'unknown depth kind {kind!r}; use one of {", ".join(DEPTH_KINDS)}')
+    try:
+        raw = np.asarray(depth)
+    except (TypeError, ValueError):
+        raise VoxaoError('depth must be a float (H, W) array') from None
+    if not np.issubdtype(raw.dtype, np.floating):
+        raise VoxaoError(f'depth must be a float32/float64 array, got {raw.dtype}: an integer '
+                         'or 8-bit image has lost the depth precision; read the renderer\'s '
+                         'float depth buffer (or divide a 16/24-bit buffer by its maximum and '
+                         'pass kind="window")')
+    if raw.shape != (camera.height, camera.width):
+        raise VoxaoError(f'depth buffer is {raw.shape[::-1] if raw.ndim == 2 else raw.shape}'
+                         f' but the camera is {camera.width}x{camera.height}; '
+                         'pass a depth of shape (height, width)')
+    d = raw.astype(np.float32)
+    finite = d[np.isfinite(d)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 0.0)
+    if kind in ('window', 'reverse'):
+        if lo < 0.0 or hi > 1.0:
+            raise VoxaoError(f'{kind} depth must lie in [0, 1], got {lo:.4g} to {hi:.4g}; '
+                             'pass kind="linear" or "distance" for depths in world units, '
+                             'or (z + 1) / 2 for NDC z in [-1, 1]')
+        near_plane = 0.0 if kind == 'window' else 1.0
+        share = float(np.count_nonzero(finite == near_plane)) / d.size
+        if share > OTHER_CONVENTION_SHARE:
+            other = 'reverse' if kind == 'window' else 'window'
+            raise VoxaoError(f'{100 * share:.0f}% of the pixels have {kind} depth exactly '
+                             f'{near_plane:g} (the near plane): this looks like a {other} '
+                             f'buffer, whose background is {near_plane:g}; pass kind="{other}"')
+    elif lo < 0.0:
+        raise VoxaoError(f'{int((finite < 0).sum())} pixels have negative {kind} depth (down to '
+                         f'{lo:.4g}); {kind} depth is positive in front of the camera, '
+                         'background NaN, inf or 0: pass -depth for an eye-space z that is '
+                         'negative in front (OpenGL, PyVista)')
+    if not depth_foreground(d, kind).any():
+        raise VoxaoError(f'the depth buffer has no foreground pixel: '
+                         f'{explain_empty_depth(d, kind, near, far)}')
+    return d
+
+
+def camera_facing_normals(camera, normals) -> np.ndarray:
+    """User normals (H, W, 3) as float32 unit vectors facing the camera (NaN stays NaN: such
+    pixels get the view direction later)."""
+    try:
+        n = np.asarray(normals, np.float64)
+    except (TypeError, ValueError):
+        raise VoxaoError('normals must be a float (H, W, 3) array') from None
+    if n.shape != (camera.height, camera.width, 3):
+        raise VoxaoError(f'normals have shape {n.shape}, the camera needs '
+                         f'({camera.height}, {camera.width}, 3): one world-space normal per '
+                         'pixel')
+    with np.errstate(invalid='ignore', divide='ignore'):
+        n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        away = (n * camera.ray_directions()).sum(-1) > 0  # along the ray: seen from behind
+    n[away] = -n[away]
+    return n.astype(np.float32)
 
 
 def _positions(camera, depth, kind, near, far):
