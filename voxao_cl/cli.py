@@ -391,7 +391,8 @@ COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_rend
             'reference': cmd_reference, 'compare': cmd_compare}
 # Subcommands living in their own module, which exposes HELP, add_arguments(parser) and
 # run(args) -> exit status.
-MODULE_COMMANDS = {'bench': 'voxao_cl.bench', 'stress': 'voxao_cl.stress'}
+MODULE_COMMANDS = {'bench': 'voxao_cl.bench', 'stress': 'voxao_cl.stress',
+                   'batch': 'voxao_cl.batch'}
 
 
 def main(argv=None):
