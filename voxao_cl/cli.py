@@ -392,7 +392,7 @@ COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_rend
 # Subcommands living in their own module, which exposes HELP, add_arguments(parser) and
 # run(args) -> exit status.
 MODULE_COMMANDS = {'bench': 'voxao_cl.bench', 'stress': 'voxao_cl.stress',
-                   'batch': 'voxao_cl.batch'}
+                   'bake': 'voxao_cl.bake', 'batch': 'voxao_cl.batch'}
 
 
 def main(argv=None):
