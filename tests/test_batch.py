@@ -43,10 +43,12 @@ def _eight_jobs(folder):
          'settings': SMALL},
         {'id': 'demo-eye', 'mesh': m['demo'], 'size': '64x64', 'settings': SMALL,
          'camera': {'eye': [1.0, 1.5, 3.0], 'fov': 50}},
-        {'id': 'box-default', 'mesh': m['box'], 'size': '64x64', 'settings': SMALL},
-        {'id': 'box-formfactor', 'mesh': m['box'], 'size': '48x48',
-         'settings': dict(SMALL, method='formfactor')},
-        {'id': 'ball-default', 'mesh': m['ball'], 'size': '64x64', 'settings': SMALL},
+        {'id': 'demo-vertices', 'kind': 'bake', 'mesh': m['demo'], 'bake': 'vertex',
+         'settings': SMALL},
+        {'id': 'box-vertices', 'kind': 'bake', 'mesh': m['box'], 'bake': 'vertex',
+         'settings': dict(SMALL, method='formfactor', format='glb')},
+        {'id': 'ball-texture', 'kind': 'bake', 'mesh': m['ball'], 'bake': 'texture',
+         'texture_size': 64, 'settings': dict(SMALL, unwrap=True)},
         {'id': 'ball-eye', 'mesh': m['ball'], 'size': '64x64', 'settings': SMALL,
          'camera': {'eye': [0.0, 2.0, 2.5], 'target': [0.0, 0.3, 0.0]}},
         {'id': 'broken', 'mesh': 'no-such-mesh.obj', 'size': '64x64', 'settings': SMALL},
@@ -92,7 +94,9 @@ def test_cluster_outputs_match_one_by_one(cluster_run, runtime):
             continue
         got = _arrays(folder / 'out' / job.id)
         want = _arrays(serial / job.id)
-        assert list(got) == list(want) and len(got) == (job.orbit or 1)
+        assert list(got) == list(want)
+        assert len(got) == {'render': job.orbit or 1, 'vertex': 1, 'texture': 2}[
+            job.bake or job.kind]
         for name in want:
             assert got[name].dtype == np.float32
             assert np.array_equal(got[name], want[name], equal_nan=True), (job.id, name)
@@ -112,14 +116,34 @@ def test_cluster_job_equals_the_api(cluster_run, runtime):
     assert np.array_equal(got, want, equal_nan=True)
 
 
+def test_cluster_bakes_equal_the_api(cluster_run, runtime):
+    from voxao_cl.bake import bake_texture, bake_vertices, textured_mesh
+    folder, _, _ = cluster_run
+    out = folder / 'out'
+    want = bake_vertices(str(DEMO), resolution=32, device=runtime, progress=False)
+    got = np.load(out / 'demo-vertices' / 'ao_vertices.npy')
+    assert got.shape == want.shape and np.array_equal(got, want)
+    assert 0.2 < float(got.mean()) < 1.0
+    assert sorted(os.listdir(out / 'box-vertices')) == ['ao_vertices.npy', 'mesh.glb',
+                                                        'stats.json']
+    mesh, uv = textured_mesh(folder / 'ball.obj', unwrap=True)
+    tex = np.load(out / 'ball-texture' / 'ao_texture.npy')
+    assert tex.shape == (64, 64) and np.isfinite(tex).sum() > 500
+    assert len(np.load(out / 'ball-texture' / 'ao_vertices.npy')) == len(mesh.vertices)
+    assert sorted(os.listdir(out / 'ball-texture')) == ['ao_texture.npy', 'ao_texture.png',
+                                                        'ao_vertices.npy', 'mesh.glb',
+                                                        'stats.json']
+
+
 def test_cluster_reuses_scenes_per_mesh(cluster_run):
     folder, _, _ = cluster_run
     records = _manifest(folder / 'out')
     reused = {r['job']: r['times']['scene_reused'] for r in records if r['status'] == 'done'}
-    # the three demo jobs share a Scene (one group, one worker): two of them reuse it
-    assert sum(reused[j] for j in ('demo-default', 'demo-orbit', 'demo-eye')) == 2
-    # box-formfactor has other settings, so its own Scene
-    assert reused['box-formfactor'] is False
+    # the three demo renders and the demo vertex bake share a Scene (one group, one worker)
+    assert sum(reused[j] for j in ('demo-default', 'demo-orbit', 'demo-eye',
+                                   'demo-vertices')) == 3
+    # box-vertices has other settings, so its own Scene
+    assert reused['box-vertices'] is False
 
 
 def test_rerun_does_no_work(cluster_run):
@@ -231,6 +255,16 @@ def test_jsonl_and_csv_give_the_same_jobs(tmp_path):
     ('{"kind": "bake", "mesh": "a.obj", "bake": "vertex", "orbit": 3}',
      '"orbit" belongs to render jobs'),
     ('{"kind": "render", "mesh": "a.obj", "bake": "vertex"}', '"bake" belongs to bake jobs'),
+    ('{"bake": "vertex", "mesh": "a.obj", "settings": {"samples": 8}}',
+     '"samples" and "seed" are for "method": "reference"'),
+    ('{"bake": "vertex", "mesh": "a.obj", "settings": {"method": "reference", '
+     '"resolution": 8}}', '"resolution" is for the voxel methods'),
+    ('{"bake": "vertex", "mesh": "a.obj", "settings": {"unwrap": true}}',
+     '"margin" and "unwrap" are for texture bakes'),
+    ('{"bake": "texture", "mesh": "a.obj", "settings": {"format": "stl"}}',
+     '"format" must be one of ply, glb, obj'),
+    ('{"bake": "texture", "mesh": "a.obj", "texture_size": 0}',
+     '"texture_size" must be a positive whole number'),
     ('{"id": "../x", "mesh": "a.obj"}', "job id '../x' must be a file name"),
     ('{"id": "one", "mesh": "a.obj"}', "job id 'one' is also used on line 1"),
     ('{"mesh": "a.obj",', 'line 2: not valid JSON'),

@@ -13,7 +13,9 @@ The job file is JSON lines (``.jsonl``/``.json``) or CSV (``.csv``), one job per
 A render job is a mesh, a camera (``eye``, ``target``, ``up``, ``fov``; the project's default
 view for what is left out) or ``orbit K`` (K views around the target), an image ``size`` and
 ``settings`` (resolution, radius, method, schedule, storage, far_field, skip, png_bits). A
-bake job is a mesh, ``bake`` (``vertex`` or ``texture``, with ``texture_size``) and settings.
+bake job (:mod:`voxao_cl.bake`) is a mesh, ``bake`` (``vertex``, or ``texture`` with
+``texture_size``) and settings (resolution, radius, method incl. ``reference`` with samples
+and seed, margin and unwrap for textures, format of the exported mesh: ply, glb or obj).
 A ``glob`` line makes one job per matching mesh, all with the line's settings. Paths are
 relative to the job file's folder. CSV files name the same fields as columns (``eye``,
 ``target`` and ``up`` as ``"x y z"``); any other column is a setting. The whole file is
@@ -142,8 +144,37 @@ RENDER_SETTINGS = {
     'schedule': _choice('schedule'), 'storage': _choice('storage'),
     'far_field': _non_negative_float, 'skip': _boolean, 'png_bits': _choice('png_bits'),
 }
-#: settings a bake job may give (the keywords of voxao_cl.bake's functions)
-BAKE_SETTINGS = {'resolution': _positive_int, 'radius': _positive_float}
+def _bake_method(value):
+    from .ao import METHODS
+    from .bake import REFERENCE
+    if value not in tuple(METHODS) + (REFERENCE,):
+        raise ValueError('one of ' + ', '.join(tuple(METHODS) + (REFERENCE,)))
+    return value
+
+
+def _export_format(value):
+    if value not in EXPORT_FORMATS:
+        raise ValueError('one of ' + ', '.join(EXPORT_FORMATS))
+    return value
+
+
+def _int(value):
+    number = _number(value)
+    if not number.is_integer():
+        raise ValueError('a whole number')
+    return int(number)
+
+
+#: settings a bake job may give: the keywords of voxao_cl.bake's functions (margin and
+#: unwrap for texture bakes) and the export format of the baked mesh
+BAKE_SETTINGS = {
+    'resolution': _positive_int, 'radius': _positive_float, 'method': _bake_method,
+    'samples': _positive_int, 'seed': _int, 'margin': _int, 'unwrap': _boolean,
+    'format': _export_format,
+}
+EXPORT_FORMATS = ('ply', 'glb', 'obj')
+#: the export format of a bake unless its settings name one
+DEFAULT_FORMAT = {'vertex': 'ply', 'texture': 'glb'}
 
 
 # -- jobs -------------------------------------------------------------------------------------
@@ -178,11 +209,18 @@ class Job:
         text = json.dumps(self.spec(), sort_keys=True, separators=(',', ':'))
         return hashlib.sha1(text.encode()).hexdigest()
 
+    @property
+    def textured(self):
+        """A texture bake needs the mesh with its UVs (vertices split at seams), so another
+        Scene than renders and vertex bakes; unwrapped UVs split them again."""
+        return (self.bake == 'texture', bool(self.settings.get('unwrap')))
+
     def scene_key(self) -> tuple:
         """Jobs with equal keys can share one Scene (same mesh file, same voxel settings)."""
         s = self.settings
-        return (self.mesh_path, s.get('resolution'), s.get('radius'), s.get('storage'),
-                s.get('method'), s.get('schedule'), s.get('skip'), s.get('far_field'))
+        return (self.mesh_path, self.textured, s.get('resolution'), s.get('radius'),
+                s.get('storage'), s.get('method'), s.get('schedule'), s.get('skip'),
+                s.get('far_field'))
 
 
 def load_jobs(path) -> list:
@@ -332,8 +370,23 @@ def _check_fields(row, kind):
         if key not in allowed:
             raise ValueError(f'unknown {kind} setting {key!r}; use {", ".join(allowed)}')
         checked[key] = _check(key, value, allowed[key])
+    if kind == 'bake':
+        _check_bake_settings(checked, out['bake'])
     out['settings'] = checked
     return out
+
+
+def _check_bake_settings(settings, target):
+    from .bake import REFERENCE
+    reference = settings.get('method') == REFERENCE
+    if reference and 'resolution' in settings:
+        raise ValueError('"resolution" is for the voxel methods; the reference takes samples')
+    if not reference and ('samples' in settings or 'seed' in settings):
+        raise ValueError('"samples" and "seed" are for "method": "reference"')
+    if target != 'texture' and ('margin' in settings or 'unwrap' in settings):
+        raise ValueError('"margin" and "unwrap" are for texture bakes')
+    if settings.get('margin', 0) < 0:
+        raise ValueError(f'"margin" must be >= 0 texels, got {settings["margin"]}')
 
 
 def _check(name, value, check):
@@ -450,22 +503,26 @@ class SceneCache:
         self.scenes = OrderedDict()
 
     def get(self, job, runtime):
-        """(scene, reused) for ``job``."""
+        """(scene, uv, reused) for ``job``; uv (V, 2) for texture bakes, else None."""
         from .scene import Scene
         key = job.scene_key() + (_file_version(job.mesh_path),)
         if key in self.scenes:
             self.scenes.move_to_end(key)
-            return self.scenes[key], True
+            return self.scenes[key] + (True,)
         while self.scenes and len(self.scenes) >= self.size:
             self.scenes.popitem(last=False)  # free the device memory before the next grid
         s = job.settings
+        mesh, uv = job.mesh_path, None
+        if job.textured[0]:
+            from .bake import textured_mesh
+            mesh, uv = textured_mesh(job.mesh_path, unwrap=job.textured[1])
         options = {k: s[k] for k in ('method', 'schedule', 'skip', 'far_field') if k in s}
-        scene = Scene(job.mesh_path, resolution=s.get('resolution', 128),
+        scene = Scene(mesh, resolution=s.get('resolution', 128),
                       radius=s.get('radius'), storage=s.get('storage', 'auto'),
                       device=runtime, **options)
         if self.size:
-            self.scenes[key] = scene
-        return scene, False
+            self.scenes[key] = (scene, uv)
+        return scene, uv, False
 
 
 def _file_version(path):
@@ -526,7 +583,7 @@ def run_job(job, out_dir, runtime=None, scenes=None) -> dict:
 def _render(job, folder, runtime, scenes):
     from .images import save_npy, save_png
     t0 = time.perf_counter()
-    scene, reused = scenes.get(job, runtime)
+    scene, _, reused = scenes.get(job, runtime)
     t1 = time.perf_counter()
     cameras = job_cameras(job, scene.mesh.bounds)
     results = [scene.render(cam) for cam in cameras]
@@ -549,7 +606,50 @@ def _render(job, folder, runtime, scenes):
 
 
 def _bake(job, folder, runtime, scenes):
-    raise VoxaoError('bake jobs need voxao_cl.bake, which this installation lacks')
+    """A vertex bake (ao_vertices.npy and the mesh with its AO) or a texture bake
+    (ao_texture.npy / .png and the mesh with vertex AO and the texture), through
+    :mod:`voxao_cl.bake` on the worker's Scene (a reference bake traces the mesh itself)."""
+    from .bake import REFERENCE, bake_texture, bake_vertices, textured_mesh
+    from .export import export
+    from .images import save_npy, save_png
+    s = job.settings
+    t0 = time.perf_counter()
+    common = dict(progress=False, return_stats=True)
+    if s.get('method') == REFERENCE:
+        reused = False
+        mesh, uv = (textured_mesh(job.mesh_path, unwrap=job.textured[1]) if job.textured[0]
+                    else (job.mesh_path, None))
+        from .mesh import as_mesh
+        target = mesh = as_mesh(mesh)
+        common.update(method=REFERENCE, radius=s.get('radius'), samples=s.get('samples'),
+                      seed=s.get('seed', 0), device=runtime)
+    else:
+        target, uv, reused = scenes.get(job, runtime)
+        mesh = target.mesh
+        common.update(method=s.get('method', 'binned'))
+    t1 = time.perf_counter()
+    vis, stats = bake_vertices(target, **common)
+    texture = None
+    if job.bake == 'texture':
+        texture, tstats = bake_texture(target, size=job.texture_size, margin=s.get('margin'),
+                                       uv=uv, **common)
+        stats['texture'] = tstats
+    t2 = time.perf_counter()
+    outputs = ['ao_vertices.npy']
+    save_npy(os.path.join(folder, 'ao_vertices.npy'), vis)
+    if texture is not None:
+        save_npy(os.path.join(folder, 'ao_texture.npy'), texture)
+        save_png(os.path.join(folder, 'ao_texture.png'), texture)
+        outputs += ['ao_texture.npy', 'ao_texture.png']
+    fmt = s.get('format', DEFAULT_FORMAT[job.bake])
+    written = export(os.path.join(folder, f'mesh.{fmt}'), mesh, vis, uv, texture,
+                     os.path.join(folder, 'ao_texture.png') if texture is not None
+                     and fmt != 'glb' else None)
+    outputs += [os.path.basename(p) for p in written if os.path.basename(p) not in outputs]
+    t3 = time.perf_counter()
+    times = {'scene_ms': 1e3 * (t1 - t0), 'compute_ms': 1e3 * (t2 - t1),
+             'write_ms': 1e3 * (t3 - t2), 'scene_reused': reused}
+    return outputs, {'bake': stats}, times
 
 
 def _write_json(path, data):
