@@ -780,7 +780,7 @@ def run_batch(jobs, out_dir, workers=None, scheduler=None, device=None, chunk=DE
               progress=None, log=None) -> BatchSummary:
     """Run ``jobs`` (from :func:`load_jobs`) into ``out_dir`` on Dask.
 
-    workers: processes of the LocalCluster (default: the CPU count); scheduler: the address of
+    workers: processes of the LocalCluster (default: one per device); scheduler: the address of
     a running scheduler instead. device: one spec for every worker or a comma list (local
     worker i takes the i-th). progress: a tqdm bar (None: only on a terminal).
     """
@@ -829,9 +829,16 @@ def _schedule(todo, out_dir, workers, scheduler, device, chunk, progress, manife
         log(f'voxao batch: {len(todo)} jobs on {scheduler}, dashboard {client.dashboard_link}')
     else:
         import logging
-        n = workers or os.cpu_count() or 1
-        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=logging.ERROR)
+        import dask
+        # one worker per device: a PoCL CPU device already runs its kernels on every core
+        # (docs/batch.md: two workers on two cores gave no more jobs per minute than one)
+        n = workers or len(devices)
+        # the statistical profiler samples every worker thread 100 times a second; jobs are
+        # timed by the manifest instead
+        with dask.config.set({'distributed.worker.profile.enabled': False}):
+            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1,
+                                               processes=True, dashboard_address=None,
+                                               silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
     try:
         from .batch_worker import VoxaoWorker
@@ -902,7 +909,7 @@ def add_arguments(p):
     p.add_argument('--out', required=True, help='output folder (one sub-folder per job and '
                    'manifest.jsonl); a rerun into it skips the completed jobs')
     p.add_argument('--workers', type=_cli_positive, help='worker processes of the local '
-                   'cluster (default: the number of CPUs; one per GPU with --device)')
+                   'cluster (default: one per --device entry, so 1 without a list)')
     p.add_argument('--scheduler', help='address of a running Dask scheduler, e.g. '
                    'tcp://host:8786 (workers must see the meshes and --out at the same paths)')
     p.add_argument('--device', help='OpenCL device of every worker ("P:D", cpu, gpu, a name '
