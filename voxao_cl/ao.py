@@ -407,12 +407,17 @@ class AOEstimator:
             local //= 2
         return local
 
+    def check_storage(self):
+        """VoxaoError once the volume's storage was released: the kernel would read freed
+        memory."""
+        if self.volume.storage.mem is None:
+            raise VoxaoError('the voxel storage of this scene was released; build a new Scene')
+
     def run(self, pos_voxel, normal_list, n):
         """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats
         (kernel time, schedule, and the work done and skipped)."""
         rt, queue = self.runtime, self.runtime.queue
-        if self.volume.storage.mem is None:  # a released buffer would be read by the kernel
-            raise VoxaoError('the voxel storage of this scene was released; build a new Scene')
+        self.check_storage()
         schedule = self.choose_schedule(n)
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)

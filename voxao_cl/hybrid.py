@@ -65,6 +65,7 @@ class HybridEstimator(AOEstimator):
         surface. pixel_list: (n,) int32 device array of pixel indices (the sample keys;
         default 0..n-1)."""
         rt, queue = self.runtime, self.runtime.queue
+        self.check_storage()
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
         stats = {'schedule': 'item', 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0,
