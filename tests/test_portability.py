@@ -104,9 +104,11 @@ def test_a_small_work_group_limit_gives_the_same_images(runtime, capped):
     for label, rt in (('full', runtime), ('capped', capped)):
         for schedule in ('item', 'group'):
             scene = Scene(demo_scene(), resolution=40, device=rt, schedule=schedule,
-                          storage='buffer')
+                          storage='buffer', method='binned')
             res = scene.render(cam)
             out[label, schedule] = res
+        out[label, 'hybrid'] = Scene(demo_scene(), resolution=40, device=rt,
+                                     storage='buffer').render(cam).visibility
         out[label, 'grid'] = scene.grid.occupancy
         out[label, 'elements'] = scene.volume.elements_host
         out[label, 'count'] = scene.volume.pyramid.count.get()
@@ -115,7 +117,7 @@ def test_a_small_work_group_limit_gives_the_same_images(runtime, capped):
                                          runtime=rt).visibility
     for key in ('grid', 'elements', 'count'):
         assert np.array_equal(out['full', key], out['capped', key]), key
-    for key in ('gtao', 'ref'):
+    for key in ('gtao', 'ref', 'hybrid'):
         assert np.array_equal(out['full', key], out['capped', key], equal_nan=True), key
     assert np.array_equal(out['full', 'item'].visibility, out['capped', 'item'].visibility,
                           equal_nan=True)

@@ -626,7 +626,8 @@ def _bake(job, folder, runtime, scenes):
     else:
         target, uv, reused = scenes.get(job, runtime)
         mesh = target.mesh
-        common.update(method=s.get('method', 'binned'))
+        if 'method' in s:  # else the library's default estimator
+            common['method'] = s['method']
     t1 = time.perf_counter()
     vis, stats = bake_vertices(target, **common)
     texture = None

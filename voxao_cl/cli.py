@@ -259,19 +259,20 @@ def cmd_voxelize(args):
 
 def _check_render_options(args):
     """Option checks that need no mesh, done before anything is loaded."""
-    from .images import image_format
-    if not (args.no_png or args.out == '-'):
-        image_format(args.out, args.png_bits)  # an unknown image extension is refused up front
-    if args.composite:
-        image_format(args.composite)
     if args.orbit is not None and args.orbit < 1:
         raise VoxaoError(f'--orbit needs at least one view, got {args.orbit}')
     if args.orbit and not args.anim.lower().endswith('.gif'):
         raise VoxaoError(f'animations are written as GIF; name --anim *.gif, got {args.anim}')
+    from .images import image_format
     png = None if args.no_png or args.out == '-' else args.out
-    return png, _check_outputs(('--out', png), ('--npy', args.npy),
-                               ('--composite', args.composite), ('--json', args.json),
-                               ('--anim', args.anim if args.orbit else None))
+    outputs = _check_outputs(('--out', png), ('--npy', args.npy),
+                             ('--composite', args.composite), ('--json', args.json),
+                             ('--anim', args.anim if args.orbit else None))
+    if png:
+        image_format(png, args.png_bits)  # an unknown image extension is refused up front
+    if args.composite:
+        image_format(args.composite)
+    return png, outputs
 
 
 def _check_render_memory(args, mesh, camera):

@@ -347,7 +347,9 @@ def explain_empty_depth(depth, kind: str, near=None, far=None) -> str:
     d = np.asarray(depth, np.float64)
     finite = d[np.isfinite(d)]
     if not finite.size:
-        return 'the depth buffer holds no finite value (all NaN or infinite)'
+        return ('the depth buffer holds no finite value (all NaN or infinite); foreground '
+                f'{kind} depth is finite' + (' and positive in front of the camera'
+                                             if kind in ('linear', 'distance') else ''))
     lo, hi = float(finite.min()), float(finite.max())
     span = f'its values span [{lo:.6g}, {hi:.6g}]'
     if kind in ('linear', 'distance'):

@@ -28,9 +28,12 @@ IMAGE_FORMATS = {'.png': (8, 16), '.tif': (8, 16), '.tiff': (8, 16), '.jpg': (8,
 
 def image_format(path, bits=8, formats=IMAGE_FORMATS) -> str:
     """The extension (``.png``, ``.jpg`` ...) ``path`` names, checked before any work: an
-    unknown extension or a bit depth the format cannot hold is a VoxaoError."""
+    unknown extension or a bit depth the format cannot hold is a VoxaoError; a path with no
+    extension gets PNG."""
     import os
     ext = os.path.splitext(os.fspath(path))[1].lower()
+    if not ext and '.png' in formats:  # no extension (a device, a pipe): PNG, as always
+        return '.png'
     if ext not in formats:
         raise VoxaoError(f'cannot write {path}: unknown image extension {ext or "(none)"}; '
                          f'name it {", ".join(formats)}')
