@@ -1,4 +1,5 @@
-/* voxao_cl voxelization: conservative triangle/box surface voxelization, parity solid fill,
+/* voxao_cl voxelization: conservative triangle/box surface voxelization, solid fill by
+ * signed crossings (nonzero winding or parity),
  * and copy kernels that read a volume back through common.h's storage accessors.
  *
  * Every coordinate here is in grid-relative VOXEL units (the host subtracts the grid origin
@@ -21,7 +22,7 @@
 #define VOXAO_BOX_HALF 0.5009765625f
 #endif
 
-/* Row tolerance (voxels) of the parity kernel's candidate search; candidates only, the
+/* Row tolerance (voxels) of the crossings kernel's candidate search; candidates only, the
  * inside decision itself is the exact edge test below. */
 #define VOXAO_ROW_TOL 0.001f
 
@@ -215,10 +216,18 @@ __kernel void voxao_surface(__global const float4 *tris, int ntri, int4 dims,
 }
 
 /* ------------------------------------------------------------------------------------------
- * Solid fill by ray parity along axis a. A column is the line along a through voxel centres
- * (b + 0.5, c + 0.5) of the two other axes (b < c). parity holds, per column, one bit per
- * index 0..n_a along a (index n_a is a sentinel for crossings beyond the grid), word-major:
- * word w of column col at parity[w * ncols + col], col = jb + n_b * kc.
+ * Solid fill by signed crossings along axis a. A column is the line along a through voxel
+ * centres (b + 0.5, c + 0.5) of the two other axes (b < c). Each crossing of a column adds the
+ * triangle's orientation s = +-1 (the sign of its projected area on the (b, c) plane) to cell
+ * m, the first voxel centre beyond it (m = n_a collects crossings beyond the grid). The prefix
+ * sum of the cells is the winding number at each centre (up to a sign per axis).
+ *
+ * cells holds one signed 8-bit count per (column, m), four to a 32-bit word, word-major:
+ * byte m & 3 of word (m >> 2) * ncols + col, col = jb + n_b * kc. Bytes are added with 32-bit
+ * atomic_add of s * 256^byte (no byte atomics in OpenCL 1.2): the word is then the exact
+ * mixed-radix sum of its four counts as long as each stays within [-128, 127], and the scan
+ * decodes it back. colsum[col] is the exact signed total of the column, the check that no
+ * count overflowed.
  */
 
 /* 2D orientation of p against the edge (A, B), evaluated with the endpoints in lexicographic
@@ -234,7 +243,8 @@ inline float voxao_edge_fn(float ax, float ay, float bx, float by, float x, floa
 /* Does the edge A->B of a triangle with orientation sign s claim p? Inside is E*s > 0; on
  * the edge (E == 0) a top-left rule on the edge direction normalised to counter-clockwise
  * order gives the point to exactly one of the two triangles sharing the edge, and a point at
- * a vertex to exactly one triangle of a fan. */
+ * a vertex to exactly one triangle of a fan. (At a silhouette edge, where the two triangles
+ * face opposite ways along the column, both or neither claim it: +1 - 1 either way.) */
 inline int voxao_edge_claims(float ax, float ay, float bx, float by, float s, float x, float y) {
     float f = voxao_edge_fn(ax, ay, bx, by, x, y);
     if (s < 0.0f) {
@@ -246,8 +256,8 @@ inline int voxao_edge_claims(float ax, float ay, float bx, float by, float s, fl
     return (by < ay) || (by == ay && bx > ax);
 }
 
-__kernel void voxao_parity_flip(__global const float4 *tris, int ntri, int4 dims, int axis,
-                                __global uint *parity) {
+__kernel void voxao_crossings(__global const float4 *tris, int ntri, int4 dims, int axis,
+                              __global int *cells, __global int *colsum) {
     int t = get_global_id(0);
     if (t >= ntri) return;
     int a = axis, b = (axis == 0) ? 1 : 0, c = (axis == 2) ? 1 : 2;
@@ -262,6 +272,7 @@ __kernel void voxao_parity_flip(__global const float4 *tris, int ntri, int4 dims
     float det = (px[1] - px[0]) * (py[2] - py[0]) - (py[1] - py[0]) * (px[2] - px[0]);
     if (det == 0.0f) return;  /* edge-on to the rays: its neighbours decide */
     float s = det > 0.0f ? 1.0f : -1.0f;
+    int sign = det > 0.0f ? 1 : -1;
     float amin = fmin(v[0][a], fmin(v[1][a], v[2][a]));
     float amax = fmax(v[0][a], fmax(v[1][a], v[2][a]));
     float ymin = fmin(py[0], fmin(py[1], py[2]));
@@ -290,17 +301,33 @@ __kernel void voxao_parity_flip(__global const float4 *tris, int ntri, int4 dims
             /* first voxel centre beyond the crossing: centres m + 0.5 > t */
             int m = voxao_clampi((int)floor(tcross + 0.5f), 0, na);
             int col = jb + nb * kc;
-            atomic_xor(&parity[(size_t)(m >> 5) * (size_t)ncols + (size_t)col], 1u << (m & 31));
+            atomic_add(&cells[(size_t)(m >> 2) * (size_t)ncols + (size_t)col],
+                       sign * (1 << (8 * (m & 3))));
+            atomic_add(&colsum[col], sign);
         }
     }
 }
 
-/* One work-item per column along axis a: a column with an odd number of crossings went
- * through a hole and is invalid for this axis; otherwise a prefix XOR tells each voxel
- * centre inside/outside. Writes bits into occ: bit 1+2a = valid, bit 2+2a = inside;
- * odd_columns[a] counts the invalid columns (0 for a closed mesh). */
-__kernel void voxao_parity_scan(__global const uint *parity, int4 dims, int axis, int nwords,
-                                __global uchar *occ, __global uint *odd_columns) {
+/* The four signed 8-bit counts of a cells word (see above), lowest byte first. */
+inline void voxao_unpack4(uint word, int out[4]) {
+    for (int k = 0; k < 4; ++k) {
+        int c = (int)(char)(word & 0xffu);
+        out[k] = c;
+        word = (word - (uint)c) >> 8;
+    }
+}
+
+/* One work-item per column along axis a. rule 1 (nonzero winding): the column is valid when
+ * its signed crossings sum to zero, and a centre is inside when the winding number there is
+ * nonzero, so overlapping closed parts fill as their union. rule 0 (parity): valid when the
+ * number of crossings is even, inside when it is odd before the centre (even-odd; a count's
+ * parity is its crossings' parity). An invalid column went through a hole (or the orientation
+ * is inconsistent) and is left out of this axis's vote. Writes bits into occ: bit 1+2a =
+ * valid, bit 2+2a = inside. bad[a] counts the invalid columns (0 for a closed, consistently
+ * oriented mesh), bad[3+a] those of them whose counts overflowed a byte. */
+__kernel void voxao_crossing_scan(__global const uint *cells, __global const int *colsum,
+                                  int4 dims, int axis, int nwords, int rule,
+                                  __global uchar *occ, __global uint *bad) {
     int a = axis, b = (axis == 0) ? 1 : 0, c = (axis == 2) ? 1 : 2;
     int dim[3] = {dims.x, dims.y, dims.z};
     int na = dim[a], nb = dim[b], nc = dim[c];
@@ -308,28 +335,33 @@ __kernel void voxao_parity_scan(__global const uint *parity, int4 dims, int axis
     int col = get_global_id(0);
     if (col >= ncols) return;
     int jb = col % nb, kc = col / nb;
-    uint total = 0u;
-    for (int w = 0; w < nwords; ++w) total ^= parity[(size_t)w * (size_t)ncols + (size_t)col];
-    if (popcount(total) & 1u) {  /* invalid: leave valid bit 0, count it */
-        atomic_inc(&odd_columns[axis]);
+    int total = colsum[col];
+    int decoded = 0, cnt[4];
+    for (int w = 0; w < nwords; ++w) {
+        voxao_unpack4(cells[(size_t)w * (size_t)ncols + (size_t)col], cnt);
+        decoded += (cnt[0] + cnt[1]) + (cnt[2] + cnt[3]);
+    }
+    int valid = rule ? (total == 0) : ((total & 1) == 0);
+    if (decoded != total || !valid) {  /* invalid: leave valid bit 0, count it */
+        atomic_inc(&bad[axis]);
+        if (decoded != total) atomic_inc(&bad[3 + axis]);
         return;
     }
     uchar valid_bit = (uchar)(1u << (1 + 2 * a));
     uchar inside_bit = (uchar)(1u << (2 + 2 * a));
     int idx[3];
     idx[b] = jb; idx[c] = kc;
-    uint carry = 0u;
+    int winding = 0;
     for (int w = 0; w < nwords; ++w) {
-        uint x = parity[(size_t)w * (size_t)ncols + (size_t)col];
-        x ^= x << 1; x ^= x << 2; x ^= x << 4; x ^= x << 8; x ^= x << 16;
-        if (carry) x = ~x;
-        carry = x >> 31;
-        for (int i = 0; i < 32; ++i) {
-            int ia = 32 * w + i;
+        voxao_unpack4(cells[(size_t)w * (size_t)ncols + (size_t)col], cnt);
+        for (int k = 0; k < 4; ++k) {
+            int ia = 4 * w + k;
             if (ia >= na) break;
+            winding += cnt[k];
+            int inside = rule ? (winding != 0) : (winding & 1);
             idx[a] = ia;
             size_t lin = voxao_linear((int4)(idx[0], idx[1], idx[2], 0), dims);
-            occ[lin] |= ((x >> i) & 1u) ? (uchar)(valid_bit | inside_bit) : valid_bit;
+            occ[lin] |= inside ? (uchar)(valid_bit | inside_bit) : valid_bit;
         }
     }
 }

@@ -155,3 +155,95 @@ def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4
         bins = np.bincount(ring * sectors + sector, weights=f, minlength=rings * sectors)
         out[k] = np.minimum(bins, 1.0 / (rings * sectors)).sum()
     return out
+
+
+def _edge_claims(a, b, s, x, y):
+    """voxao_edge_claims for the edge a -> b (float32 (2,) points) of a triangle with
+    orientation sign s at the points (x, y) (float32 arrays): bool array."""
+    ax, ay, bx, by = a[0], a[1], b[0], b[1]
+    swap = (bx < ax) or (bx == ax and by < ay)
+    px, py, qx, qy = (bx, by, ax, ay) if swap else (ax, ay, bx, by)
+    f = (qx - px) * (y - py) - (qy - py) * (x - px)
+    if swap:
+        f = -f
+    if s < 0:
+        f = -f
+        ax, ay, bx, by = bx, by, ax, ay
+    tie = (by < ay) or (by == ay and bx > ax)
+    return (f > 0) | ((f == 0) & tie)
+
+
+def crossing_counts(tri_vox, dims, axis) -> np.ndarray:
+    """Signed crossings of voxao_crossings along ``axis``: (F, 3, 3) float32 corners in voxel
+    units, dims (nx, ny, nz) -> int64 array indexed [x, y, z] with one extra entry along
+    ``axis`` (crossings beyond the grid). Same float32 operations in the same order as the
+    kernel (numpy float32 scalars and arrays, no fused multiply-add), so the counts are the
+    kernel's where the device divides with correct rounding (CPU devices). Counts are exact
+    integers here; the kernel's byte overflow (more than 127 of one sign in a cell) is not
+    modelled."""
+    f32 = np.float32
+    half = f32(0.5)
+    dim = [int(d) for d in dims]
+    a = axis
+    b, c = (1 if a == 0 else 0), (1 if a == 2 else 2)
+    shape = list(dim)
+    shape[a] += 1
+    cells = np.zeros(shape, np.int64)
+    for v in np.asarray(tri_vox, f32).reshape(-1, 3, 3):
+        e0, e1 = v[1] - v[0], v[2] - v[1]
+        n = [e0[1] * e1[2] - e0[2] * e1[1], e0[2] * e1[0] - e0[0] * e1[2],
+             e0[0] * e1[1] - e0[1] * e1[0]]
+        p = v[:, [b, c]]
+        det = (p[1, 0] - p[0, 0]) * (p[2, 1] - p[0, 1]) - (p[1, 1] - p[0, 1]) * (p[2, 0] - p[0, 0])
+        if det == 0:
+            continue
+        s = 1 if det > 0 else -1
+        j0, k0 = (max(0, int(np.floor(q)) - 1) for q in p.min(axis=0))
+        j1, k1 = (min(dim[q] - 1, int(np.floor(r)) + 1) for q, r in zip((b, c), p.max(axis=0)))
+        if j0 > j1 or k0 > k1:
+            continue
+        jb, kc = np.meshgrid(np.arange(j0, j1 + 1), np.arange(k0, k1 + 1), indexing='ij')
+        x, y = jb.astype(f32) + half, kc.astype(f32) + half
+        ok = (_edge_claims(p[0], p[1], s, x, y) & _edge_claims(p[1], p[2], s, x, y)
+              & _edge_claims(p[2], p[0], s, x, y))
+        if not ok.any():
+            continue
+        x, y, jb, kc = x[ok], y[ok], jb[ok], kc[ok]
+        amin, amax = v[:, a].min(), v[:, a].max()
+        if n[a] != 0:
+            t = v[0, a] - (n[b] * (x - v[0, b]) + n[c] * (y - v[0, c])) / n[a]
+        else:
+            t = np.full(x.shape, half * (amin + amax), f32)
+        t = np.minimum(np.maximum(t, amin), amax)
+        m = np.clip(np.floor(t + half).astype(np.int64), 0, dim[a])
+        idx = [None] * 3
+        idx[a], idx[b], idx[c] = m, jb, kc
+        np.add.at(cells, tuple(idx), s)
+    return cells
+
+
+def solid_fill(tri_vox, dims, surface, rule='winding'):
+    """The solid fill of voxels.voxelize (voxao_crossings, voxao_crossing_scan,
+    voxao_fill_combine): tri_vox (F, 3, 3) float32 corners the fill reads, dims (nx, ny, nz),
+    surface (nz, ny, nx) uint8 surface voxels, rule 'winding' (nonzero) or 'parity'
+    (even-odd). Returns (occupancy (nz, ny, nx) uint8, inside voxel count, invalid columns
+    per axis (3,))."""
+    dim = tuple(int(d) for d in dims)
+    valid_n = np.zeros(dim, np.int64)
+    inside_n = np.zeros(dim, np.int64)
+    bad = []
+    for a in range(3):
+        cells = crossing_counts(tri_vox, dims, a)
+        total = cells.sum(axis=a, keepdims=True)
+        winding = np.cumsum(cells, axis=a).take(np.arange(dim[a]), axis=a)
+        if rule == 'winding':
+            valid, inside = total == 0, winding != 0
+        else:
+            valid, inside = (total & 1) == 0, (winding & 1) == 1
+        bad.append(int(np.count_nonzero(~valid)))
+        valid = np.broadcast_to(valid, dim)
+        valid_n += valid
+        inside_n += valid & inside
+    vote = (2 * inside_n > valid_n).transpose(2, 1, 0)
+    occ = ((np.asarray(surface) != 0) | vote).astype(np.uint8)
+    return occ, int(np.count_nonzero(vote)), tuple(bad)

@@ -83,18 +83,19 @@ def grid_for_bounds(bounds, resolution, margin_world=0.0):
 
 
 def estimate_bytes(dims, solid=True, triangles=0) -> dict:
-    """Memory a voxelization needs, in bytes: ``{'occupancy', 'parity', 'triangles',
-    'device_total', 'host'}`` (occupancy uint8 per voxel; parity one bit per voxel for the
-    largest axis pass, word-padded; triangles 48 bytes each)."""
+    """Memory a voxelization needs, in bytes: ``{'occupancy', 'crossings', 'triangles',
+    'device_total', 'host'}`` (occupancy uint8 per voxel; crossings: the solid fill's signed
+    8-bit count per voxel plus one int32 total per column, for the largest axis pass, padded
+    to 4 counts a word; triangles 48 bytes each)."""
     nx, ny, nz = (int(d) for d in dims)
     occ = nx * ny * nz
-    parity = 0
+    crossings = 0
     if solid:
-        parity = max(nb * nc * 4 * ((na + 1 + 31) // 32)
-                     for na, nb, nc in ((nx, ny, nz), (ny, nx, nz), (nz, nx, ny)))
+        crossings = max(nb * nc * 4 * ((na + 1 + 3) // 4 + 1)
+                        for na, nb, nc in ((nx, ny, nz), (ny, nx, nz), (nz, nx, ny)))
     tri = 48 * int(triangles)
-    return {'occupancy': occ, 'parity': parity, 'triangles': tri,
-            'device_total': occ + parity + tri, 'host': 2 * occ}
+    return {'occupancy': occ, 'crossings': crossings, 'triangles': tri,
+            'device_total': occ + crossings + tri, 'host': 2 * occ}
 
 
 def _physical_memory():
@@ -130,7 +131,8 @@ def check_memory(dims, solid=True, triangles=0, runtime=None, elements=False) ->
                          f'than half of this machine\'s {phys / gib:.1f} GiB; {hint}')
     if runtime is not None:
         props = runtime.properties
-        biggest = max(est['occupancy'], est['parity'], est['triangles'], est.get('elements', 0))
+        biggest = max(est['occupancy'], est['crossings'], est['triangles'],
+                      est.get('elements', 0))
         if biggest > props['max_alloc_bytes']:
             raise VoxaoError(f'a {shape} grid needs a {biggest / gib:.2f} GiB buffer but '
                              f'{runtime.name} allocates at most '
@@ -355,6 +357,37 @@ def voxelize_surface_numpy(tri_vox, dims) -> np.ndarray:
     return occ
 
 
+FILL_RULES = ('auto', 'winding', 'parity')
+
+
+def orientation_defects(vertices, faces) -> int:
+    """Edges where the faces' orientation is inconsistent: vertices (V, 3) (the float32 voxel
+    coordinates the kernels see, so equal corners are merged exactly as the edge rule sees
+    them), faces (F, 3) int -> the number of edges that more faces traverse one way than the
+    other way plus one. 0 for a consistently oriented mesh, closed or open (an open edge is
+    off by one), for any number of stacked or overlapping copies of one, and for faces glued
+    back to back; a flipped face puts its three edges off by two. The solid fill uses nonzero
+    winding only when this is 0."""
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    if not len(faces):
+        return 0
+    bits = np.ascontiguousarray(vertices, np.float32).reshape(-1, 3).view(np.uint32)
+    order = np.lexsort(bits.T[::-1])
+    fresh = np.ones(len(order), bool)
+    fresh[1:] = np.any(bits[order[1:]] != bits[order[:-1]], axis=1)
+    merged = np.empty(len(order), np.int64)
+    merged[order] = np.cumsum(fresh) - 1
+    vid = merged[faces]
+    tail, head = vid.ravel(), vid[:, [1, 2, 0]].ravel()
+    keep = tail != head                           # a repeated corner is no edge
+    tail, head = tail[keep], head[keep]
+    lo, hi = np.minimum(tail, head), np.maximum(tail, head)
+    keys, inverse = np.unique(lo * (int(merged.max()) + 1) + hi, return_inverse=True)
+    net = np.bincount(inverse.ravel(), weights=np.where(tail < head, 1.0, -1.0),
+                      minlength=len(keys))
+    return int(np.count_nonzero(np.abs(net) > 1.5))
+
+
 def _launch(runtime, kernel, n_items, *args):
     local = runtime.local_size(LOCAL_SIZE)
     return kernel(runtime.queue, (round_up(max(n_items, 1), local),), (local,), *args)
@@ -377,8 +410,43 @@ def crop_to_region(origin_world, voxel_size, dims, region, align=8):
     return lo, np.maximum(hi - lo, 0)
 
 
+def _solid_fill(rt, d_tri, ntri, dims, d_occ, rule):
+    """Enqueue the three axis passes and the vote of the solid fill (see :func:`voxelize`)
+    into d_occ, which holds the surface bit. Returns (events, counts (2,) uint32 = solid and
+    inside voxels, bad (6,) uint32 = invalid columns per axis, then overflowed ones)."""
+    ctx, queue, mf = rt.context, rt.queue, cl.mem_flags
+    nx, ny, nz = dims
+    dims4 = np.array([nx, ny, nz, 0], np.int32)
+    defines = {'VOXAO_BOX_HALF': float(BOX_HALF)}
+    k_cross = rt.kernel('voxelize.cl', 'voxao_crossings', **defines)
+    k_scan = rt.kernel('voxelize.cl', 'voxao_crossing_scan', **defines)
+    k_comb = rt.kernel('voxelize.cl', 'voxao_fill_combine', **defines)
+    axes = ((nx, ny, nz), (ny, nx, nz), (nz, nx, ny))
+    words = max(nb * nc * ((na + 1 + 3) // 4) for na, nb, nc in axes)
+    d_cells = cl.Buffer(ctx, mf.READ_WRITE, size=4 * words)
+    d_colsum = cl.Buffer(ctx, mf.READ_WRITE, size=4 * max(nb * nc for _, nb, nc in axes))
+    bad = np.zeros(6, np.uint32)
+    d_bad = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=bad)
+    events = []
+    for axis, (na, nb, nc) in enumerate(axes):
+        nwords = (na + 1 + 3) // 4
+        events.append(cl.enqueue_fill_buffer(queue, d_cells, np.uint32(0), 0,
+                                             4 * nb * nc * nwords))
+        events.append(cl.enqueue_fill_buffer(queue, d_colsum, np.int32(0), 0, 4 * nb * nc))
+        events.append(_launch(rt, k_cross, ntri, d_tri, np.int32(ntri), dims4,
+                              np.int32(axis), d_cells, d_colsum))
+        events.append(_launch(rt, k_scan, nb * nc, d_cells, d_colsum, dims4, np.int32(axis),
+                              np.int32(nwords), np.int32(rule == 'winding'), d_occ, d_bad))
+    counts = np.zeros(2, np.uint32)
+    d_counts = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=counts)
+    events.append(_launch(rt, k_comb, ny * nz, dims4, d_occ, d_counts))
+    cl.enqueue_copy(queue, counts, d_counts)
+    cl.enqueue_copy(queue, bad, d_bad)
+    return events, counts, bad
+
+
 def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
-             region=None) -> VoxelGrid:
+             region=None, fill_rule='auto') -> VoxelGrid:
     """Voxelize a triangle mesh on the OpenCL device.
 
     region: optional (2, 3) world box; only the part of the grid covering it is voxelized
@@ -391,30 +459,52 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     Surface: a voxel is set when a triangle overlaps its closed box (Akenine-Moller 13-axis
     separating-axis test, box dilated by 2^-10 voxel). Degenerate triangles are tested as the
     segment or point they are.
-    Solid: ray parity along x, y and z through the voxel centres, with a watertight edge rule
-    so each crossing of a closed mesh counts once; a column crossing the surface an odd
-    number of times (it went through a hole) is ignored for that axis. A voxel is solid if it
-    is a surface voxel or if a strict majority of its valid axes say its centre is inside
-    (ties, e.g. one of two valid axes, and voxels with no valid axis count as outside).
-    Overlapping closed parts cancel (parity), so self-intersecting meshes fill as their XOR.
+    Solid: signed crossings along x, y and z through the voxel centres, with a watertight
+    edge rule so each crossing of a closed mesh counts once, each crossing adding the sign of
+    its triangle's normal along the axis. ``fill_rule`` 'winding' (nonzero winding): a centre
+    is inside where the winding number is nonzero, so overlapping closed parts fill as their
+    union; a column whose signed crossings do not sum to zero (it went through a hole) is
+    ignored for that axis. 'parity' (even-odd): inside where the crossing count before the
+    centre is odd, a column with an odd count is ignored; overlapping closed parts cancel, so
+    they fill as their XOR, but the orientation of the faces does not matter. 'auto' takes
+    'winding' when the faces are consistently oriented (:func:`orientation_defects` is 0) and
+    'parity' otherwise. A voxel is solid if it is a surface voxel or if a strict majority of
+    its valid axes say its centre is inside (ties, e.g. one of two valid axes, and voxels with
+    no valid axis count as outside).
 
     Returns a :class:`VoxelGrid` whose ``stats`` holds ``surface_ms``, ``fill_ms``,
     ``upload_ms``, ``download_ms`` (OpenCL profiling, ms), ``triangles``, ``voxels_set``,
-    and for solid grids ``inside_voxels`` (voxels whose centre the vote puts inside, a volume
-    estimate: inside_voxels * voxel_size^3) and ``odd_columns`` (columns per axis x, y, z that
-    crossed the surface an odd number of times, i.e. passed through a hole; 0 when closed).
+    and for solid grids ``fill_rule`` ('winding' | 'parity', the rule used),
+    ``orientation_defects``, ``inside_voxels`` (voxels whose centre the vote puts inside, a
+    volume estimate: inside_voxels * voxel_size^3), ``odd_columns`` (columns per axis x, y, z
+    the rule found invalid, i.e. that passed through a hole; 0 when closed) and
+    ``overflow_columns`` (columns left out because more than 127 crossings of one sign fell
+    between two voxel centres; 0 on any sane mesh).
     """
     rt = get_runtime(runtime)
     m = as_mesh(mesh)
     origin, h, dims = grid_for_bounds(m.bounds, resolution, margin_world)
     tri = triangles_voxel(m, origin, h)
+    if fill_rule not in FILL_RULES:
+        raise VoxaoError(f'unknown fill rule {fill_rule!r}; use one of {", ".join(FILL_RULES)}')
+    rule = fill_rule
+    defects = None
+    if solid and rule == 'auto':  # the corners of tri, vertex by vertex (same rounding)
+        vert = ((m.vertices - origin) / h).astype(np.float32)
+        defects = orientation_defects(vert, m.faces)
+    if rule == 'auto':
+        rule = 'winding' if defects == 0 else 'parity'
     # an exact duplicate of a face (same corners in any order) would cancel its twin in the
-    # parity fill and hollow the solid out; the surface pass does not need it either
+    # parity fill and hollow the solid out, and the surface pass does not need it; the winding
+    # fill counts it (two copies of a part wind twice, faces glued back to back cancel), so
+    # the duplicates go last and only the winding fill reads them
     corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)
     _, first = np.unique(np.sort(corners, axis=1), axis=0, return_index=True)
     duplicates = len(tri) - len(first)
     if duplicates:
-        tri = tri[np.sort(first)]
+        unique = np.zeros(len(tri), bool)
+        unique[first] = True
+        tri = np.concatenate([tri[unique], tri[~unique]])
     full_voxels = int(np.prod(dims))
     offset = np.zeros(3, int)
     if region is not None:  # view-limited: a crop of the same lattice
@@ -423,13 +513,15 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
             raise VoxaoError('the view region does not overlap the mesh; nothing to voxelize')
         origin, dims = origin + offset * h, tuple(int(d) for d in crop)
         tri = tri - offset.astype(np.float32)  # exact: shifts by whole voxels
-    ntri = len(tri)
-    check_memory(dims, solid, ntri, rt)
+    ntri_all = len(tri)
+    ntri = ntri_all - duplicates  # the unique faces, first in tri
+    ntri_fill = ntri_all if rule == 'winding' else ntri
+    check_memory(dims, solid, ntri_all, rt)
     nx, ny, nz = dims
     dims4 = np.array([nx, ny, nz, 0], np.int32)
     ctx, queue = rt.context, rt.queue
     mf = cl.mem_flags
-    tri4 = np.zeros((ntri, 3, 4), np.float32)
+    tri4 = np.zeros((ntri_all, 3, 4), np.float32)
     tri4[:, :, :3] = tri
     d_tri = cl.Buffer(ctx, mf.READ_ONLY, size=max(tri4.nbytes, 16))
     ev_up = cl.enqueue_copy(queue, d_tri, tri4, is_blocking=False)
@@ -439,34 +531,18 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     defines = {'VOXAO_BOX_HALF': float(BOX_HALF)}
     k_surf = rt.kernel('voxelize.cl', 'voxao_surface', **defines)
     ev_surf = _launch(rt, k_surf, ntri, d_tri, np.int32(ntri), dims4, d_occ)
-    stats = {'triangles': ntri + duplicates, 'duplicate_triangles': duplicates,
+    stats = {'triangles': ntri_all, 'duplicate_triangles': duplicates,
              'dims': dims, 'resolution': int(resolution),
              'voxel_size': h, 'grid_bytes': n_vox, 'region_offset': offset.tolist(),
              'voxels_not_voxelized': full_voxels - n_vox}
     fill_events = []
     counts = None
     if solid:
-        k_flip = rt.kernel('voxelize.cl', 'voxao_parity_flip', **defines)
-        k_scan = rt.kernel('voxelize.cl', 'voxao_parity_scan', **defines)
-        k_comb = rt.kernel('voxelize.cl', 'voxao_fill_combine', **defines)
-        est = estimate_bytes(dims, True)
-        d_par = cl.Buffer(ctx, mf.READ_WRITE, size=est['parity'])
-        odd = np.zeros(3, np.uint32)
-        d_odd = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=odd)
-        for axis, (na, nb, nc) in enumerate(((nx, ny, nz), (ny, nx, nz), (nz, nx, ny))):
-            nwords = (na + 1 + 31) // 32
-            size = nb * nc * nwords * 4
-            fill_events.append(cl.enqueue_fill_buffer(queue, d_par, np.uint32(0), 0, size))
-            fill_events.append(_launch(rt, k_flip, ntri, d_tri, np.int32(ntri), dims4,
-                                       np.int32(axis), d_par))
-            fill_events.append(_launch(rt, k_scan, nb * nc, d_par, dims4, np.int32(axis),
-                                       np.int32(nwords), d_occ, d_odd))
-        counts = np.zeros(2, np.uint32)
-        d_counts = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=counts)
-        fill_events.append(_launch(rt, k_comb, ny * nz, dims4, d_occ, d_counts))
-        cl.enqueue_copy(queue, counts, d_counts)
-        cl.enqueue_copy(queue, odd, d_odd)
-        stats['odd_columns'] = tuple(int(c) for c in odd)
+        fill_events, counts, bad = _solid_fill(rt, d_tri, ntri_fill, dims, d_occ, rule)
+        stats['fill_rule'] = rule
+        stats['orientation_defects'] = defects
+        stats['odd_columns'] = tuple(int(c) for c in bad[:3])
+        stats['overflow_columns'] = tuple(int(c) for c in bad[3:])
     occ = np.empty((nz, ny, nx), np.uint8)
     ev_down = cl.enqueue_copy(queue, occ, d_occ)
     stats['upload_ms'] = event_ms(ev_up)
