@@ -336,32 +336,40 @@ __kernel void voxao_crossing_scan(__global const uint *cells, __global const int
     if (col >= ncols) return;
     int jb = col % nb, kc = col / nb;
     int total = colsum[col];
-    int decoded = 0, cnt[4];
-    for (int w = 0; w < nwords; ++w) {
-        voxao_unpack4(cells[(size_t)w * (size_t)ncols + (size_t)col], cnt);
-        decoded += (cnt[0] + cnt[1]) + (cnt[2] + cnt[3]);
-    }
     int valid = rule ? (total == 0) : ((total & 1) == 0);
-    if (decoded != total || !valid) {  /* invalid: leave valid bit 0, count it */
+    if (!valid) {  /* invalid: leave valid bit 0, count it */
         atomic_inc(&bad[axis]);
-        if (decoded != total) atomic_inc(&bad[3 + axis]);
         return;
     }
     uchar valid_bit = (uchar)(1u << (1 + 2 * a));
     uchar inside_bit = (uchar)(1u << (2 + 2 * a));
     int idx[3];
     idx[b] = jb; idx[c] = kc;
-    int winding = 0;
+    int winding = 0, cnt[4];
     for (int w = 0; w < nwords; ++w) {
-        voxao_unpack4(cells[(size_t)w * (size_t)ncols + (size_t)col], cnt);
+        uint word = cells[(size_t)w * (size_t)ncols + (size_t)col];
+        if (word == 0u) {  /* no crossing in these four cells: most words */
+            cnt[0] = 0; cnt[1] = 0; cnt[2] = 0; cnt[3] = 0;
+        } else {
+            voxao_unpack4(word, cnt);
+        }
         for (int k = 0; k < 4; ++k) {
             int ia = 4 * w + k;
-            if (ia >= na) break;
             winding += cnt[k];
+            if (ia >= na) continue;  /* the sentinel still counts towards the total */
             int inside = rule ? (winding != 0) : (winding & 1);
             idx[a] = ia;
             size_t lin = voxao_linear((int4)(idx[0], idx[1], idx[2], 0), dims);
             occ[lin] |= inside ? (uchar)(valid_bit | inside_bit) : valid_bit;
+        }
+    }
+    if (winding != total) {  /* a byte overflowed: take the column back out (rare) */
+        atomic_inc(&bad[axis]);
+        atomic_inc(&bad[3 + axis]);
+        uchar keep = (uchar)~(valid_bit | inside_bit);
+        for (int ia = 0; ia < na; ++ia) {
+            idx[a] = ia;
+            occ[voxao_linear((int4)(idx[0], idx[1], idx[2], 0), dims)] &= keep;
         }
     }
 }

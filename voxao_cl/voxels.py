@@ -17,6 +17,7 @@ origin keep full precision.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -475,7 +476,8 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     Returns a :class:`VoxelGrid` whose ``stats`` holds ``surface_ms``, ``fill_ms``,
     ``upload_ms``, ``download_ms`` (OpenCL profiling, ms), ``triangles``, ``voxels_set``,
     and for solid grids ``fill_rule`` ('winding' | 'parity', the rule used),
-    ``orientation_defects``, ``inside_voxels`` (voxels whose centre the vote puts inside, a
+    ``orientation_defects`` and ``orientation_ms`` (None and ~0 unless 'auto' ran the check),
+    ``inside_voxels`` (voxels whose centre the vote puts inside, a
     volume estimate: inside_voxels * voxel_size^3), ``odd_columns`` (columns per axis x, y, z
     the rule found invalid, i.e. that passed through a hole; 0 when closed) and
     ``overflow_columns`` (columns left out because more than 127 crossings of one sign fell
@@ -488,10 +490,11 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     if fill_rule not in FILL_RULES:
         raise VoxaoError(f'unknown fill rule {fill_rule!r}; use one of {", ".join(FILL_RULES)}')
     rule = fill_rule
-    defects = None
+    defects, t_orient = None, time.perf_counter()
     if solid and rule == 'auto':  # the corners of tri, vertex by vertex (same rounding)
         vert = ((m.vertices - origin) / h).astype(np.float32)
         defects = orientation_defects(vert, m.faces)
+    orientation_ms = 1e3 * (time.perf_counter() - t_orient)
     if rule == 'auto':
         rule = 'winding' if defects == 0 else 'parity'
     # an exact duplicate of a face (same corners in any order) would cancel its twin in the
@@ -541,6 +544,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
         fill_events, counts, bad = _solid_fill(rt, d_tri, ntri_fill, dims, d_occ, rule)
         stats['fill_rule'] = rule
         stats['orientation_defects'] = defects
+        stats['orientation_ms'] = orientation_ms  # host wall time of the check
         stats['odd_columns'] = tuple(int(c) for c in bad[:3])
         stats['overflow_columns'] = tuple(int(c) for c in bad[3:])
     occ = np.empty((nz, ny, nx), np.uint8)
