@@ -490,24 +490,30 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     if fill_rule not in FILL_RULES:
         raise VoxaoError(f'unknown fill rule {fill_rule!r}; use one of {", ".join(FILL_RULES)}')
     rule = fill_rule
+    # Exact duplicates of a face (same corners in any order): the parity fill and the surface
+    # pass read each face once (a duplicate would cancel its twin in the parity fill and
+    # hollow the solid out). The winding fill also reads the duplicates that face the same way
+    # as the first of their corners (two copies of a part wind twice, and dropping some of the
+    # faces of a near-duplicate copy would open it), but never the ones that face the other
+    # way: a face glued back to back with its twin is a double-sided face, not a cancelled one.
+    corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)
+    _, first, group = np.unique(np.sort(corners, axis=1), axis=0, return_index=True,
+                                return_inverse=True)
+    perm = np.argsort(corners, axis=1, kind='stable')
+    even = ((perm[:, 1] - perm[:, 0]) % 3 == 1) & ((perm[:, 2] - perm[:, 1]) % 3 == 1)
+    unique = np.zeros(len(tri), bool)
+    unique[first] = True
+    same_way = even == even[first[group.ravel()]]
+    duplicates = len(tri) - len(first)
     defects, t_orient = None, time.perf_counter()
     if solid and rule == 'auto':  # the corners of tri, vertex by vertex (same rounding)
         vert = ((m.vertices - origin) / h).astype(np.float32)
-        defects = orientation_defects(vert, m.faces)
+        defects = orientation_defects(vert, m.faces[same_way])
     orientation_ms = 1e3 * (time.perf_counter() - t_orient)
     if rule == 'auto':
         rule = 'winding' if defects == 0 else 'parity'
-    # an exact duplicate of a face (same corners in any order) would cancel its twin in the
-    # parity fill and hollow the solid out, and the surface pass does not need it; the winding
-    # fill counts it (two copies of a part wind twice, faces glued back to back cancel), so
-    # the duplicates go last and only the winding fill reads them
-    corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)
-    _, first = np.unique(np.sort(corners, axis=1), axis=0, return_index=True)
-    duplicates = len(tri) - len(first)
-    if duplicates:
-        unique = np.zeros(len(tri), bool)
-        unique[first] = True
-        tri = np.concatenate([tri[unique], tri[~unique]])
+    extra = same_way & ~unique  # read by the winding fill only, after the unique faces
+    tri = np.concatenate([tri[unique], tri[extra]])
     full_voxels = int(np.prod(dims))
     offset = np.zeros(3, int)
     if region is not None:  # view-limited: a crop of the same lattice
@@ -517,7 +523,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
         origin, dims = origin + offset * h, tuple(int(d) for d in crop)
         tri = tri - offset.astype(np.float32)  # exact: shifts by whole voxels
     ntri_all = len(tri)
-    ntri = ntri_all - duplicates  # the unique faces, first in tri
+    ntri = len(first)  # the unique faces, first in tri
     ntri_fill = ntri_all if rule == 'winding' else ntri
     check_memory(dims, solid, ntri_all, rt)
     nx, ny, nz = dims
@@ -534,7 +540,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     defines = {'VOXAO_BOX_HALF': float(BOX_HALF)}
     k_surf = rt.kernel('voxelize.cl', 'voxao_surface', **defines)
     ev_surf = _launch(rt, k_surf, ntri, d_tri, np.int32(ntri), dims4, d_occ)
-    stats = {'triangles': ntri_all, 'duplicate_triangles': duplicates,
+    stats = {'triangles': ntri + duplicates, 'duplicate_triangles': duplicates,
              'dims': dims, 'resolution': int(resolution),
              'voxel_size': h, 'grid_bytes': n_vox, 'region_offset': offset.tolist(),
              'voxels_not_voxelized': full_voxels - n_vox}
