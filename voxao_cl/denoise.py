@@ -23,7 +23,12 @@ def denoise(visibility, pos_world, normals, footprint_world, radius_px=1) -> np.
 
     pos_world (H, W, 3) and normals (H, W, 3) from the G-buffer; footprint_world (H, W): the
     width of one pixel at each pixel's distance (world units); radius_px: half-width of the
-    (2r+1)^2 window (0 returns the input). Returns a new (H, W) float32 array."""
+    (2r+1)^2 window (0 returns the input). Returns a new (H, W) float32 array.
+
+    The neighbours at +d and -d share one weight, the smaller of their two: so the filter
+    stays symmetric about the pixel and a linear ramp of AO passes unchanged, even beside a
+    crease where one side is cut off (a one-sided average would brighten the darkest pixels
+    along every wall-floor seam)."""
     v = np.asarray(visibility, np.float32)
     if radius_px <= 0:
         return v.copy()
@@ -32,26 +37,33 @@ def denoise(visibility, pos_world, normals, footprint_world, radius_px=1) -> np.
     n = np.where(fg[..., None], np.asarray(normals, np.float64), 0.0)
     sigma = PLANE_FOOTPRINTS * np.where(fg, footprint_world, 1.0)
     vals = np.where(fg, v, 0.0).astype(np.float64)
-    total = np.zeros(v.shape)
-    weight = np.zeros(v.shape)
-    h, w = v.shape
+    total, weight = vals.copy(), fg.astype(np.float64)  # the pixel itself, weight 1
     r = int(radius_px)
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            ys = slice(max(0, -dy), min(h, h - dy))
-            xs = slice(max(0, -dx), min(w, w - dx))
-            yn = slice(max(0, dy), min(h, h + dy))
-            xn = slice(max(0, dx), min(w, w + dx))
-            cos = np.clip((n[ys, xs] * n[yn, xn]).sum(-1), 0.0, 1.0)
-            off = ((p[yn, xn] - p[ys, xs]) * n[ys, xs]).sum(-1) / sigma[ys, xs]
-            wt = cos ** NORMAL_POWER * np.exp(-off * off) * fg[yn, xn]
-            total[ys, xs] += wt * vals[yn, xn]
-            weight[ys, xs] += wt
+    offsets = [(dy, dx) for dy in range(0, r + 1) for dx in range(-r, r + 1)
+               if dy > 0 or dx > 0]  # one of each +d / -d pair
+    for dy, dx in offsets:
+        fwd, fwd_val = _neighbour_weight(p, n, vals, fg, sigma, dy, dx)
+        bwd, bwd_val = _neighbour_weight(p, n, vals, fg, sigma, -dy, -dx)
+        wt = np.minimum(fwd, bwd)
+        total += wt * (fwd_val + bwd_val)
+        weight += 2.0 * wt
     out = np.full(v.shape, np.nan, np.float32)
-    ok = fg & (weight > 0)
-    out[ok] = (total[ok] / weight[ok]).astype(np.float32)
-    out[fg & ~ok] = v[fg & ~ok]
+    out[fg] = (total[fg] / weight[fg]).astype(np.float32)
     return out
+
+
+def _neighbour_weight(p, n, vals, fg, sigma, dy, dx):
+    """(weight, value) (H, W) of each pixel's neighbour at offset (dy, dx); 0 off the image
+    or the foreground."""
+    h, w = fg.shape
+    wt, val = np.zeros((h, w)), np.zeros((h, w))
+    ys, xs = slice(max(0, -dy), min(h, h - dy)), slice(max(0, -dx), min(w, w - dx))
+    yn, xn = slice(max(0, dy), min(h, h + dy)), slice(max(0, dx), min(w, w + dx))
+    cos = np.clip((n[ys, xs] * n[yn, xn]).sum(-1), 0.0, 1.0)
+    off = ((p[yn, xn] - p[ys, xs]) * n[ys, xs]).sum(-1) / sigma[ys, xs]
+    wt[ys, xs] = cos ** NORMAL_POWER * np.exp(-off * off) * fg[yn, xn]
+    val[ys, xs] = vals[yn, xn]
+    return wt, val
 
 
 def pixel_footprint(camera, pos_world) -> np.ndarray:
