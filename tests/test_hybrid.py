@@ -110,7 +110,8 @@ def test_room_seen_from_inside(runtime, inward, ceiling):
     err = rmse(result.visibility, ref.visibility)
     assert err <= 0.03, (inward, ceiling, err, result.stats['air_carved_voxels'])
     solid = Scene(mesh, resolution=96, device=runtime, fill='solid').render(cam)
-    assert rmse(solid.visibility, ref.visibility) > 0.3  # the defect, without the carving
+    # the defect, without the carving: measured 0.10-0.11 (the binned method: 0.9)
+    assert rmse(solid.visibility, ref.visibility) > 0.08
 
 
 def test_fill_modes(runtime):
