@@ -159,7 +159,8 @@ def trace_primary(bvh, camera: Camera, runtime=None) -> dict:
         cl.enqueue_copy(rt.queue, host, buf)
     rt.queue.finish()
     return {'distance': dist, 'tri_id': tri, 'normal': np.ascontiguousarray(nrm[..., :3]),
-            'pos_local': np.ascontiguousarray(pos[..., :3]), 'ms': ms}
+            'pos_local': np.ascontiguousarray(pos[..., :3]), 'ms': ms,
+            'device_bytes': sum(b.size for b in (b_dist, b_tri, b_nrm, b_pos))}
 
 
 def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=None) -> GBuffer:
@@ -184,6 +185,7 @@ def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=Non
     mask = raw['tri_id'] >= 0
     gb = _finish(camera, mask, raw['distance'], raw['normal'], raw['tri_id'], near, far,
                  stats={'gbuffer_ms': raw['ms'], 'rays': camera.width * camera.height,
+                        'device_bytes_gbuffer': raw['device_bytes'],
                         'foreground': int(mask.sum())})
     if hasattr(bvh.mesh, 'face_objects'):
         gb.object_id = bvh.mesh.face_objects(raw['tri_id'])
