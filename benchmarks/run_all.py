@@ -37,6 +37,24 @@ RADII_SWEEP = [0.05, 0.2]
 COMMAND = 'python benchmarks/run_all.py'
 
 
+EMBREE_INTRO = (
+    '## Against Embree on all cores\n\n'
+    'From `python benchmarks/vs_embree.py` (its own run; `benchmarks/results/vs_embree.json`): '
+    'the default estimator against Embree (embreex, one process per core, cosine-weighted '
+    'stratified rays of length R from the same G-buffer points and normals as the reference, '
+    'AO rays only) and against the project\'s OpenCL ray tracer (kernel time), each '
+    'interpolated log-log along its time-against-RMSE curve at the estimator\'s RMSE. The '
+    'estimator\'s "frame" time includes its G-buffer; "AO only" is near + far + denoise. '
+    'Device memory: the measured sizes of the pyopencl buffers the scene holds '
+    '(`stats[\'device_bytes_scene\']`) and a frame allocates (`device_bytes_frame`).\n\n')
+
+
+def embree_section(results) -> str:
+    """The vs_embree.py tables, when its results exist."""
+    md = results / 'vs_embree.md'
+    return '\n' + EMBREE_INTRO + md.read_text() if md.exists() else ''
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--size', default='384x384', help='WIDTHxHEIGHT (default 384x384)')
@@ -84,6 +102,7 @@ def main(argv=None):
     bench.plot_pareto(summary, str(images / 'bench_pareto.png'))
     bench.plot_scaling(rows, str(images / 'bench_scaling.png'))
     page = render_page(rows, summary, meta)
+    page += embree_section(results)
     (ROOT / 'docs' / 'benchmarks.md').write_text(page)
     print(f'wrote {ROOT / "docs" / "benchmarks.md"}, {images}/bench_*.png, {results}/results.*')
     return 0

@@ -128,3 +128,47 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
     occlusion[k] = voxao_resolve_hybrid(near, far);
     work[k] = counters;
 }
+
+/* Sparse far field (voxao_cl/hybrid.py, far_stride > 1): the far field varies slowly across
+ * the screen, so it is summed only for the receivers far_list names (one per block of
+ * stride x stride pixels, plus those unlike their block's), into far_bins (VOXAO_BINS per
+ * entry, already compensated); voxao_resolve_bins then combines every receiver's own near
+ * hits with the far bins of its source far_src[k]. */
+__kernel void voxao_far_bins(__global const float4 *pos_voxel, __global const float4 *normal,
+                             __global const int *far_list, const int n_far,
+                             VOXAO_H4_VOLUME elements, const int4 dims, const float radius,
+                             __global float *far_bins, __global uint4 *work,
+                             __global const int4 *levels, __global const float4 *oct_vec,
+                             __global const float4 *oct_pos, __global const uint *count) {
+    const int i = get_global_id(0);
+    if (i >= n_far) return;
+    const int k = far_list[i];
+    float far[VOXAO_BINS], comp[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q) far[q] = comp[q] = 0.0f;
+    float3 x, n, t, b;
+    int4 lo, hi;
+    uint4 counters = (uint4)(0u);
+    const float4 p = pos_voxel[k];
+    if (voxao_receiver(elements, p, normal[k], radius, dims, &x, &n, &lo, &hi) == 1) {
+        voxao_tangent_frame(n, &t, &b);
+        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+                                  x - p.xyz, radius, lo, hi, 0, 1, far, comp);
+    }
+    for (int q = 0; q < VOXAO_BINS; ++q) far_bins[(size_t)i * VOXAO_BINS + q] = far[q] - comp[q];
+    work[i] = counters;
+}
+
+__kernel void voxao_resolve_bins(const int n_list, __global const int *far_src,
+                                 __global const float *far_bins,
+                                 __global const uchar *near_hits, __global float *occlusion) {
+    const int k = get_global_id(0);
+    if (k >= n_list) return;
+    float far[VOXAO_BINS], near[VOXAO_BINS];
+    const size_t f0 = (size_t)far_src[k] * VOXAO_BINS;
+    for (int q = 0; q < VOXAO_BINS; ++q) {
+        far[q] = far_bins[f0 + q];
+        near[q] = (float)near_hits[(size_t)k * VOXAO_BINS + q] *
+                  (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
+    }
+    occlusion[k] = voxao_resolve_hybrid(near, far);
+}

@@ -73,6 +73,11 @@ class AOSettings:
     inside them (the per-bin cap keeps the overlap from counting twice).
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
+    far_stride: the hybrid's sparse far field in images: summed for one receiver per block
+    of far_stride x far_stride pixels (and for receivers unlike their block's anchor), the
+    others reuse its bins (1 = every pixel, the default: 2 halves the far-field time but
+    raised the bunny's RMSE at 256x256 from 0.0149 to 0.0175, measured; see
+    :func:`voxao_cl.hybrid.far_sources`).
     seed: the hybrid's per-pixel sample rotation. The hybrid always walks the pyramid (its
     empty-space skipping is exact); ``skip=False`` turns its far-field aggregates off.
     """
@@ -94,6 +99,7 @@ class AOSettings:
     near_rays: int = 1
     denoise_px: int = 1
     seed: int = 0
+    far_stride: int = 1
 
     def __post_init__(self):
         hybrid = self.method == 'hybrid'
@@ -139,6 +145,9 @@ class AOSettings:
             if not (isinstance(self.denoise_px, (int, np.integer)) and 0 <= self.denoise_px <= 8):
                 raise VoxaoError(f'denoise_px must be a whole number from 0 to 8, got '
                                  f'{self.denoise_px!r}')
+            if not (isinstance(self.far_stride, (int, np.integer)) and 1 <= self.far_stride <= 8):
+                raise VoxaoError(f'far_stride must be a whole number from 1 to 8, got '
+                                 f'{self.far_stride!r}')
             if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
                 raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
                                  f'{self.near_rays!r}')
@@ -325,6 +334,8 @@ class Unprojector:
                            up_s, forward, np.float32(grid.voxel_size), np.float32(near),
                            np.float32(far), pos.data, nrm.data)
             stats['unproject_ms'] = event_ms(e2)
+        stats['device_bytes_unproject'] = sum(a.nbytes for a in (depth_dev, normal_dev,
+                                                                  pixel_list, count, pos, nrm))
         return pixel_list, pos, nrm, n, stats
 
 
@@ -417,7 +428,8 @@ class AOEstimator:
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
         stats = {'schedule': schedule, 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0,
-                 'skip': bool(self.settings.skip), 'far_field': float(self.settings.far_field)}
+                 'skip': bool(self.settings.skip), 'far_field': float(self.settings.far_field),
+                 'device_bytes_ao': occlusion.nbytes + work.nbytes}
         if n == 0:
             return occlusion, stats
         storage = self.volume.storage

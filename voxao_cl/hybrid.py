@@ -24,6 +24,43 @@ HYBRID_LOCAL_SIZE = 64  # wanted; Runtime.local_size clips it
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
 NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
+#: sparse far field: a receiver takes its block anchor's far bins only when their normals
+#: are within this cosine (and on the same side of the tangent frame's seam, n.z = 0)...
+FAR_SHARE_COS = 0.95
+#: ... and it lies within this many voxels of the anchor's tangent plane and of the anchor
+FAR_SHARE_PLANE_VOX = 0.25
+FAR_SHARE_DIST_VOX = 1.5
+
+
+def far_sources(pixels, pos_voxel, normals, width, stride):
+    """The sparse far field's plan for n receivers: (far_list (m,) int32 receiver indices to
+    sum the far field for, far_src (n,) int32 index into far_list of each receiver's source).
+
+    pixels (n,) pixel indices of an image ``width`` pixels wide; pos_voxel, normals (n, 3).
+    One anchor per block of stride x stride pixels (its lowest pixel index); a receiver
+    shares its anchor's far bins when it lies on the anchor's surface (same facing, near its
+    tangent plane), else it is summed itself, so silhouettes and creases keep their own."""
+    n = len(pixels)
+    x, y = pixels % width, pixels // width
+    block = (y // stride) * (-(-width // stride)) + x // stride
+    order = np.lexsort((pixels, block))
+    first = np.ones(n, bool)
+    first[1:] = block[order][1:] != block[order][:-1]
+    anchor_of_block = np.empty(n, np.int64)
+    starts = np.flatnonzero(first)
+    anchor_of_block[order] = order[starts[np.cumsum(first) - 1]]
+    a = anchor_of_block
+    na, pa = normals[a], pos_voxel[a]
+    d = pos_voxel - pa
+    share = ((normals * na).sum(1) >= FAR_SHARE_COS) & ((normals[:, 2] >= 0) == (na[:, 2] >= 0))
+    share &= np.abs((d * na).sum(1)) <= FAR_SHARE_PLANE_VOX
+    share &= (d * d).sum(1) <= FAR_SHARE_DIST_VOX ** 2
+    share &= np.isfinite(d).all(1)
+    src = np.where(share, a, np.arange(n))
+    far_list = np.flatnonzero(src == np.arange(n)).astype(np.int32)
+    index = np.full(n, -1, np.int64)
+    index[far_list] = np.arange(len(far_list))
+    return far_list, index[src].astype(np.int32)
 
 
 class HybridEstimator(AOEstimator):
@@ -60,10 +97,12 @@ class HybridEstimator(AOEstimator):
         """Ray origin offset for receivers up to ``eye_distance_world`` from the eye."""
         return NEAR_OFFSET * self.bvh.diagonal + NEAR_OFFSET_ULPS * eye_distance_world
 
-    def run(self, pos_voxel, normal_list, n, pixel_list=None, eye_distance_world=0.0):
+    def run(self, pos_voxel, normal_list, n, pixel_list=None, eye_distance_world=0.0,
+            image_width=None):
         """Occlusion sums (n,) float32 (device array) and stats for n receivers on the true
         surface. pixel_list: (n,) int32 device array of pixel indices (the sample keys;
-        default 0..n-1)."""
+        default 0..n-1). image_width: the image's width in pixels, when the receivers are
+        its pixels: then the far field is summed sparsely (``settings.far_stride``)."""
         rt, queue = self.runtime, self.runtime.queue
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
@@ -72,12 +111,15 @@ class HybridEstimator(AOEstimator):
                  'near_radius_world': self.near_world}
         if n == 0:
             return occlusion, stats
-        if pixel_list is None:
+        own_pixel_list = pixel_list is None
+        if own_pixel_list:
             pixel_list = cla.arange(queue, 0, max(n, 1), 1, dtype=np.int32)
         storage, pyramid = self.volume.storage, self.volume.pyramid
         nodes, tris = self.bvh.to_device(rt)
         bins = self.settings.rings * self.settings.sectors
         near_hits = cla.empty(queue, max(n, 1) * bins, np.uint8)
+        stats['device_bytes_ao'] = occlusion.nbytes + work.nbytes + near_hits.nbytes + (
+            pixel_list.nbytes if own_pixel_list else 0)
         defines = self._defines(HYBRID_LOCAL_SIZE, pyramid.start_level(self.radius_vox, 1))
         near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
         far = rt.kernel('hybrid.cl', 'voxao_ao_hybrid', **defines)
@@ -104,13 +146,75 @@ class HybridEstimator(AOEstimator):
             stats['near_ms'] += ms[0]
             stats['far_ms'] += ms[1]
             return sum(ms)
-        run_in_chunks(rt, n, launch, stats)
+        stride = int(getattr(self.settings, 'far_stride', 1))
+        if stride > 1 and image_width and pixel_list is not None and not own_pixel_list:
+            self._run_sparse(pos_voxel, normal_list, n, pixel_list, int(image_width), stride,
+                             near_hits, occlusion, work, stats, launch_near=(
+                                 near, near_local, eps, seed), far_local=far_local,
+                             defines=defines)
+        else:
+            run_in_chunks(rt, n, launch, stats)
         totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
                      near_rays=n * bins * int(self.settings.near_rays))
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
+
+    def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, width, stride, near_hits,
+                    occlusion, work, stats, launch_near, far_local, defines):
+        """Near rays for every receiver, the far field for the sparse set, then the bins
+        combined per receiver (see :func:`far_sources`)."""
+        rt, queue = self.runtime, self.runtime.queue
+        near, near_local, eps, seed = launch_near
+        storage, pyramid = self.volume.storage, self.volume.pyramid
+        nodes, tris = self.bvh.to_device(rt)
+        bins = self.settings.rings * self.settings.sectors
+        pix = pixel_list.get()[:n].astype(np.int64)
+        pos = pos_voxel.get().reshape(-1, 4)[:n, :3]
+        nrm = normal_list.get().reshape(-1, 4)[:n, :3]
+        far_list, far_src = far_sources(pix, pos, nrm, width, stride)
+        m_far = len(far_list)
+        far_list_dev = cla.to_device(queue, far_list)
+        far_src_dev = cla.to_device(queue, far_src)
+        far_bins = cla.empty(queue, max(m_far, 1) * bins, np.float32)
+        stats['device_bytes_ao'] += far_list_dev.nbytes + far_src_dev.nbytes + far_bins.nbytes
+        stats.update(far_receivers=int(m_far), far_stride=stride)
+
+        def launch_near_chunk(k0, m):
+            pos_s, nrm_s, pix_s, hits = (
+                sub_region(buf, k0, m, width_b) for buf, width_b in
+                ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
+                 (near_hits.data, bins)))
+            e = near(queue, (round_up(m, near_local), bins), (near_local, 1), pos_s, nrm_s,
+                     np.int32(m), nodes, tris, pix_s, self.grid_local,
+                     np.float32(self.near_world), eps, seed, hits)
+            stats['near_ms'] += event_ms(e)
+            return event_ms(e)
+        far = rt.kernel('hybrid.cl', 'voxao_far_bins', **defines)
+        far_local = rt.local_size(HYBRID_LOCAL_SIZE, far)
+
+        def launch_far_chunk(i0, m):
+            lst, fb, wrk = (sub_region(buf, i0, m, width_b) for buf, width_b in
+                            ((far_list_dev.data, 4), (far_bins.data, 4 * bins),
+                             (work.data, 16)))
+            e = far(queue, (round_up(m, far_local),), (far_local,), pos_voxel.data,
+                    normal_list.data, lst, np.int32(m), storage.mem,
+                    np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox), fb, wrk,
+                    pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
+                    pyramid.count.data)
+            stats['far_ms'] += event_ms(e)
+            return event_ms(e)
+        run_in_chunks(rt, n, launch_near_chunk, stats)
+        launches = stats['ao_launches']
+        run_in_chunks(rt, m_far, launch_far_chunk, stats)
+        resolve = rt.kernel('hybrid.cl', 'voxao_resolve_bins', **defines)
+        r_local = rt.local_size(HYBRID_LOCAL_SIZE, resolve)
+        e = resolve(queue, (round_up(n, r_local),), (r_local,), np.int32(n), far_src_dev.data,
+                    far_bins.data, near_hits.data, occlusion.data)
+        stats['resolve_ms'] = event_ms(e)
+        stats['ao_ms'] += stats['resolve_ms']
+        stats['ao_launches'] += launches + 1
 
     def occlusion_voxel(self, pos_voxel, normals):
         n = len(pos_voxel)

@@ -121,6 +121,19 @@ class Scene:
             points = self.mesh.bounds[:1]
         return np.stack([points.min(axis=0) - grow, points.max(axis=0) + grow])
 
+    def device_bytes(self) -> int:
+        """Bytes of the device buffers the scene holds across frames (measured sizes of the
+        pyopencl buffers: the BVH, the voxel elements and their storage, the pyramid)."""
+        held = list(self.bvh.to_device(self.runtime))
+        vol = self.volume
+        held.append(vol.elements_buffer.data)
+        if vol.storage.mem is not None and vol.storage.mem is not vol.elements_buffer.data:
+            held.append(vol.storage.mem)
+        if vol._pyramid is not None:
+            pyr = vol._pyramid
+            held += [pyr.oct_vec.data, pyr.oct_pos.data, pyr.count.data, pyr.levels_dev.data]
+        return int(sum(m.size for m in held))
+
     def default_camera(self, width=512, height=512) -> Camera:
         return Camera.default_for_bounds(self.mesh.bounds, width, height)
 
@@ -140,10 +153,12 @@ class Scene:
         t0 = time.perf_counter()
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
         stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
+        gbuffer_bytes = int(gbuf.stats.get('device_bytes_gbuffer', 0))
         stats['air_carved_voxels'] = self.carve_seen_air(camera, gbuf.pos_world, gbuf.mask)
         result = self._shade(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
                              gbuf.normal_world, estimator, gbuf.pos_world)
         result.stats.update(stats)
+        result.stats['device_bytes_frame'] += gbuffer_bytes
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
         result.object_id = gbuf.object_id
         return result
@@ -259,7 +274,8 @@ class Scene:
                                                               kind, near, far)
         if isinstance(estimator, HybridEstimator):
             occlusion, ao_stats = estimator.run(pos, nrm, n, pixel_list,
-                                                _max_eye_distance(camera, self.mesh))
+                                                _max_eye_distance(camera, self.mesh),
+                                                image_width=camera.width)
         else:
             occlusion, ao_stats = estimator.run(pos, nrm, n)
         stats.update(ao_stats)
@@ -278,6 +294,11 @@ class Scene:
             stats['denoise_ms'] = 1e3 * (time.perf_counter() - t0)
         stats.update(method=estimator.settings.method, radius_world=float(self.radius),
                      **self.setup_stats)
+        # device buffers: held by the scene, and allocated for this frame (G-buffer added
+        # by render)
+        stats['device_bytes_scene'] = self.device_bytes()
+        stats['device_bytes_frame'] = int(stats.get('device_bytes_unproject', 0)
+                                          + stats.get('device_bytes_ao', 0))
         return AOResult(visibility, camera, stats, normals)
 
 
