@@ -14,6 +14,10 @@ from voxao_cl import VoxaoError
 from voxao_cl import batch
 from voxao_cl.cli import main
 
+# `python -m` puts the working directory first on sys.path: run the subprocesses from here,
+# not from the checkout, whose source tree would shadow the installed package
+HERE = os.path.dirname(os.path.abspath(__file__))
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEMO = REPO / 'data' / 'demo_scene.obj'
 DEVICE = os.environ.get('VOXAO_TEST_DEVICE')
@@ -183,7 +187,7 @@ def test_killed_run_resumes(tmp_path, runtime):
            '--workers', '1', '--chunk', '20', '--no-progress']
     if DEVICE:
         cmd += ['--device', DEVICE]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, cwd=HERE,
                             stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120

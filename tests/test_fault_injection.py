@@ -19,6 +19,10 @@ import time
 
 import pytest
 
+# `python -m` puts the working directory first on sys.path: run the subprocesses from here,
+# not from the checkout, whose source tree would shadow the installed package
+HERE = os.path.dirname(os.path.abspath(__file__))
+
 OUTPUTS = (('--out', 'o.png'), ('--npy', 'o.npy'), ('--json', 'o.json'), ('--anim', 'o.gif'))
 RENDER = ['render', '--orbit', '3', '--size', '48x40', '--resolution', '24']
 
@@ -64,7 +68,7 @@ def _env():
 def test_signals_at_random_moments_leave_an_old_or_new_set(runtime, tmp_path):
     ref = _layout(tmp_path / 'ref')
     t0 = time.perf_counter()
-    done = subprocess.run(_command(ref), capture_output=True, env=_env(), timeout=600)
+    done = subprocess.run(_command(ref), capture_output=True, env=_env(), timeout=600, cwd=HERE)
     duration = time.perf_counter() - t0
     assert done.returncode == 0, done.stderr
     assert not any(_old(ref).values())
@@ -76,7 +80,7 @@ def test_signals_at_random_moments_leave_an_old_or_new_set(runtime, tmp_path):
         sig = (signal.SIGINT, signal.SIGTERM)[trial % 2]
         delay = rng.uniform(0.05, 1.1 * duration)
         proc = subprocess.Popen(_command(paths), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, env=_env(), preexec_fn=_default_sigint)
+                                stderr=subprocess.PIPE, env=_env(), preexec_fn=_default_sigint, cwd=HERE)
         time.sleep(delay)
         proc.send_signal(sig)
         err = proc.communicate(timeout=600)[1].decode()
@@ -111,7 +115,7 @@ def test_write_failure_at_each_output_leaves_the_old_set(runtime, tmp_path, flag
     paths = _layout(tmp_path, separate=True)
     folder = paths[flag].parent
     proc = subprocess.Popen(_command(paths), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, env=_env())
+                            stderr=subprocess.PIPE, env=_env(), cwd=HERE)
     assert _wait_for_pocl(proc), proc.communicate()[1]
     proc.send_signal(signal.SIGSTOP)
     try:
@@ -139,7 +143,7 @@ def test_disk_full_inside_a_file_leaves_the_old_set(runtime, tmp_path):
         pytest.skip(f'cannot mount a tmpfs here: {mounted.stderr.decode().strip()}')
     try:
         paths['--npy'].write_bytes(b'old o.npy')
-        proc = subprocess.run(_command(paths), capture_output=True, env=_env(), timeout=600)
+        proc = subprocess.run(_command(paths), capture_output=True, env=_env(), timeout=600, cwd=HERE)
         err = proc.stderr.decode().strip().splitlines()
         assert proc.returncode == 2, err
         assert err[-1].startswith('voxao: error: cannot write --npy') and ('space' in err[-1] or 'disk full' in err[-1]), err

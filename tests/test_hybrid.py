@@ -24,8 +24,8 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured at the apex, resolution 64, R = 0.4 (error = estimate - exact): 60 degrees -0.012
-# to -0.043, 90 degrees -0.012, 120 degrees -0.005 to -0.01. The rest is the far field seeing
+# Measured max error at the apex, resolution 64, R = 0.4: 0.043 at 60 degrees, 0.021 at 90,
+# 0.024 at 120 (too dark). The rest is the far field seeing
 # the walls' voxel staircases edge-on beyond the rays' reach (central differences: -0.16).
 @pytest.mark.parametrize('opening_deg', [60.0, 90.0, 120.0])
 def test_v_groove_apex(runtime, opening_deg):
