@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import VoxaoError
+from .estimators import REGISTRY, VOXEL, names
 from .runtime import event_ms, round_up
 
 try:
@@ -26,7 +27,9 @@ try:
 except Exception:  # pragma: no cover - reported by runtime.get_runtime
     cl = cla = None
 
-METHODS = ('hybrid', 'binned', 'formfactor')
+#: the voxel methods (they shade arbitrary points too: bakes, object-space AO); every method,
+#: screen-space ones included, is in :data:`voxao_cl.estimators.REGISTRY`
+METHODS = names(VOXEL)
 # VOXAO_METHOD in cl/ao.h; the hybrid estimator (cl/hybrid.cl) uses the binned sums
 METHOD_IDS = {'formfactor': 0, 'binned': 1, 'hybrid': 1}
 SCHEDULES = ('auto', 'item', 'group')
@@ -47,9 +50,10 @@ COMPACT_LOCAL_SIZE = 64
 class AOSettings:
     """What the estimator computes. Lengths in world units unless the name says voxels.
 
-    radius_world: AO radius R. method: 'hybrid' (default: exact near field by short rays,
-    voxel far field, see :mod:`voxao_cl.hybrid`), 'binned' (occlusion-aware voxel sum) or
-    'formfactor' (the plain sum of the report). rings x sectors: the direction bins of equal
+    radius_world: AO radius R. method: a name of :data:`voxao_cl.estimators.REGISTRY`:
+    'hybrid' (default: exact near field by short rays, voxel far field, see
+    :mod:`voxao_cl.hybrid`), 'binned' (occlusion-aware voxel sum), 'formfactor' (the plain sum
+    of the report), or the screen-space 'ssao' and 'gtao' (:mod:`voxao_cl.baselines`). rings x sectors: the direction bins of equal
     cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels (adapted
     per receiver to the free space along the normal, see cl/ao.h); default 1.5 for the voxel
     methods and 0 for the hybrid, whose near field covers the receiver's own voxel band (a
@@ -105,7 +109,7 @@ class AOSettings:
         if not (isinstance(r, (int, float, np.floating, np.integer)) and not isinstance(r, bool)
                 and np.isfinite(r) and r > 0):
             raise VoxaoError(f'AO radius must be a positive number, got {r!r}')
-        for name, value, allowed in (('method', self.method, METHODS),
+        for name, value, allowed in (('method', self.method, tuple(REGISTRY)),
                                      ('schedule', self.schedule, SCHEDULES),
                                      ('stencil', self.stencil, STENCILS)):
             if value not in allowed:
@@ -367,6 +371,29 @@ class AOEstimator:
         self.radius_clamped = self.radius_vox > reach
         self.radius_vox = min(self.radius_vox, reach)
 
+    @classmethod
+    def for_scene(cls, inputs, settings: AOSettings) -> 'AOEstimator':
+        """The estimator over a scene's :class:`voxao_cl.estimators.EstimatorInputs`."""
+        return cls(inputs.runtime, inputs.volume, settings)
+
+    def shade(self, frame):
+        """(H, W) float32 visibility (NaN on background) and stats of a
+        :class:`voxao_cl.estimators.Frame`: its receivers in the grid, summed here."""
+        self.check_storage()
+        receivers = frame.receivers()
+        occlusion, stats = self.run_receivers(receivers, frame)
+        return frame.scatter(occlusion, receivers), {**receivers.stats, **stats}
+
+    def check_storage(self):
+        """VoxaoError when the voxel storage was released: the kernels would read freed
+        memory (a crash, not an error)."""
+        if self.volume.storage.mem is None:
+            raise VoxaoError('the voxel storage of this scene was released; build a new Scene')
+
+    def run_receivers(self, receivers, frame):
+        """Occlusion sums (device array) and stats of a frame's receivers."""
+        return self.run(receivers.pos_voxel, receivers.normal_list, receivers.count)
+
     def choose_schedule(self, n_pixels: int) -> str:
         """'item' unless the device cannot be filled by one item per pixel.
 
@@ -411,8 +438,7 @@ class AOEstimator:
         """Occlusion sums (n,) float32 (device array) for n listed receivers, and stats
         (kernel time, schedule, and the work done and skipped)."""
         rt, queue = self.runtime, self.runtime.queue
-        if self.volume.storage.mem is None:  # a released buffer would be read by the kernel
-            raise VoxaoError('the voxel storage of this scene was released; build a new Scene')
+        self.check_storage()
         schedule = self.choose_schedule(n)
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
@@ -470,6 +496,7 @@ class AOEstimator:
     def occlusion_at(self, points_world, normals_world) -> np.ndarray:
         """Occlusion sums (N,) float32 at arbitrary world points (N, 3) with normals (N, 3):
         object-space AO, and the way tests probe closed-form scenes."""
+        self.check_storage()
         pts = np.asarray(points_world, np.float64).reshape(-1, 3)
         nrm = np.asarray(normals_world, np.float64).reshape(-1, 3)
         occ, self.last_stats = self.occlusion_voxel(

@@ -164,6 +164,10 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
     if samples is not None:
         raise VoxaoError(f'samples are for the reference method; {method!r} takes a '
                          'resolution')
+    from .estimators import VOXEL, get, names
+    if get(method).family != VOXEL:  # screen-space methods shade a G-buffer, not points
+        raise VoxaoError(f'{method!r} works in screen space and cannot shade points; bake '
+                         f'with one of {", ".join(names(VOXEL) + (REFERENCE,))}')
     t0 = time.perf_counter()
     if scene is None:
         scene = Scene(mesh, resolution=DEFAULT_RESOLUTION if resolution is None else resolution,

@@ -86,6 +86,12 @@ class _ScreenSpaceAO:
     method = ''
     kernel_name = ''
 
+    @classmethod
+    def for_scene(cls, inputs, settings, **options) -> 'ScreenSpaceEstimator':
+        """This method as a scene's estimator (see :mod:`voxao_cl.estimators`)."""
+        return ScreenSpaceEstimator(cls(runtime=inputs.runtime, **options), settings,
+                                    inputs.volume)
+
     def __init__(self, runtime=None):
         self.runtime = get_runtime(runtime)
         self.kernel = self.runtime.kernel(KERNEL_FILE, self.kernel_name,
@@ -134,6 +140,21 @@ class _ScreenSpaceAO:
         return AOResult(vis, cam, stats)
 
     __call__ = run
+
+
+class ScreenSpaceEstimator:
+    """A screen-space method as a :class:`voxao_cl.scene.Scene` estimator: it reads the
+    frame's G-buffer only (no voxel grid), for AO radius ``settings.radius_world``.
+    ``volume`` is the scene's gradient volume it was made for (unread; a scene refuses
+    another scene's estimators)."""
+
+    def __init__(self, method: _ScreenSpaceAO, settings, volume):
+        self.method, self.settings, self.volume = method, settings, volume
+
+    def shade(self, frame):
+        """(H, W) float32 visibility and stats of a :class:`voxao_cl.estimators.Frame`."""
+        result = self.method.run(frame.gbuffer, self.settings.radius_world)
+        return result.visibility, result.stats
 
 
 class SSAO(_ScreenSpaceAO):

@@ -75,8 +75,9 @@ _ID = re.compile(r'^[A-Za-z0-9_][A-Za-z0-9._-]*$')
 
 # -- settings ---------------------------------------------------------------------------------
 def _choices(name):
-    from .ao import METHODS, SCHEDULES
-    return {'method': METHODS, 'schedule': SCHEDULES,
+    from .ao import SCHEDULES
+    from .estimators import names  # render jobs take every method of the registry
+    return {'method': names(), 'schedule': SCHEDULES,
             'storage': ('auto', 'image3d', 'image2d_array', 'buffer'),
             'png_bits': (8, 16)}[name]
 
@@ -598,7 +599,7 @@ def _render(job, folder, runtime, scenes):
         views.append({'eye': cam.eye.tolist(), 'target': cam.target.tolist(),
                       'up': cam.up.tolist(), 'fov_deg': cam.fov_deg,
                       'width': cam.width, 'height': cam.height,
-                      'stats': _jsonable(res.stats)})
+                      'stats': _jsonable(dict(res.stats))})
     t3 = time.perf_counter()
     times = {'scene_ms': 1e3 * (t1 - t0), 'compute_ms': 1e3 * (t2 - t1),
              'write_ms': 1e3 * (t3 - t2), 'scene_reused': reused}
@@ -626,7 +627,8 @@ def _bake(job, folder, runtime, scenes):
     else:
         target, uv, reused = scenes.get(job, runtime)
         mesh = target.mesh
-        common.update(method=s.get('method', 'binned'))
+        from .estimators import DEFAULT_METHOD  # the API's default, as bake_vertices
+        common.update(method=s.get('method', DEFAULT_METHOD))
     t1 = time.perf_counter()
     vis, stats = bake_vertices(target, **common)
     texture = None

@@ -20,7 +20,10 @@ own parameter list):
   ``formfactor``: the voxel estimators (far field kappa 2) at each resolution;
   ``binned-exact`` (pyramid skipping on, far field 0) and ``binned-full`` (no skipping: the
   whole neighbourhood). ``NAME=64,128`` restricts a voxel method to those resolutions.
-* ``ssao`` (samples, default 8,16,32) and ``gtao`` (slices x steps, default 2x4,4x8,8x16).
+* ``ssao`` (samples, default 8,16,32) and ``gtao`` (slices x steps, default 2x4,4x8,8x16):
+  the screen-space methods, each with the sweep of its registry entry.
+
+The voxel and screen-space methods are those of :data:`voxao_cl.estimators.REGISTRY`.
 * ``raytrace``: the project's reference renderer at 4, 8, ..., 1024 rays per pixel (seed 1,
   the converged reference uses seed 0).
 * ``objectspace``: AO for every surface voxel of the model (centres of voxels with a
@@ -45,22 +48,24 @@ import time
 
 import numpy as np
 
+from . import estimators
 from .errors import VoxaoError
 
 HELP = 'benchmark every AO method: time against error, Pareto front, figures'
 
-VOXEL_METHODS = {  # name -> AOSettings changes
-    'hybrid': dict(method='hybrid', skip=True, far_field=2.0),
-    'binned': dict(method='binned', skip=True, far_field=2.0),
-    'formfactor': dict(method='formfactor', skip=True, far_field=2.0),
+VOXEL_METHODS = {  # name -> AOSettings changes: every registry voxel method, and variants
+    **{name: dict(method=name, skip=True, far_field=2.0)
+       for name in estimators.names(estimators.VOXEL)},
     'binned-exact': dict(method='binned', skip=True, far_field=0.0),
     'binned-full': dict(method='binned', skip=False, far_field=0.0),
 }
-DEFAULT_PARAMS = {'ssao': [8, 16, 32], 'gtao': ['2x4', '4x8', '8x16'],
+#: the registry's screen-space methods: their sweeps are their registry entries'
+SCREEN_METHODS = estimators.names(estimators.SCREEN)
+DEFAULT_PARAMS = {**{name: list(estimators.get(name).sweep) for name in SCREEN_METHODS},
                   'raytrace': [4, 8, 16, 32, 64, 128, 256, 512, 1024]}
-ALL_METHODS = tuple(VOXEL_METHODS) + ('ssao', 'gtao', 'raytrace', 'objectspace')
+ALL_METHODS = tuple(VOXEL_METHODS) + SCREEN_METHODS + ('raytrace', 'objectspace')
 DEFAULT_METHODS = ALL_METHODS
-IMAGE_METHODS = tuple(VOXEL_METHODS) + ('ssao', 'gtao', 'raytrace')
+IMAGE_METHODS = tuple(VOXEL_METHODS) + SCREEN_METHODS + ('raytrace',)
 DEFAULT_RESOLUTIONS = (64, 128, 256)
 DEFAULT_RADII = (0.1,)
 DEFAULT_REF_SE = 0.004
@@ -89,25 +94,18 @@ def parse_methods(items) -> dict:
             values = None
             if params:
                 values = [p.strip() for p in params.split(',') if p.strip()]
-                if name in ('ssao', 'raytrace') or name in VOXEL_METHODS \
-                        or name == 'objectspace':
+                if name in SCREEN_METHODS:  # checked against the entry's sweep parameters
+                    for v in values:
+                        estimators.get(name).sweep_options(v)
+                else:
                     try:
                         values = [int(v) for v in values]
                     except ValueError:
                         raise VoxaoError(f'{name}={params}: expected whole numbers') from None
-                else:  # gtao SLICESxSTEPS
-                    for v in values:
-                        if not _gtao_pair(v):
-                            raise VoxaoError(f'gtao={params}: expected SLICESxSTEPS such as 4x8')
             out[name] = values
     if not out:
         raise VoxaoError('no bench method given')
     return out
-
-
-def _gtao_pair(text):
-    a, _, b = str(text).lower().partition('x')
-    return (int(a), int(b)) if a.isdigit() and b.isdigit() else None
 
 
 def _number_list(text, kind, what):
@@ -426,7 +424,7 @@ def _sweep_mesh(mesh, rt, plan, views, radii, size, repeats, ref_samples, ref_se
                 emit(row, None, frac)
         del scene
     for name, params in plan:
-        if name not in ('ssao', 'gtao', 'raytrace'):
+        if name not in SCREEN_METHODS + ('raytrace',):
             continue
         for p in params:
             for v, (angle, cam) in enumerate(cams):
@@ -499,13 +497,10 @@ def _screen_or_rt(name, p, gb, bvh, radius_world, rt, repeats, max_config_s):
     pixels = gb.camera.width * gb.camera.height
     fg = int(gb.mask.sum())
     gbuffer_bytes = _bvh_bytes(bvh) + pixels * 40
-    if name in ('ssao', 'gtao'):
-        from .baselines import GTAO, SSAO
-        if name == 'ssao':
-            runner, config = SSAO(samples=int(p), runtime=rt), f'{int(p)} samples'
-        else:
-            slices, steps = _gtao_pair(p)
-            runner, config = GTAO(slices=slices, steps=steps, runtime=rt), f'{slices}x{steps}'
+    if name in SCREEN_METHODS:
+        entry = estimators.get(name)
+        options = entry.sweep_options(p)
+        runner, config = entry.resolve()(runtime=rt, **options), entry.sweep_label.format(**options)
         runner.run(gb, radius_world)  # warm-up
 
         def one():
@@ -853,7 +848,7 @@ def plot_scaling(rows, path):
             color, marker = METHOD_STYLE.get(meth, ('0.5', '*'))
             rs = [r for r in rows if r['mesh'] == mesh and r['method'] == meth]
             confs = list(dict.fromkeys(r['config'] for r in rs))
-            if meth in ('ssao', 'gtao') and len(confs) > 1:
+            if meth in SCREEN_METHODS and len(confs) > 1:
                 confs = [confs[len(confs) // 2]]  # the middle setting only
             for k, conf in enumerate(confs):
                 cr = [r for r in rs if r['config'] == conf]

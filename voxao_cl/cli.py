@@ -103,7 +103,8 @@ def _add_scene_flags(p):
 
 
 def build_parser():
-    from .ao import METHODS, SCHEDULES
+    from .ao import SCHEDULES
+    from .estimators import DEFAULT_METHOD, help_text, names
     from .scene import FILLS
     parser = _Parser(prog='voxao', description='Voxel-based screen-space ambient occlusion '
                      '(OpenCL).')
@@ -127,9 +128,8 @@ def build_parser():
     _add_scene_flags(p)
     p.add_argument('--resolution', type=_positive_int, default=128,
                    help='voxels along the longest axis (default 128)')
-    p.add_argument('--method', choices=METHODS, default='hybrid',
-                   help='hybrid (default: exact near field by short rays, voxel far field), '
-                   'binned or formfactor (the pure voxel methods)')
+    p.add_argument('--method', choices=names(), default=DEFAULT_METHOD,
+                   help=f'the AO method: {help_text()}')
     p.add_argument('--fill', choices=FILLS, default='auto',
                    help='solid fill: auto (default; regions the camera sees into stay air), '
                    'solid (as the mesh gives it) or surface (the shell only)')
@@ -336,17 +336,17 @@ def cmd_render(args):
 
 
 def _print_render_summary(args, png, camera, s):
+    from .estimators import SCREEN, get
     nx, ny, nz = s['grid_dims']
-    print(f"{png or '(no PNG)'}: {camera.width}x{camera.height}, {s['pixels_shaded']} pixels "
-          f"shaded, grid {nx}x{ny}x{nz} ({s['storage']}), radius {s['radius_world']:.4g} "
-          f"({s['radius_voxels']:.1f} voxels), method {s['method']}, schedule {s['schedule']}")
-    print(f"  device {s['device']} ({s['device_platform']}); ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
-          f"{s['normals_ms']:.1f}, gbuffer {s['gbuffer_ms']:.1f}, unproject "
-          f"{s['compact_ms'] + s['unproject_ms']:.2f}, ao {s['ao_ms']:.1f}")
-    print(f"  skipped: {s['pixels_skipped_background']} background pixels, "
-          f"{s['nodes_skipped_empty']} brick visits (empty), "
-          f"{s.get('voxelize_voxels_not_voxelized', 0)} voxels not voxelized; "
-          f"{s['voxel_lookups'] / 1e6:.1f}M voxel lookups, {s['far_terms']} far-field terms")
+    head = (f"{png or '(no PNG)'}: {camera.width}x{camera.height}, {s['pixels_shaded']} "
+            f"pixels shaded, grid {nx}x{ny}x{nz} ({s['storage']}), radius "
+            f"{s['radius_world']:.4g}")
+    if get(s['method']).family == SCREEN:  # no voxel work: the G-buffer only
+        print(f"{head}, method {s['method']} (screen space)")
+        print(f"  device {s['device']} ({s['device_platform']}); ms: gbuffer "
+              f"{s['gbuffer_ms']:.1f}, ao {s['ao_ms']:.1f}")
+    else:
+        _print_voxel_summary(head, s)
     if args.orbit:
         o = s['orbit']
         print(f"  {args.anim}: {o['frames']} views, first frame {o['first_frame_ms']:.0f} ms "
@@ -356,6 +356,17 @@ def _print_render_summary(args, png, camera, s):
                   'mesh; they are all background', file=sys.stderr)
     elif s.get('warning'):
         print(f"voxao: warning: {s['warning']}", file=sys.stderr)
+
+
+def _print_voxel_summary(head, s):
+    print(f"{head} ({s['radius_voxels']:.1f} voxels), method {s['method']}, schedule {s['schedule']}")
+    print(f"  device {s['device']} ({s['device_platform']}); ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
+          f"{s['normals_ms']:.1f}, gbuffer {s['gbuffer_ms']:.1f}, unproject "
+          f"{s['compact_ms'] + s['unproject_ms']:.2f}, ao {s['ao_ms']:.1f}")
+    print(f"  skipped: {s['pixels_skipped_background']} background pixels, "
+          f"{s['nodes_skipped_empty']} brick visits (empty), "
+          f"{s.get('voxelize_voxels_not_voxelized', 0)} voxels not voxelized; "
+          f"{s['voxel_lookups'] / 1e6:.1f}M voxel lookups, {s['far_terms']} far-field terms")
 
 
 # -- another renderer's frame: its camera matrices and depth buffer ---------------------------

@@ -9,9 +9,12 @@ the near field left open.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from .ao import AOEstimator, run_in_chunks, sub_region
+from .denoise import denoise, pixel_footprint
 from .runtime import event_ms, round_up
 
 try:
@@ -126,10 +129,22 @@ class HybridEstimator(AOEstimator):
                               eye_distance_world=float(far.max()) if n else 0.0)
         return occ.get()[:n], stats
 
+    @classmethod
+    def for_scene(cls, inputs, settings) -> 'HybridEstimator':
+        return cls(inputs.runtime, inputs.volume, settings, inputs.bvh)
 
+    def run_receivers(self, receivers, frame):
+        return self.run(receivers.pos_voxel, receivers.normal_list, receivers.count,
+                        receivers.pixel_list, frame.max_eye_distance_world)
 
-def make_estimator(runtime, volume, settings, bvh) -> AOEstimator:
-    """The estimator ``settings.method`` names, over ``volume`` (and ``bvh`` for the hybrid)."""
-    if settings.method == 'hybrid':
-        return HybridEstimator(runtime, volume, settings, bvh)
-    return AOEstimator(runtime, volume, settings)
+    def shade(self, frame):
+        """As :meth:`AOEstimator.shade`, then the edge-aware smoothing of the near-field
+        noise over the frame's positions and normals (``settings.denoise_px``)."""
+        visibility, stats = super().shade(frame)
+        if stats['pixels_shaded'] and self.settings.denoise_px:
+            t0 = time.perf_counter()
+            visibility = denoise(visibility, frame.pos_world, frame.normals,
+                                 pixel_footprint(frame.camera, frame.pos_world),
+                                 self.settings.denoise_px)
+            stats['denoise_ms'] = 1e3 * (time.perf_counter() - t0)
+        return visibility, stats

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .ao import AOEstimator, AOSettings, GradientVolume, Unprojector, normals_from_positions
+from . import estimators
+from .ao import AOSettings, GradientVolume, Unprojector, normals_from_positions
 from .camera import Camera, check_near_far
 from .errors import VoxaoError
-from .denoise import denoise, pixel_footprint
+from .estimators import EstimatorInputs, Frame, Receivers
 from .gbuffer import depth_foreground, explain_empty_depth
-from .hybrid import HybridEstimator, make_estimator
 from .mesh import as_mesh
 from .runtime import get_runtime
 
@@ -54,7 +54,8 @@ class Scene:
     (the shell only); ``solid=False`` is the same as 'surface'.
     receive_only: objects (names or ids of ``Mesh.object_names``, e.g. a GLB's nodes) that
     are shaded but cast no occlusion: they are left out of the voxel grid. Other keywords go
-    to :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias).
+    to :class:`voxao_cl.ao.AOSettings` (method, schedule, bins, bias); ``method`` is any
+    name of :data:`voxao_cl.estimators.REGISTRY`, screen-space 'ssao' and 'gtao' included.
     """
 
     def __init__(self, mesh, resolution=DEFAULT_RESOLUTION, radius=None, storage='auto',
@@ -87,7 +88,7 @@ class Scene:
         t2 = time.perf_counter()
         self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
         t3 = time.perf_counter()
-        self.estimator = make_estimator(self.runtime, self.volume, self.settings, self.bvh)
+        self.estimator = self._make_estimator(self.settings)
         self._stale_volumes = []
         self.air_carved_voxels = 0
         self.unprojector = Unprojector(self.runtime)
@@ -124,10 +125,14 @@ class Scene:
     def default_camera(self, width=512, height=512) -> Camera:
         return Camera.default_for_bounds(self.mesh.bounds, width, height)
 
-    def with_settings(self, **changes) -> 'AOEstimator':
-        """An estimator with other settings over the same gradient volume (no re-voxelizing)."""
-        return make_estimator(self.runtime, self.volume, self.settings.replace(**changes),
-                              self.bvh)
+    def with_settings(self, **changes):
+        """An estimator with other settings (``method`` any registry name) over the same
+        gradient volume and BVH (no re-voxelizing)."""
+        return self._make_estimator(self.settings.replace(**changes))
+
+    def _make_estimator(self, settings):
+        """The registry's estimator for ``settings.method`` over this scene's device data."""
+        return estimators.build(EstimatorInputs(self.runtime, self.volume, self.bvh), settings)
 
     def render(self, camera=None, estimator=None) -> AOResult:
         """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
@@ -141,8 +146,9 @@ class Scene:
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
         stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
         stats['air_carved_voxels'] = self.carve_seen_air(camera, gbuf.pos_world, gbuf.mask)
-        result = self._shade(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
-                             gbuf.normal_world, estimator, gbuf.pos_world)
+        frame = self._frame(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
+                            gbuf.normal_world, gbuf.pos_world, gbuf)
+        result = self._shade(frame, estimator)
         result.stats.update(stats)
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
         result.object_id = gbuf.object_id
@@ -161,12 +167,12 @@ class Scene:
         its receivers would be placed in this grid but summed over that one."""
         if estimator is None:
             return self.estimator
-        if not callable(getattr(estimator, 'run', None)) or not hasattr(estimator, 'volume'):
+        if not callable(getattr(estimator, 'shade', None)) or not hasattr(estimator, 'volume'):
             raise VoxaoError(f'estimator must come from scene.with_settings(...), got '
                              f'{type(estimator).__name__}')
         if any(estimator.volume is v for v in self._stale_volumes):
             # made before seen air was carved: the same settings over the carved grid
-            return make_estimator(self.runtime, self.volume, estimator.settings, self.bvh)
+            return self._make_estimator(estimator.settings)
         if estimator.volume is not self.volume:
             raise VoxaoError('this estimator belongs to another Scene (another voxel grid); '
                              'make one for this scene with scene.with_settings(...)')
@@ -195,11 +201,14 @@ class Scene:
         self._check_inside_grid(pos_world, depth, kind)
         carved = self.carve_seen_air(camera, pos_world, np.isfinite(pos_world).all(axis=-1))
         if normals is None:
-            normals = normals_from_positions(pos_world, camera.ray_origins())
+            facing = normals_from_positions(pos_world, camera.ray_origins())
         else:
-            normals = camera_facing_normals(camera, normals)
-        result = self._shade(camera, depth, kind, near or 1.0, far or 2.0, normals, estimator,
-                             pos_world)
+            facing = camera_facing_normals(camera, normals)
+        # screen-space methods read a G-buffer of the same buffer, made only if they ask
+        from .gbuffer import gbuffer_from_depth
+        frame = self._frame(camera, depth, kind, near or 1.0, far or 2.0, facing, pos_world,
+                            lambda: gbuffer_from_depth(camera, depth, kind, near, far, normals))
+        result = self._shade(frame, estimator)
         result.stats['air_carved_voxels'] = carved
         return result
 
@@ -239,7 +248,7 @@ class Scene:
             self._stale_volumes.append(self.volume)
             self.volume = GradientVolume(self.runtime, self.grid, self._storage,
                                          self.settings.stencil)
-            self.estimator = make_estimator(self.runtime, self.volume, self.settings, self.bvh)
+            self.estimator = self._make_estimator(self.settings)
             self.air_carved_voxels += carved
             self.setup_stats.update(self.volume.stats, air_carved_voxels=self.air_carved_voxels,
                                     occupied_voxels=int(self.grid.occupancy.sum()))
@@ -247,38 +256,33 @@ class Scene:
                 self.setup_stats.update(self.volume.pyramid.stats)
         return carved
 
-    def _shade(self, camera, depth, kind, near, far, normals, estimator,
-               pos_world) -> AOResult:
-        estimator = self._own_estimator(estimator)
+    def _frame(self, camera, depth, kind, near, far, normals, pos_world,
+               gbuffer_source) -> Frame:
+        """The :class:`voxao_cl.estimators.Frame` every estimator shades: normals (H, W, 3)
+        facing the camera (a pixel without a usable one gets the view direction), receivers
+        unprojected into this scene's grid on request."""
         normals = np.asarray(normals, np.float32)
         bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
         if bad.any():  # a pixel without a usable normal faces the camera
             normals = normals.copy()
             normals[bad] = -camera.ray_directions()[bad]
-        pixel_list, pos, nrm, n, stats = self.unprojector.run(camera, depth, normals, self.grid,
-                                                              kind, near, far)
-        if isinstance(estimator, HybridEstimator):
-            occlusion, ao_stats = estimator.run(pos, nrm, n, pixel_list,
-                                                _max_eye_distance(camera, self.mesh))
-        else:
-            occlusion, ao_stats = estimator.run(pos, nrm, n)
-        stats.update(ao_stats)
-        if n == 0:  # an empty view is a defined result: all background, no work done
+
+        def unproject():
+            return Receivers(*self.unprojector.run(camera, depth, normals, self.grid, kind,
+                                                   near, far))
+        return Frame(camera, depth, kind, near, far, pos_world, normals,
+                     _max_eye_distance(camera, self.mesh), unproject, gbuffer_source)
+
+    def _shade(self, frame: Frame, estimator) -> AOResult:
+        estimator = self._own_estimator(estimator)
+        visibility, stats = estimator.shade(frame)
+        if stats['pixels_shaded'] == 0:  # an empty view is a defined result: all background
             stats.update({k: stats.get(k, 0) for k in EMPTY_VIEW_ZERO_STATS})
             stats['warning'] = ('no pixel of the view sees the mesh; the image is all '
                                 'background (check --eye, --target and --fov)')
-        visibility = np.full(camera.width * camera.height, np.nan, np.float32)
-        if n:
-            visibility[pixel_list.get()[:n]] = 1.0 - np.clip(occlusion.get()[:n], 0.0, 1.0)
-        visibility = visibility.reshape(camera.height, camera.width)
-        if n and isinstance(estimator, HybridEstimator) and estimator.settings.denoise_px:
-            t0 = time.perf_counter()
-            visibility = denoise(visibility, pos_world, normals,
-                                 pixel_footprint(camera, pos_world), estimator.settings.denoise_px)
-            stats['denoise_ms'] = 1e3 * (time.perf_counter() - t0)
         stats.update(method=estimator.settings.method, radius_world=float(self.radius),
                      **self.setup_stats)
-        return AOResult(visibility, camera, stats, normals)
+        return AOResult(visibility, frame.camera, stats, frame.normals)
 
 
 #: Work counters an AO run reports; an empty view reports them as 0.
