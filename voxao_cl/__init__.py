@@ -11,7 +11,8 @@ from .voxels import VoxelGrid, voxelize
 from .bvh import BVH, Tracer
 from .gbuffer import GBuffer, gbuffer_from_depth, render_gbuffer
 from .ao import AOSettings
-from .scene import AOResult, Scene, render_ao
+from .results import AOResult, FrameStats
+from .scene import Scene, render_ao
 from .images import composite, save_npy, save_png
 from .reference import reference_ao
 from .metrics import compare
@@ -20,6 +21,6 @@ from .bake import bake_texture, bake_vertices
 __version__ = '0.1.0'
 __all__ = ['VoxaoError', 'Camera', 'Mesh', 'load_mesh', 'Runtime', 'get_runtime',
            'list_devices', 'VoxelGrid', 'voxelize', 'BVH', 'Tracer', 'GBuffer',
-           'gbuffer_from_depth', 'render_gbuffer', 'AOSettings', 'AOResult', 'Scene',
+           'gbuffer_from_depth', 'render_gbuffer', 'AOSettings', 'AOResult', 'FrameStats', 'Scene',
            'render_ao', 'composite', 'save_npy', 'save_png', 'reference_ao', 'compare',
            'bake_vertices', 'bake_texture']

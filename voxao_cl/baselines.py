@@ -11,7 +11,7 @@ behind the first hit (the depth buffer is read as a height field).
     v2 = gtao(gb, radius).visibility
 
 One class per method owns its kernel (:class:`SSAO`, :class:`GTAO`); the functions build one
-and run it once. Results are :class:`voxao_cl.scene.AOResult` with ``stats['ao_ms']`` the
+and run it once. Results are :class:`voxao_cl.results.AOResult` with ``stats['ao_ms']`` the
 kernel time (OpenCL profiling event) and the settings.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import VoxaoError
 from .runtime import event_ms, get_runtime, round_up
-from .scene import AOResult
+from .results import AOResult
 
 try:
     import pyopencl as cl
@@ -295,7 +295,7 @@ def ssao(gbuffer, radius, samples=16, runtime=None, seed=0, bias=0.0,
          length_power=2.0) -> AOResult:
     """Crytek-style SSAO of ``gbuffer`` for AO radius ``radius`` (world units).
 
-    Returns an :class:`~voxao_cl.scene.AOResult`: ``visibility`` (H, W) float32 in [0, 1],
+    Returns an :class:`~voxao_cl.results.AOResult`: ``visibility`` (H, W) float32 in [0, 1],
     NaN on background; ``stats['ao_ms']`` the kernel time and the settings. See :class:`SSAO`.
     """
     return SSAO(samples=samples, seed=seed, bias=bias, length_power=length_power,
@@ -305,7 +305,7 @@ def ssao(gbuffer, radius, samples=16, runtime=None, seed=0, bias=0.0,
 def gtao(gbuffer, radius, slices=4, steps=8, runtime=None, falloff=0.0, power=2.0) -> AOResult:
     """GTAO of ``gbuffer`` for AO radius ``radius`` (world units); see :class:`GTAO`.
 
-    Returns an :class:`~voxao_cl.scene.AOResult` as :func:`ssao` does.
+    Returns an :class:`~voxao_cl.results.AOResult` as :func:`ssao` does.
     """
     return GTAO(slices=slices, steps=steps, falloff=falloff, power=power,
                 runtime=runtime).run(gbuffer, radius)

@@ -316,7 +316,7 @@ def cmd_render(args):
                 if anim is not None:
                     anim.append(view.visibility)
                 frame_ms.append(1e3 * (time.perf_counter() - (t0 if not frame_ms else t1)))
-        s = dict(result.stats)
+        s = result.stats.as_dict()  # the JSON is the FrameStats' flat dict
         if args.orbit:
             s['orbit'] = {'frames': len(frame_ms), 'first_frame_ms': frame_ms[0],
                           'next_frame_ms_median': float(np.median(frame_ms[1:]))

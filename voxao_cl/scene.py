@@ -9,7 +9,6 @@ A new camera costs only the per-pixel work (G-buffer, compaction, unprojection, 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,27 +19,12 @@ from .errors import VoxaoError
 from .estimators import EstimatorInputs, Frame, Receivers
 from .gbuffer import depth_foreground, explain_empty_depth
 from .mesh import as_mesh
+from .results import AOResult, FrameStats
 from .runtime import get_runtime
 
 DEFAULT_RESOLUTION = 128
 DEFAULT_RADIUS_FRACTION = 0.1  # of the bounding-box diagonal
 FILLS = ('auto', 'solid', 'surface')
-
-
-@dataclass
-class AOResult:
-    """One frame. visibility: (H, W) float32 in [0, 1], NaN on background.
-    stats: grid size, pixels shaded, per-stage milliseconds (OpenCL profiling events)."""
-
-    visibility: np.ndarray
-    camera: Camera
-    stats: dict = field(default_factory=dict)
-    normals: np.ndarray = None
-    object_id: np.ndarray = None  # (H, W) int32 object seen (Mesh.object_ids), -1 background
-
-    @property
-    def mask(self) -> np.ndarray:
-        return np.isfinite(self.visibility)
 
 
 class Scene:
@@ -280,8 +264,8 @@ class Scene:
             stats.update({k: stats.get(k, 0) for k in EMPTY_VIEW_ZERO_STATS})
             stats['warning'] = ('no pixel of the view sees the mesh; the image is all '
                                 'background (check --eye, --target and --fov)')
-        stats.update(method=estimator.settings.method, radius_world=float(self.radius),
-                     **self.setup_stats)
+        stats = FrameStats.from_dict(stats, setup=self.setup_stats)
+        stats.update(method=estimator.settings.method, radius_world=float(self.radius))
         return AOResult(visibility, frame.camera, stats, frame.normals)
 
 
