@@ -97,6 +97,27 @@ inline float voxao_resolve_hybrid(const float *near, const float *far) {
     return total;
 }
 
+/* The far field of the receiver at true surface point p (voxel coordinates) with normal nrm:
+ * the compensated form-factor sums per bin into far, and the work counters (voxel lookups,
+ * far-field aggregate terms, nodes skipped as empty, nodes visited). */
+inline uint4 voxao_far_field(VOXAO_H4_VOLUME elements, int4 dims, float radius,
+                             __global const int4 *levels, __global const float4 *oct_vec,
+                             __global const float4 *oct_pos, __global const uint *count,
+                             float4 p, float4 nrm, float *far) {
+    float comp[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q) far[q] = comp[q] = 0.0f;
+    float3 x, n, t, b;
+    int4 lo, hi;
+    uint4 counters = (uint4)(0u);
+    if (voxao_receiver(elements, p, nrm, radius, dims, &x, &n, &lo, &hi) == 1) {
+        voxao_tangent_frame(n, &t, &b);
+        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+                                  x - p.xyz, radius, lo, hi, 0, 1, far, comp);
+    }
+    for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
+    return counters;
+}
+
 /* Far field and the combination, one work-item per listed receiver: pos_voxel are true
  * surface points in voxel coordinates, near_hits what voxao_near_rays found. Work counters:
  * voxel lookups, far-field aggregate terms, nodes skipped as empty, nodes visited, as
@@ -109,24 +130,13 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
                               __global const uint *count, __global const uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
-    float far[VOXAO_BINS], comp[VOXAO_BINS], near[VOXAO_BINS];
-    for (int q = 0; q < VOXAO_BINS; ++q) {
-        far[q] = comp[q] = 0.0f;
+    float far[VOXAO_BINS], near[VOXAO_BINS];
+    for (int q = 0; q < VOXAO_BINS; ++q)
         near[q] = (float)near_hits[(size_t)k * VOXAO_BINS + q] *
                   (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
-    }
-    float3 x, n, t, b;
-    int4 lo, hi;
-    uint4 counters = (uint4)(0u);
-    const float4 p = pos_voxel[k];
-    if (voxao_receiver(elements, p, normal[k], radius, dims, &x, &n, &lo, &hi) == 1) {
-        voxao_tangent_frame(n, &t, &b);
-        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
-                                  x - p.xyz, radius, lo, hi, 0, 1, far, comp);
-    }
-    for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
+    work[k] = voxao_far_field(elements, dims, radius, levels, oct_vec, oct_pos, count,
+                              pos_voxel[k], normal[k], far);
     occlusion[k] = voxao_resolve_hybrid(near, far);
-    work[k] = counters;
 }
 
 /* Sparse far field (voxao_cl/hybrid.py, far_stride > 1): the far field varies slowly across
@@ -143,19 +153,10 @@ __kernel void voxao_far_bins(__global const float4 *pos_voxel, __global const fl
     const int i = get_global_id(0);
     if (i >= n_far) return;
     const int k = far_list[i];
-    float far[VOXAO_BINS], comp[VOXAO_BINS];
-    for (int q = 0; q < VOXAO_BINS; ++q) far[q] = comp[q] = 0.0f;
-    float3 x, n, t, b;
-    int4 lo, hi;
-    uint4 counters = (uint4)(0u);
-    const float4 p = pos_voxel[k];
-    if (voxao_receiver(elements, p, normal[k], radius, dims, &x, &n, &lo, &hi) == 1) {
-        voxao_tangent_frame(n, &t, &b);
-        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
-                                  x - p.xyz, radius, lo, hi, 0, 1, far, comp);
-    }
-    for (int q = 0; q < VOXAO_BINS; ++q) far_bins[(size_t)i * VOXAO_BINS + q] = far[q] - comp[q];
-    work[i] = counters;
+    float far[VOXAO_BINS];
+    work[i] = voxao_far_field(elements, dims, radius, levels, oct_vec, oct_pos, count,
+                              pos_voxel[k], normal[k], far);
+    for (int q = 0; q < VOXAO_BINS; ++q) far_bins[(size_t)i * VOXAO_BINS + q] = far[q];
 }
 
 __kernel void voxao_resolve_bins(const int n_list, __global const int *far_src,

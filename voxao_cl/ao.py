@@ -497,13 +497,18 @@ class AOEstimator:
         """Occlusion sums (N,) float32 and stats for receivers at continuous voxel coordinates
         (N, 3) with unit normals (N, 3)."""
         n = len(pos_voxel)
-        p4 = np.zeros((n, 4), np.float32)
-        p4[:, :3] = pos_voxel
-        n4 = np.zeros((n, 4), np.float32)
-        n4[:, :3] = normals
-        queue = self.runtime.queue
-        occ, stats = self.run(cla.to_device(queue, p4), cla.to_device(queue, n4), n)
+        occ, stats = self.run(*self.receivers_on_device(pos_voxel, normals), n)
         return occ.get()[:n], stats
+
+    def receivers_on_device(self, pos_voxel, normals):
+        """(positions, normals) as padded float4 device arrays, from (N, 3) each."""
+        queue = self.runtime.queue
+        out = []
+        for a in (pos_voxel, normals):
+            a4 = np.zeros((len(a), 4), np.float32)
+            a4[:, :3] = a
+            out.append(cla.to_device(queue, a4))
+        return out
 
     def occlusion_at(self, points_world, normals_world) -> np.ndarray:
         """Occlusion sums (N,) float32 at arbitrary world points (N, 3) with normals (N, 3):

@@ -556,9 +556,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    import json
     from .export import FORMATS, export
-    from .files import atomic_path
+    from .files import write_json
     from .runtime import get_runtime
     from .scene import Scene
     ext = os.path.splitext(args.out)[1].lower()
@@ -611,17 +610,5 @@ def run(args) -> int:
     if odd:
         print('  ' + ', '.join(f'{k.replace("_", " ")}: {v}' for k, v in odd.items()))
     if args.json:
-        with atomic_path(args.json, '.json') as tmp:
-            with open(tmp, 'w') as fh:
-                json.dump(_jsonable(stats), fh, indent=1)
+        write_json(args.json, stats)
     return 0
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value

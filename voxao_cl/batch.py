@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import VoxaoError
+from .files import jsonable, write_json
 
 HELP = 'run a job file of renders and bakes on Dask distributed (local cluster by default)'
 
@@ -567,7 +568,7 @@ def run_job(job, out_dir, runtime=None, scenes=None) -> dict:
         stats = {'id': job.id, 'spec_hash': job.spec_hash, 'job': job.spec(),
                  'outputs': outputs, 'device': runtime.name, 'worker': record['worker'],
                  'times': times, **details}
-        _write_json(os.path.join(tmp, STATS), stats)
+        write_json(os.path.join(tmp, STATS), stats)
         publish_folder(tmp, job_folder(out_dir, job))
         record.update(status='done', outputs=[f'{job.id}/{name}' for name in outputs],
                       times=times)
@@ -599,7 +600,7 @@ def _render(job, folder, runtime, scenes):
         views.append({'eye': cam.eye.tolist(), 'target': cam.target.tolist(),
                       'up': cam.up.tolist(), 'fov_deg': cam.fov_deg,
                       'width': cam.width, 'height': cam.height,
-                      'stats': _jsonable(dict(res.stats))})
+                      'stats': jsonable(dict(res.stats))})
     t3 = time.perf_counter()
     times = {'scene_ms': 1e3 * (t1 - t0), 'compute_ms': 1e3 * (t2 - t1),
              'write_ms': 1e3 * (t3 - t2), 'scene_reused': reused}
@@ -652,27 +653,6 @@ def _bake(job, folder, runtime, scenes):
     times = {'scene_ms': 1e3 * (t1 - t0), 'compute_ms': 1e3 * (t2 - t1),
              'write_ms': 1e3 * (t3 - t2), 'scene_reused': reused}
     return outputs, {'bake': stats}, times
-
-
-def _write_json(path, data):
-    from .files import atomic_path
-    with atomic_path(path, '.json') as tmp:
-        with open(tmp, 'w') as fh:
-            json.dump(_jsonable(data), fh, indent=1)
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def describe(exc) -> str:
@@ -751,7 +731,7 @@ class Manifest:
 
     def add(self, record):
         self.records[record['job']] = record
-        self.fh.write(json.dumps(_jsonable(record)) + '\n')
+        self.fh.write(json.dumps(jsonable(record)) + '\n')
         self.fh.flush()
 
     def finish(self, jobs):
@@ -761,7 +741,7 @@ class Manifest:
             with open(tmp, 'w') as fh:
                 for job in jobs:
                     if job.id in self.records:
-                        fh.write(json.dumps(_jsonable(self.records[job.id])) + '\n')
+                        fh.write(json.dumps(jsonable(self.records[job.id])) + '\n')
 
 
 @dataclass

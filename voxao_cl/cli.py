@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from .errors import VoxaoError
-from .files import OutputSet, atomic_path, remove_temporaries
+from .files import OutputSet, atomic_path, remove_temporaries, write_json
 
 VECTOR_FLAGS = ('--eye', '--target', '--up', '--view-matrix', '--proj-matrix', '--intrinsics')
 _NUMBER_LIST = re.compile(r'^-?[\d.eE+-]+(,-?[\d.eE+-]+)*$')
@@ -329,9 +329,7 @@ def cmd_render(args):
         if args.composite:
             save_png(args.composite, composite(result.visibility, result.normals))
         if args.json:
-            with atomic_path(args.json, '.json') as tmp:
-                with open(tmp, 'w') as fh:
-                    json.dump(_jsonable(s), fh, indent=1)
+            write_json(args.json, s)
     _print_render_summary(args, png, camera, s)
     return 0
 
@@ -505,16 +503,6 @@ def _progress(items, enabled):
     return tqdm(items, desc='views', unit='view')
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def cmd_reference(args):
     from .images import image_format, save_npy, save_png
     from .reference import reference_ao
@@ -539,9 +527,7 @@ def cmd_reference(args):
         if args.out:
             save_png(args.out, res.visibility, args.png_bits)
         if args.json:
-            with atomic_path(args.json, '.json') as tmp:
-                with open(tmp, 'w') as fh:
-                    json.dump(_jsonable(dict(s, samples=res.samples)), fh, indent=1)
+            write_json(args.json, dict(s, samples=res.samples))
     print(f"{args.npy}: {camera.width}x{camera.height}, {s['foreground']} pixels, "
           f"{res.samples} samples/pixel ({s['passes']} passes, stopped by {s['stopped']}), "
           f"radius {s['radius']:.4g}; standard error mean {s['mean_se']:.4g} max "

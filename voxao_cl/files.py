@@ -288,3 +288,29 @@ def _default_file_mode() -> int:
     umask = os.umask(0)
     os.umask(umask)
     return 0o666 & ~umask
+
+
+def jsonable(value):
+    """``value`` as plain JSON values: numpy scalars and arrays to Python numbers and lists,
+    dict keys to strings, NaN and infinities to None (so the file is valid JSON)."""
+    import math
+    import numpy as np
+    if isinstance(value, dict) or hasattr(value, 'items'):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path, data) -> None:
+    """Write ``data`` (see :func:`jsonable`) as indented JSON through :func:`atomic_path`."""
+    import json
+    with atomic_path(path, '.json') as tmp:
+        with open(tmp, 'w') as fh:
+            json.dump(jsonable(data), fh, indent=1)

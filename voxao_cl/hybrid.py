@@ -222,15 +222,10 @@ class HybridEstimator(AOEstimator):
 
     def occlusion_voxel(self, pos_voxel, normals):
         n = len(pos_voxel)
-        p4 = np.zeros((n, 4), np.float32)
-        p4[:, :3] = pos_voxel
-        n4 = np.zeros((n, 4), np.float32)
-        n4[:, :3] = normals
-        queue = self.runtime.queue
         grid = self.volume.grid
         far = np.linalg.norm(np.asarray(pos_voxel, np.float64) * grid.voxel_size
                              + grid.origin_world - self.bvh.origin_world, axis=1)
-        occ, stats = self.run(cla.to_device(queue, p4), cla.to_device(queue, n4), n,
+        occ, stats = self.run(*self.receivers_on_device(pos_voxel, normals), n,
                               eye_distance_world=float(far.max()) if n else 0.0)
         return occ.get()[:n], stats
 
