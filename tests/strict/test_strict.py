@@ -182,3 +182,16 @@ def test_scene_render_default_schedule(strict, reference):
     if reference is not None:
         want = Scene(demo_scene(), resolution=24, device=reference).render(small_camera())
         assert np.allclose(res.visibility, want.visibility, atol=1e-4, equal_nan=True)
+
+
+@pytest.mark.parametrize('far_stride', [1, 2])
+def test_hybrid_kernels(strict, reference, far_stride):
+    """The default estimator's near rays, far field and (far_stride 2) sparse far field with
+    its resolve, on buffer storage, against the CPU driver."""
+    from voxao_cl.scene import Scene
+    kw = dict(resolution=24, storage='buffer', far_stride=far_stride, denoise_px=0)
+    res = Scene(demo_scene(), device=strict, **kw).render(small_camera())
+    assert np.isfinite(res.visibility).sum() > 10 and res.stats['method'] == 'hybrid'
+    if reference is not None:
+        want = Scene(demo_scene(), device=reference, **kw).render(small_camera())
+        assert np.allclose(res.visibility, want.visibility, atol=1e-4, equal_nan=True)
