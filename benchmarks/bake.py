@@ -3,22 +3,24 @@
     python benchmarks/bake.py [--meshes ../shared/meshes] [--ref-samples 2048]
         [--texture-size 256] [--cache DIR] [--out benchmarks/results/bake.md]
 
-* Vertex accuracy: the default bake (``bake_vertices(mesh)``: binned, N = 128, R = 0.1
-  diagonal) of every mesh against a per-vertex ray-traced reference of the same definition
-  (same points and normals, ``--ref-samples`` Sobol rays, seed 0; cached by mesh content).
+* Vertex accuracy: the default bake (``bake_vertices(mesh)``: hybrid, N = 128, R = 0.1
+  diagonal, buried receivers traced) of every mesh against a per-vertex ray-traced reference
+  of the same definition (same points and normals, ``--ref-samples`` Sobol rays, seed 0;
+  cached by mesh content), with the old voxel method ('binned') beside it for comparison.
   Also the RMSE over crease vertices (a face normal more than 30 degrees from the vertex
   normal) and the others, the count of "dark" vertices (reference V < 0.05: buried inside
   or under other geometry) with the RMSE without them (a diagnosis, not the target), and the
   reference's noise floor (root mean square standard error).
 * Texture accuracy: ``bake_texture(spot)`` against per-texel ray tracing over covered texels.
-* Speed, bunny: the voxel bake against the ray-traced bake (``method='reference'``, seed 1)
+* Speed, bunny: the default bake against the ray-traced bake (``method='reference'``, seed 1)
   at equal RMSE (log-log interpolation of the rays curve), and against
   ``igl.embree.ambient_occlusion(V, F, V, N, 64)`` (PyPI ``libigl``), whose error against our
   reference is reported too (its AO: uniform directions, no radius).
 Times are wall-clock medians of ``--repeats`` end-to-end calls (mesh in, visibility out: BVH,
 voxelization, gradient volume, pyramid and AO) after one warm-up, on the same device in the
-same process. Targets: RMSE <= 0.02 per mesh and for the texture, >= 3x faster than the
-ray-traced bake at equal RMSE, bunny to RMSE <= 0.02 in under a third of libigl's time.
+same process; the speed comparisons run round-robin (one call of each in turn). Targets:
+RMSE <= 0.02 per mesh and for the texture, >= 3x faster than the ray-traced bake at equal
+RMSE, bunny to RMSE <= 0.02 in under a third of libigl's time.
 """
 import argparse
 import hashlib
@@ -42,11 +44,12 @@ CREASE_DEG = 30.0
 DARK = 0.05  # reference visibility below this: a receiver buried in other geometry
 TARGET_RMSE = 0.02
 RT_SAMPLES = (4, 8, 16, 32, 64, 128, 256)
-# voxel configurations tried for the fastest bake at RMSE <= 0.02 (the default first)
-FAST_CONFIGS = [dict(resolution=128), dict(resolution=128, far_field=1.0),
-                dict(resolution=112, far_field=1.0), dict(resolution=96),
-                dict(resolution=96, far_field=1.0), dict(resolution=96, rings=2, sectors=4,
-                                                         far_field=1.0)]
+# bake configurations tried for the fastest bake at RMSE <= 0.02 (the default first; the
+# hybrid unless a method is named)
+FAST_CONFIGS = [dict(), dict(far_field=1.0), dict(resolution=96), dict(resolution=64),
+                dict(resolution=64, far_field=1.0), dict(resolution=64, rings=2, sectors=8),
+                dict(buried_samples=0), dict(method='binned'),
+                dict(method='binned', resolution=96, far_field=1.0)]
 
 
 def rmse(a, b):
@@ -108,6 +111,8 @@ def per_mesh(paths, args, rt):
         t, vis = timed(lambda: bake_vertices(mesh, device=rt, progress=False,
                                              return_stats=True), args.repeats)
         vis, stats = vis
+        t_binned, binned = timed(lambda: bake_vertices(mesh, method='binned', device=rt,
+                                                       progress=False), args.repeats)
         crease = crease_vertices(mesh, normals) & used
         err = vis[used] - ref[used]
         dark = used & (ref < DARK)  # diagnosis: receivers inside or under other geometry
@@ -120,7 +125,10 @@ def per_mesh(paths, args, rt):
                          ref_noise=float(np.sqrt(np.mean(se[used] ** 2))),
                          dark_vertices=int(dark.sum()),
                          rmse_not_dark=rmse(vis[used & ~dark], ref[used & ~dark]),
+                         traced_vertices=int(stats.get('buried', 0)),
                          time_s=t, ao_ms=stats['ao_ms'], setup_ms=stats['setup_ms'],
+                         buried_ms=stats.get('buried_ms', 0.0),
+                         rmse_binned=rmse(binned[used], ref[used]), time_binned_s=t_binned,
                          **{k: stats[k] for k in ('boundary_edges', 'nonmanifold_edges',
                                                   'degenerate_faces', 'normal_cancelled',
                                                   'normal_missing', 'unreferenced')}))
@@ -139,42 +147,74 @@ def texture(path, args, rt):
                                                  progress=False, return_stats=True),
                             args.repeats)
     covered = face >= 0
+    t_binned, binned = timed(lambda: bake_texture(mesh, size=size, uv=uv, device=rt,
+                                                  method='binned', progress=False),
+                             args.repeats)
     return dict(mesh=mesh.name, size=size, texels_covered=int(covered.sum()),
                 rmse=rmse(tex[covered], ref), bias=float((tex[covered] - ref).mean()),
                 ref_noise=float(np.sqrt(np.mean(se ** 2))), time_s=t,
-                ao_ms=stats['ao_ms'], texels_dilated=stats['texels_dilated'])
+                ao_ms=stats['ao_ms'], texels_dilated=stats['texels_dilated'],
+                texels_traced=int(stats.get('buried', 0)),
+                rmse_binned=rmse(binned[covered], ref), time_binned_s=t_binned)
+
+
+def timed_interleaved(fns, repeats):
+    """Median wall times and last results of several calls, timed round-robin (each warmed up
+    once first), so drifting load on a shared machine hits all of them alike."""
+    outs = [fn() for fn in fns]
+    times = [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[k] = fn()
+            times[k].append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in times], outs
 
 
 def speed(path, args, rt):
     mesh = load_mesh(path)
     ref, _, normals, used = vertex_reference(mesh, args.ref_samples, rt, args.cache)
-    out = dict(mesh=mesh.name, vertices=len(mesh.vertices), voxel=[], raytrace=[])
-    for cfg in FAST_CONFIGS:
-        t, (vis, st) = timed(lambda: bake_vertices(mesh, device=rt, progress=False,
-                                                   return_stats=True, **cfg), args.repeats)
-        out['voxel'].append(dict(config=cfg, time_s=t, rmse=rmse(vis, ref),
-                                 ao_ms=st['ao_ms'], setup_ms=st['setup_ms']))
-        print(json.dumps(out['voxel'][-1]), flush=True)
-    for spp in RT_SAMPLES:
-        t, vis = timed(lambda: bake_vertices(mesh, method='reference', samples=spp, seed=1,
-                                             device=rt, progress=False), args.repeats)
+    out = dict(mesh=mesh.name, vertices=len(mesh.vertices), bake=[], raytrace=[])
+    fns = [lambda cfg=cfg: bake_vertices(mesh, device=rt, progress=False, return_stats=True,
+                                         **cfg) for cfg in FAST_CONFIGS]
+    fns += [lambda spp=spp: bake_vertices(mesh, method='reference', samples=spp, seed=1,
+                                          device=rt, progress=False) for spp in RT_SAMPLES]
+    try:
+        import igl.embree
+        v, f = mesh.vertices, mesh.faces
+        fns.append(lambda: igl.embree.ambient_occlusion(v, f, v, normals, 64))
+    except ImportError:
+        igl = None
+    times, results = timed_interleaved(fns, args.repeats)
+    for cfg, t, (vis, st) in zip(FAST_CONFIGS, times, results):
+        out['bake'].append(dict(config=cfg, time_s=t, rmse=rmse(vis, ref),
+                                ao_ms=st['ao_ms'], setup_ms=st['setup_ms'],
+                                traced=int(st.get('buried', 0)),
+                                buried_ms=st.get('buried_ms', 0.0)))
+        print(json.dumps(out['bake'][-1]), flush=True)
+    k0 = len(FAST_CONFIGS)
+    for spp, t, vis in zip(RT_SAMPLES, times[k0:], results[k0:]):
         out['raytrace'].append(dict(params=str(spp), time_s=t, time_ms=1e3 * t,
                                     rmse=rmse(vis, ref), error=rmse(vis, ref)))
         print(json.dumps(out['raytrace'][-1]), flush=True)
-    default = out['voxel'][0]
+    default = out['bake'][0]
     rt_ms, extrapolated = equal_error_time(out['raytrace'], default['rmse'])
-    out['equal_rmse'] = dict(voxel_s=default['time_s'], rmse=default['rmse'],
+    out['equal_rmse'] = dict(bake_s=default['time_s'], rmse=default['rmse'],
                              raytrace_s=rt_ms / 1e3, extrapolated=extrapolated,
                              speedup=rt_ms / 1e3 / default['time_s'])
-    good = [r for r in out['voxel'] if r['rmse'] <= TARGET_RMSE]
+    best = max(out['bake'], key=lambda r: equal_error_time(out['raytrace'], r['rmse'])[0]
+               / 1e3 / r['time_s'])
+    best_ms, best_extra = equal_error_time(out['raytrace'], best['rmse'])
+    out['best_equal_rmse'] = dict(config=best['config'], bake_s=best['time_s'],
+                                  rmse=best['rmse'], raytrace_s=best_ms / 1e3,
+                                  extrapolated=best_extra,
+                                  speedup=best_ms / 1e3 / best['time_s'])
+    good = [r for r in out['bake'] if r['rmse'] <= TARGET_RMSE]
     out['fastest_at_target'] = min(good, key=lambda r: r['time_s']) if good else None
-    try:
-        import igl.embree
-    except ImportError:
+    if igl is None:
         out['libigl'] = None
         return out
-    v, f = mesh.vertices, mesh.faces
-    t, occ = timed(lambda: igl.embree.ambient_occlusion(v, f, v, normals, 64), args.repeats)
+    t, occ = times[-1], results[-1]
     out['libigl'] = dict(time_s=t, rays=64, rmse_vs_reference=rmse(1.0 - occ, ref),
                          bias_vs_reference=float((1.0 - occ - ref).mean()))
     if out['fastest_at_target']:
@@ -182,49 +222,63 @@ def speed(path, args, rt):
     return out
 
 
+def _config(cfg):
+    cfg = dict(cfg)
+    method = cfg.pop('method', 'hybrid')
+    return method + ''.join(f', {k}={v}' for k, v in cfg.items())
+
+
 def markdown(rows, tex, spd) -> str:
     ok = lambda good: 'met' if good else 'MISSED'  # noqa: E731
-    lines = ['| mesh | vertices | RMSE | bias | p99 abs | crease vertices | RMSE crease | '
-             'RMSE smooth | dark vertices | RMSE not dark | ref. noise | bake s | target |',
-             '|' + ' --- |' * 13]
+    lines = ['| mesh | vertices | RMSE | bias | p99 abs | RMSE crease (n) | RMSE smooth | '
+             'dark vertices | traced vertices | ref. noise | bake s | target | binned RMSE | '
+             'binned s |', '|' + ' --- |' * 14]
     for r in rows:
         rc = '-' if r['rmse_crease'] is None else f"{r['rmse_crease']:.4f}"
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['rmse']:.4f} | {r['bias']:+.4f} | "
-                     f"{r['p99_abs']:.3f} | {r['crease_vertices']} | {rc} | "
+                     f"{r['p99_abs']:.3f} | {rc} ({r['crease_vertices']}) | "
                      f"{r['rmse_smooth']:.4f} | {r['dark_vertices']} | "
-                     f"{r['rmse_not_dark']:.4f} | {r['ref_noise']:.4f} | {r['time_s']:.2f} | "
-                     f"{ok(r['rmse'] <= TARGET_RMSE)} |")
+                     f"{r['traced_vertices']} | {r['ref_noise']:.4f} | {r['time_s']:.2f} | "
+                     f"{ok(r['rmse'] <= TARGET_RMSE)} | {r['rmse_binned']:.4f} | "
+                     f"{r['time_binned_s']:.2f} |")
     if tex:
         lines += ['', f"Texture ({tex['mesh']}, {tex['size']}x{tex['size']}, "
-                  f"{tex['texels_covered']} covered texels): RMSE {tex['rmse']:.4f} (bias "
-                  f"{tex['bias']:+.4f}, reference noise {tex['ref_noise']:.4f}), "
-                  f"{tex['time_s']:.2f} s: {ok(tex['rmse'] <= TARGET_RMSE)}."]
+                  f"{tex['texels_covered']} covered texels, {tex['texels_traced']} traced): "
+                  f"RMSE {tex['rmse']:.4f} (bias {tex['bias']:+.4f}, reference noise "
+                  f"{tex['ref_noise']:.4f}), {tex['time_s']:.2f} s: "
+                  f"{ok(tex['rmse'] <= TARGET_RMSE)}. Binned: RMSE {tex['rmse_binned']:.4f}, "
+                  f"{tex['time_binned_s']:.2f} s."]
     if spd:
         lines += ['', f"Speed on {spd['mesh']} ({spd['vertices']} vertices):", '',
-                  '| bake | time s | RMSE |', '| --- | --- | --- |']
-        for r in spd['voxel']:
-            cfg = ', '.join(f'{k}={v}' for k, v in r['config'].items())
-            lines.append(f"| voxel {cfg} | {r['time_s']:.3f} | {r['rmse']:.4f} |")
+                  '| bake | time s | RMSE | traced vertices |', '| --- | --- | --- | --- |']
+        for r in spd['bake']:
+            lines.append(f"| {_config(r['config'])} | {r['time_s']:.3f} | {r['rmse']:.4f} | "
+                         f"{r['traced']} |")
         for r in spd['raytrace']:
             lines.append(f"| ray traced {r['params']} rays | {r['time_s']:.3f} | "
-                         f"{r['rmse']:.4f} |")
-        e = spd['equal_rmse']
-        lines += ['', f"At the default bake's RMSE {e['rmse']:.4f}: ray traced "
-                  f"{e['raytrace_s']:.3f} s{' (extrapolated)' if e['extrapolated'] else ''}, "
-                  f"voxel {e['voxel_s']:.3f} s: {e['speedup']:.2f}x "
-                  f"({ok(e['speedup'] >= 3)} the 3x target)."]
+                         f"{r['rmse']:.4f} | all |")
+        for key, what in (('equal_rmse', "the default bake's"), ('best_equal_rmse', 'the best')):
+            e = spd[key]
+            lines += ['', f"At {what} RMSE {e['rmse']:.4f} ({_config(e['config'])}): " if
+                      'config' in e else f"At {what} RMSE {e['rmse']:.4f}: "]
+            lines[-1] += (f"ray traced {e['raytrace_s']:.3f} s"
+                          f"{' (extrapolated)' if e['extrapolated'] else ''}, bake "
+                          f"{e['bake_s']:.3f} s: {e['speedup']:.2f}x "
+                          f"({ok(e['speedup'] >= 3)} the 3x target).")
         lib = spd.get('libigl')
         if lib:
             fast = spd['fastest_at_target']
-            lines.append(f"libigl `igl.embree.ambient_occlusion`, 64 rays: {lib['time_s']:.3f} s, "
-                         f"RMSE {lib['rmse_vs_reference']:.4f} against our reference (bias "
-                         f"{lib['bias_vs_reference']:+.4f}; uniform directions, no radius).")
+            lines += ['', f"libigl `igl.embree.ambient_occlusion`, 64 rays: "
+                      f"{lib['time_s']:.3f} s, RMSE {lib['rmse_vs_reference']:.4f} against our "
+                      f"reference (bias {lib['bias_vs_reference']:+.4f}; uniform directions, "
+                      "no radius)."]
             if fast:
-                lines.append(f"Fastest voxel bake at RMSE <= 0.02: {fast['time_s']:.3f} s = "
+                lines.append(f"Fastest bake at RMSE <= 0.02 ({_config(fast['config'])}, RMSE "
+                             f"{fast['rmse']:.4f}): {fast['time_s']:.3f} s = "
                              f"{lib['ratio']:.2f}x libigl's time "
                              f"({ok(lib['ratio'] < 1 / 3)} the < 1/3 target).")
             else:
-                lines.append('No voxel configuration reached RMSE <= 0.02 (MISSED).')
+                lines.append('No bake configuration reached RMSE <= 0.02 (MISSED).')
     return '\n'.join(lines) + '\n'
 
 

@@ -162,6 +162,22 @@ def test_texture_bake_plane_under_sphere(runtime):
     assert np.abs(tex - want).max() < 0.025 and abs((tex - want).mean()) < 0.003  # 0.007, 2e-4
 
 
+def test_buried_receivers_are_traced(runtime):
+    # a sphere inside a closed sphere: every ray from the inner one hits the outer shell
+    # within the radius (V = 0); the solid-filled voxels around it have no elements, so the
+    # voxel far field alone would see open sky there
+    inner = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    outer = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    n_inner = len(inner.vertices)
+    mesh = Mesh(np.vstack([inner.vertices, outer.vertices]),
+                np.vstack([inner.faces, np.asarray(outer.faces) + n_inner]), name='nested')
+    vis, stats = bake_vertices(mesh, radius=2.5, resolution=48, device=runtime,
+                               return_stats=True)
+    assert stats['buried'] == n_inner and stats['buried_samples'] == 256
+    assert (vis[:n_inner] == 0).all()
+    assert vis[n_inner:].min() > 0.99  # the outside sees nothing
+
+
 # -- API ---------------------------------------------------------------------------------------
 def test_custom_estimator_and_bad_ones():
     v, f, _ = grid_plane(4)
@@ -194,6 +210,10 @@ def test_bad_arguments(runtime):
         bake_vertices(mesh, method='binned', samples=64, device=runtime)
     with pytest.raises(VoxaoError, match='reference method takes'):
         bake_vertices(mesh, method='reference', resolution=64, device=runtime)
+    with pytest.raises(VoxaoError, match='not buried_samples'):
+        bake_vertices(mesh, method='reference', buried_samples=64, device=runtime)
+    with pytest.raises(VoxaoError, match='buried_samples must be'):
+        bake_vertices(mesh, buried_samples=-1, device=runtime)
     with pytest.raises(VoxaoError, match='unknown method'):
         bake_vertices(mesh, method='nope', device=runtime)
     with pytest.raises(VoxaoError, match='radius'):

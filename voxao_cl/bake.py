@@ -1,6 +1,6 @@
 """Baking AO onto meshes: visibility per vertex and AO texture maps (object space).
 
-    vis = bake_vertices(mesh)                    # (V,) float32, voxel method
+    vis = bake_vertices(mesh)                    # (V,) float32, hybrid method
     ref = bake_vertices(mesh, method='reference', samples=1024)   # the check
     mesh, uv = textured_mesh('spot.obj')         # UVs from the file (or unwrap=True)
     tex = bake_texture(mesh, uv=uv, size=1024)   # (size, size) float32, NaN off the charts
@@ -8,19 +8,22 @@
 Both bakes evaluate the project's AO definition (cosine-weighted, radius R; see
 :mod:`voxao_cl.reference`) at surface points with a normal, through one *estimator*: a
 function ``occlusion(points_world (N, 3), normals_world (N, 3)) -> (N,) occlusion in [0, 1]``.
-:func:`make_estimator` builds it for a method name ('binned', 'formfactor' or any other voxel
-method the :class:`~voxao_cl.scene.Scene` knows; 'reference' for ray tracing); pass your own
-as ``estimator=`` to bake with anything else.
+:func:`make_estimator` builds it for a method name ('hybrid', the default, 'binned',
+'formfactor' or any other method the :class:`~voxao_cl.scene.Scene` knows; 'reference' for
+ray tracing); pass your own as ``estimator=`` to bake with anything else.
 
 Receivers:
 
 * vertices: the vertex itself (it lies on the true surface) with the area-weighted normal of
   its faces, computed over vertices welded by position (so UV seams do not split a normal);
-  the voxel method lifts the receiver off its voxel band itself (cl/ao.cl), the ray tracer
-  offsets the origin by 1e-5 diagonals along the normal;
+  the hybrid evaluates it on the true surface, 'binned' and 'formfactor' lift it off its
+  voxel band (cl/ao.cl), the ray tracer offsets the origin by 1e-5 diagonals along the
+  normal;
 * texels: the point of the triangle the texel centre falls in (barycentric, from the UV
   charts), with that triangle's geometric normal: the texel lies on the face's plane, so no
-  ray of its hemisphere starts below its own face.
+  ray of its hemisphere starts below its own face;
+* buried receivers (the hybrid; see :func:`buried_receivers`): those with solid voxels in
+  front of them within the near field's reach are ray traced over the whole radius.
 
 Robustness: a vertex whose face normals cancel (two-sided sheets, folds) takes the normal of
 its largest face; one with only degenerate faces points away from the mesh centre; a vertex
@@ -47,6 +50,18 @@ CHUNK_POINTS = 1 << 16
 PROGRESS_MIN_POINTS = 1 << 17
 #: a vertex normal shorter than this fraction of its faces' summed areas has cancelled
 CANCEL_FRACTION = 1e-6
+#: rays per buried receiver (traced over the whole radius, see buried_receivers)
+BURIED_SAMPLES = 256
+#: the buried test looks along the normal from here (voxels: past the receiver's own band)
+BURIED_START_VOX = 1.5
+#: ... out to the hybrid's near reach, or this far for the other voxel methods
+BURIED_REACH_VOX = 4.0
+#: tilted probe directions of the buried test, their angle from the normal and first step
+BURIED_TILTS = 6
+BURIED_TILT_DEG = 45.0
+BURIED_TILT_START_VOX = 2.5
+#: seed offset of the buried receivers' rays from the bake's seed
+BURIED_SEED_OFFSET = 0x5EED
 
 
 # -- receivers ---------------------------------------------------------------------------------
@@ -137,14 +152,17 @@ def surface_voxels(volume):
 
 # -- estimators --------------------------------------------------------------------------------
 def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None, samples=None,
-                   seed=0, device=None, points=0, **settings):
+                   seed=0, device=None, points=0, buried_samples=None, **settings):
     """(occlusion function, info dict) for a method name.
 
     mesh_or_scene: a :class:`~voxao_cl.scene.Scene` (its grid, BVH and radius are reused) or
     anything :func:`voxao_cl.mesh.as_mesh` accepts. method: 'reference' (ray traced,
     ``samples`` rays per point, ``seed``), or a voxel method of :class:`~voxao_cl.ao.AOSettings`
     (``resolution`` voxels along the longest axis, other ``settings`` as for ``Scene``).
-    points: how many receivers will be asked (picks the voxel schedule).
+    points: how many receivers will be asked (picks the voxel schedule). buried_samples:
+    rays per receiver traced over the whole radius where the voxels cannot see (see
+    :func:`buried_receivers`; default BURIED_SAMPLES for the hybrid, 0 = off, the voxel
+    estimate everywhere).
     The function maps (points_world (N, 3), normals_world (N, 3)) to occlusion (N,) float32.
     """
     from .scene import DEFAULT_RESOLUTION, Scene
@@ -154,8 +172,9 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
         radius = scene.radius if scene is not None else 0.1 * mesh.diagonal
     info = dict(method=method, radius_world=float(radius))
     if method == REFERENCE:
-        if settings or resolution is not None:
-            unknown = sorted(settings) + (['resolution'] if resolution is not None else [])
+        if settings or resolution is not None or buried_samples is not None:
+            unknown = sorted(settings) + (['resolution'] if resolution is not None else []) \
+                + (['buried_samples'] if buried_samples is not None else [])
             raise VoxaoError(f"the reference method takes samples and seed, not "
                              f"{', '.join(unknown)}")
         return _reference_estimator(scene.bvh if scene is not None else mesh, radius,
@@ -179,13 +198,68 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
     info.update(resolution=int(scene.setup_stats['resolution']),
                 grid_dims=list(scene.setup_stats['grid_dims']), device=scene.runtime.name,
                 ao_ms=0.0)
+    if buried_samples is None:
+        buried_samples = BURIED_SAMPLES if method == 'hybrid' else 0
+    if isinstance(buried_samples, bool) or not isinstance(buried_samples, (int, np.integer)) \
+            or buried_samples < 0:
+        raise VoxaoError(f'buried_samples must be a whole number of rays >= 0 (0 = off), got '
+                         f'{buried_samples!r}')
+    traced = None
+    if buried_samples:
+        # seeded apart from a reference bake at the same seed, so checks stay independent
+        traced, _ = _reference_estimator(scene.bvh, radius, buried_samples,
+                                         seed + BURIED_SEED_OFFSET, scene.runtime, {})
+        info.update(buried=0, buried_samples=int(buried_samples), buried_ms=0.0)
+    reach_vox = float(est.settings.near_radius_vox) if method == 'hybrid' else BURIED_REACH_VOX
 
     def occlusion(points_world, normals_world):
-        occ = est.occlusion_at(points_world, normals_world)
-        info['ao_ms'] += est.last_stats['ao_ms']
+        occ = np.zeros(len(points_world), np.float32)
+        buried = (buried_receivers(scene.grid, points_world, normals_world, reach_vox)
+                  if traced is not None else np.zeros(len(occ), bool))
+        if not buried.all():
+            occ[~buried] = est.occlusion_at(points_world[~buried], normals_world[~buried])
+            info['ao_ms'] += est.last_stats['ao_ms']
+        if buried.any():
+            t0 = time.perf_counter()
+            occ[buried] = traced(points_world[buried], normals_world[buried])
+            info['buried'] += int(buried.sum())
+            info['buried_ms'] += 1e3 * (time.perf_counter() - t0)
         return occ
     occlusion.scene = scene
     return occlusion, info
+
+
+def buried_receivers(grid, points_world, normals_world, reach_vox) -> np.ndarray:
+    """(N,) bool: receivers that meet a solid voxel beyond their own surface band within
+    ``reach_vox`` voxels: along the normal from 1.5 voxels, and along BURIED_TILTS directions
+    BURIED_TILT_DEG from it (the median angle of cosine-weighted rays) from 2.5 voxels (where
+    such a ray has cleared the conservative band of a flat surface).
+
+    Such a receiver sits inside or under another part (a spout inside the body, eyes set into
+    a head), in a slit or tube narrower than a few voxels, or in a tight crease. The voxel far
+    field is wrong there: the solid fill has no elements inside it, so a buried receiver sees
+    open sky (measured: teapot and suzanne vertices with reference V 0.0-0.2 baked as 1.0),
+    and a voxel or two of conservative fill decides how much of a narrow gap is open. Their
+    whole radius is traced instead.
+    """
+    p = np.asarray(points_world, np.float64)
+    n = np.asarray(normals_world, np.float64)
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    dirs, starts = [n], [BURIED_START_VOX]
+    if BURIED_TILTS:
+        helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        t = np.cross(n, helper)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        b = np.cross(n, t)
+        tilt = np.radians(BURIED_TILT_DEG)
+        for phi in 2 * np.pi * np.arange(BURIED_TILTS) / BURIED_TILTS:
+            dirs.append(np.cos(tilt) * n + np.sin(tilt) * (np.cos(phi) * t + np.sin(phi) * b))
+            starts.append(BURIED_TILT_START_VOX)
+    out = np.zeros(len(p), bool)
+    for d, start in zip(dirs, starts):
+        for k in np.arange(start, reach_vox + 1e-9, 0.5):
+            out |= grid.occupied(p + d * (k * grid.voxel_size))
+    return out
 
 
 def _reference_estimator(bvh_or_mesh, radius, samples, seed, device, info):

@@ -626,7 +626,7 @@ def _bake(job, folder, runtime, scenes):
     else:
         target, uv, reused = scenes.get(job, runtime)
         mesh = target.mesh
-        common.update(method=s.get('method', 'binned'))
+        common.update(method=s.get('method', 'hybrid'))
     t1 = time.perf_counter()
     vis, stats = bake_vertices(target, **common)
     texture = None
