@@ -174,7 +174,7 @@ def test_a_late_failure_leaves_the_old_set(tmp_path, capsys, monkeypatch):
 
     def disk_full(value):
         raise OSError(28, 'No space left on device')
-    monkeypatch.setattr('voxao_cl.cli._jsonable', disk_full)
+    monkeypatch.setattr('voxao_cl.files.jsonable', disk_full)  # the last output written
     assert main(['render', *SMALL, '--out', str(tmp_path / 'o.png'), '--npy',
                  str(tmp_path / 'o.npy'), '--json', str(tmp_path / 'o.json'), '--composite',
                  str(tmp_path / 'c.png')]) == 2
