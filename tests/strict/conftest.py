@@ -39,7 +39,11 @@ def reference(strict):
 #: voxao_cl code, shows it; the first image in a process is clean). Tests that read image
 #: storage carry the ``image_storage`` mark and ignore only those reports; races,
 #: out-of-bounds accesses and API errors still fail them.
-IMAGE_FALSE_POSITIVE = 'uninitialized value'  # also 'Controlflow depends on uninitialized value'
+# Oclgrind flags images made with COPY_HOST_PTR as uninitialised (a plain pyopencl script
+# reproduces it; the same kernels on buffers are clean), and the taint follows every value
+# computed from them: into 'Controlflow depends on uninitialized value' and, once such a
+# value indexes a private array (the pyramid's element groups), 'Uninitialized address'.
+IMAGE_FALSE_POSITIVES = ('uninitialized value', 'uninitialized address')
 
 
 def pytest_configure(config):
@@ -73,7 +77,8 @@ def oclgrind_log_stays_empty(request):
         reports = _entries(fh.read())
     if request.node.get_closest_marker('image_storage'):
         reports = [r for r in reports
-                   if IMAGE_FALSE_POSITIVE not in r.lstrip().split('\n')[0].lower()
+                   if not any(f in r.lstrip().split('\n')[0].lower()
+                              for f in IMAGE_FALSE_POSITIVES)
                    and 'errors generated - suppressing' not in r]  # the count of those
     if reports:
         pytest.fail(f'Oclgrind reported {len(reports)} problem(s):\n' + '\n\n'.join(reports)[:6000])

@@ -181,7 +181,15 @@ def test_scene_render_default_schedule(strict, reference):
     assert np.isfinite(res.visibility).sum() > 10
     if reference is not None:
         want = Scene(demo_scene(), resolution=24, device=reference).render(small_camera())
-        assert np.allclose(res.visibility, want.visibility, atol=1e-4, equal_nan=True)
+        assert_rays_agree(res.visibility, want.visibility)
+
+
+def assert_rays_agree(got, want):
+    """The hybrid's near rays on two devices: a ray grazing an edge may hit on one and miss
+    on the other (float rounding), which moves a pixel by one bin's share, 1/32."""
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    diff = np.abs(got - want)[np.isfinite(want)]
+    assert diff.max() <= 2.0 / 32 + 1e-4 and diff.mean() <= 0.01, (diff.max(), diff.mean())
 
 
 @pytest.mark.parametrize('far_stride', [1, 2])
@@ -194,4 +202,4 @@ def test_hybrid_kernels(strict, reference, far_stride):
     assert np.isfinite(res.visibility).sum() > 10 and res.stats['method'] == 'hybrid'
     if reference is not None:
         want = Scene(demo_scene(), device=reference, **kw).render(small_camera())
-        assert np.allclose(res.visibility, want.visibility, atol=1e-4, equal_nan=True)
+        assert_rays_agree(res.visibility, want.visibility)
