@@ -41,8 +41,8 @@ inline float3 voxao_bin_direction(int bin, float u, float v, float3 n, float3 t,
     const int ring = bin / VOXAO_BIN_SECTORS, sector = bin % VOXAO_BIN_SECTORS;
     const float rho2 = ((float)ring + u) * (1.0f / VOXAO_BIN_RINGS);
     const float phi = -VOXAO_PI + (2.0f * VOXAO_PI / VOXAO_BIN_SECTORS) * ((float)sector + v);
-    float c;
-    const float s = sincos(phi, &c);
+    /* sin and cos, not sincos: Oclgrind mis-evaluates sincos (as reference.cl notes) */
+    const float s = sin(phi), c = cos(phi);
     const float rho = sqrt(rho2);
     return rho * (c * t + s * b) + sqrt(max(0.0f, 1.0f - rho2)) * n;
 }
