@@ -184,6 +184,8 @@ class GradientVolume:
         occupancy = VolumeStorage.upload(runtime, grid.occupancy, storage)
         nx, ny, nz = grid.dims
         out = cla.empty(runtime.queue, nx * ny * nz * 4, np.float16)
+        if runtime.is_simulator:  # Oclgrind may carry a released buffer's "uninitialised"
+            runtime.fill_zero(out.data, out.nbytes)  # state into this one (docs/portability.md)
         kern = runtime.kernel('normals.cl', 'voxao_gradient_volume',
                               VOXAO_STORAGE=occupancy.define,
                               VOXAO_NORMAL_STENCIL=STENCILS.index(stencil))
