@@ -93,7 +93,7 @@ def test_ao_kernels(strict, reference, storage, schedule, mode):
     grid = blob_grid()
     volume = GradientVolume(strict, grid, storage)
     pos, normals = receivers(grid)
-    settings = AOSettings(radius_world=0.3, schedule=schedule, group_size=16,
+    settings = AOSettings(radius_world=0.3, method='binned', schedule=schedule, group_size=16,
                           skip=mode != 'plain', far_field=0.5 if mode == 'far' else 0.0)
     got, stats = AOEstimator(strict, volume, settings).occlusion_voxel(pos, normals)
     assert stats['schedule'] == schedule
