@@ -133,29 +133,33 @@ class HybridEstimator(AOEstimator):
         seed = np.uint32(int(self.settings.seed) & 0xFFFFFFFF)
         stats['near_ms'] = stats['far_ms'] = 0.0
 
-        def launch(k0, m):
-            pos, nrm, pix, hits, occ, wrk = (
+        def launch_near(k0, m):  # near rays of receivers [k0, k0 + m)
+            pos, nrm, pix, hits = (
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
-                 (near_hits.data, bins), (occlusion.data, 4), (work.data, 16)))
-            e_near = near(queue, (round_up(m, near_local), bins), (near_local, 1), pos, nrm,
-                          np.int32(m), nodes, tris, pix, self.grid_local,
-                          np.float32(self.near_world), eps, seed, hits)
+                 (near_hits.data, bins)))
+            e = near(queue, (round_up(m, near_local), bins), (near_local, 1), pos, nrm,
+                     np.int32(m), nodes, tris, pix, self.grid_local,
+                     np.float32(self.near_world), eps, seed, hits)
+            stats['near_ms'] += event_ms(e)
+            return event_ms(e)
+
+        def launch(k0, m):  # near rays, then far field and combination
+            ms_near = launch_near(k0, m)
+            pos, nrm, hits, occ, wrk = (
+                sub_region(buf, k0, m, width) for buf, width in
+                ((pos_voxel.data, 16), (normal_list.data, 16), (near_hits.data, bins),
+                 (occlusion.data, 4), (work.data, 16)))
             e_far = far(queue, (round_up(m, far_local),), (far_local,), pos, nrm, np.int32(m),
                         storage.mem, np.asarray(storage.dims4, np.int32),
                         np.float32(self.radius_vox), occ, wrk, pyramid.levels_dev.data,
-                        pyramid.oct_vec.data, pyramid.oct_pos.data, pyramid.count.data, hits,
-                        wait_for=[e_near])
-            ms = event_ms(e_near), event_ms(e_far)
-            stats['near_ms'] += ms[0]
-            stats['far_ms'] += ms[1]
-            return sum(ms)
-        stride = int(getattr(self.settings, 'far_stride', 1))
-        if stride > 1 and image_width and pixel_list is not None and not own_pixel_list:
+                        pyramid.oct_vec.data, pyramid.oct_pos.data, pyramid.count.data, hits)
+            stats['far_ms'] += event_ms(e_far)
+            return ms_near + event_ms(e_far)
+        stride = int(self.settings.far_stride)
+        if stride > 1 and image_width and not own_pixel_list:
             self._run_sparse(pos_voxel, normal_list, n, pixel_list, int(image_width), stride,
-                             near_hits, occlusion, work, stats, launch_near=(
-                                 near, near_local, eps, seed), far_local=far_local,
-                             defines=defines)
+                             occlusion, work, stats, launch_near, near_hits, defines)
         else:
             run_in_chunks(rt, n, launch, stats)
         totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
@@ -165,14 +169,13 @@ class HybridEstimator(AOEstimator):
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
 
-    def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, width, stride, near_hits,
-                    occlusion, work, stats, launch_near, far_local, defines):
-        """Near rays for every receiver, the far field for the sparse set, then the bins
-        combined per receiver (see :func:`far_sources`)."""
+    def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, width, stride, occlusion,
+                    work, stats, launch_near, near_hits, defines):
+        """Near rays for every receiver (``launch_near(k0, m)``, as :meth:`run` launches
+        them), the far field for the sparse set, then the bins combined per receiver (see
+        :func:`far_sources`)."""
         rt, queue = self.runtime, self.runtime.queue
-        near, near_local, eps, seed = launch_near
         storage, pyramid = self.volume.storage, self.volume.pyramid
-        nodes, tris = self.bvh.to_device(rt)
         bins = self.settings.rings * self.settings.sectors
         pix = pixel_list.get()[:n].astype(np.int64)
         pos = pos_voxel.get().reshape(-1, 4)[:n, :3]
@@ -185,16 +188,6 @@ class HybridEstimator(AOEstimator):
         stats['device_bytes_ao'] += far_list_dev.nbytes + far_src_dev.nbytes + far_bins.nbytes
         stats.update(far_receivers=int(m_far), far_stride=stride)
 
-        def launch_near_chunk(k0, m):
-            pos_s, nrm_s, pix_s, hits = (
-                sub_region(buf, k0, m, width_b) for buf, width_b in
-                ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
-                 (near_hits.data, bins)))
-            e = near(queue, (round_up(m, near_local), bins), (near_local, 1), pos_s, nrm_s,
-                     np.int32(m), nodes, tris, pix_s, self.grid_local,
-                     np.float32(self.near_world), eps, seed, hits)
-            stats['near_ms'] += event_ms(e)
-            return event_ms(e)
         far = rt.kernel('hybrid.cl', 'voxao_far_bins', **defines)
         far_local = rt.local_size(HYBRID_LOCAL_SIZE, far)
 
@@ -209,7 +202,7 @@ class HybridEstimator(AOEstimator):
                     pyramid.count.data)
             stats['far_ms'] += event_ms(e)
             return event_ms(e)
-        run_in_chunks(rt, n, launch_near_chunk, stats)
+        run_in_chunks(rt, n, launch_near, stats)
         launches = stats['ao_launches']
         run_in_chunks(rt, m_far, launch_far_chunk, stats)
         resolve = rt.kernel('hybrid.cl', 'voxao_resolve_bins', **defines)
@@ -223,10 +216,11 @@ class HybridEstimator(AOEstimator):
     def occlusion_voxel(self, pos_voxel, normals):
         n = len(pos_voxel)
         grid = self.volume.grid
-        far = np.linalg.norm(np.asarray(pos_voxel, np.float64) * grid.voxel_size
-                             + grid.origin_world - self.bvh.origin_world, axis=1)
+        # no eye here: the points' reach from the BVH origin sizes their float32 rounding
+        reach = np.linalg.norm(np.asarray(pos_voxel, np.float64) * grid.voxel_size
+                               + grid.origin_world - self.bvh.origin_world, axis=1)
         occ, stats = self.run(*self.receivers_on_device(pos_voxel, normals), n,
-                              eye_distance_world=float(far.max()) if n else 0.0)
+                              eye_distance_world=float(reach.max()) if n else 0.0)
         return occ.get()[:n], stats
 
     @classmethod
