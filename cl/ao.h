@@ -41,16 +41,10 @@
  */
 #include "common.h"
 
+/* Every value below that the host shares (methods, bins, lift, element area, pyramid) is a -D
+ * option from voxao_cl/constants.py or from the estimator's build (voxao_cl/ao.py). */
 #ifndef VOXAO_METHOD
-#define VOXAO_METHOD 1
-#endif
-#define VOXAO_METHOD_FORMFACTOR 0
-#define VOXAO_METHOD_BINNED 1
-#ifndef VOXAO_BIN_RINGS
-#define VOXAO_BIN_RINGS 4
-#endif
-#ifndef VOXAO_BIN_SECTORS
-#define VOXAO_BIN_SECTORS 8
+#define VOXAO_METHOD VOXAO_METHOD_BINNED
 #endif
 #if VOXAO_METHOD == VOXAO_METHOD_BINNED
 #define VOXAO_BINS (VOXAO_BIN_RINGS * VOXAO_BIN_SECTORS)
@@ -60,18 +54,11 @@
 #ifndef VOXAO_LOCAL_SIZE
 #define VOXAO_LOCAL_SIZE 64
 #endif
-/* Bias in voxels, set by the host (voxao_cl/ao.py documents the defaults). */
-#ifndef VOXAO_LIFT
-#define VOXAO_LIFT 1.5f
-#endif
+/* Bias in voxels: VOXAO_LIFT (with VOXAO_LIFT_STEP, VOXAO_LIFT_MAX, VOXAO_ESCAPE) and the slab. */
 #ifndef VOXAO_TANGENT_SLAB
 #define VOXAO_TANGENT_SLAB 0.0f
 #endif
-#define VOXAO_LIFT_STEP 0.25f
-#define VOXAO_LIFT_MAX 3.0f
-#define VOXAO_ESCAPE 2
-/* Elements with area below this (in h^2) are empty space or interior. */
-#define VOXAO_MIN_AREA 1e-4f
+/* Elements with area below VOXAO_MIN_AREA (in h^2) are empty space or interior. */
 /* Elements closer than this (voxels) to the receiver are left to an exact near field; 0 for
  * the pure voxel estimators. */
 #ifndef VOXAO_FAR_START
@@ -291,18 +278,12 @@ inline float voxao_resolve(const float *bins) {
 #ifndef VOXAO_FAR_KAPPA
 #define VOXAO_FAR_KAPPA 0.0f
 #endif
-#ifndef VOXAO_BRICK
-#define VOXAO_BRICK 4
-#endif
 #ifndef VOXAO_START_LEVEL
 #define VOXAO_START_LEVEL 0
 #endif
 /* DFS stack: a popped inner node pushes at most 8 children, so 7 per level plus one. The host
  * keeps the number of levels at most 9. */
 #define VOXAO_STACK_SIZE 64
-#ifndef VOXAO_GROUPS
-#define VOXAO_GROUPS 6
-#endif
 
 inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
                                 int node, float3 x, float3 n, float3 t, float3 b, float3 lift,

@@ -28,10 +28,8 @@
 #ifndef VOXAO_BVH_H
 #define VOXAO_BVH_H
 
-/* Fixed private stack; the host (voxao_cl/bvh.py STACK_SIZE) guarantees the tree fits. */
-#ifndef VOXAO_BVH_STACK_SIZE
-#define VOXAO_BVH_STACK_SIZE 64
-#endif
+/* Fixed private stack of VOXAO_BVH_STACK_SIZE (voxao_cl/constants.py); the builder guarantees
+ * the tree fits. */
 
 /* Integers in the w lanes are tagged (see above); keep in step with voxao_cl/bvh.py. */
 #define VOXAO_BVH_TAG 0x3F800000

@@ -6,13 +6,10 @@
 #ifndef VOXAO_COMMON_H
 #define VOXAO_COMMON_H
 
-/* Voxel storage, chosen on the host (voxao_cl/voxels.py):
- *   0: image3d_t          (the GPU's texture path, 3D)
- *   1: image2d_array_t    (one layer per z slice; the layered-texture path)
- *   2: __global buffer    (x fastest, then y, then z; for devices without images) */
-#define VOXAO_STORAGE_IMAGE3D 0
-#define VOXAO_STORAGE_IMAGE2D_ARRAY 1
-#define VOXAO_STORAGE_BUFFER 2
+/* Voxel storage, chosen on the host (voxao_cl/voxels.py; ids in voxao_cl/constants.py):
+ *   VOXAO_STORAGE_IMAGE3D        image3d_t (the GPU's texture path, 3D)
+ *   VOXAO_STORAGE_IMAGE2D_ARRAY  image2d_array_t (one layer per z slice; layered textures)
+ *   VOXAO_STORAGE_BUFFER         __global buffer (x fastest, then y, then z; no images) */
 #ifndef VOXAO_STORAGE
 #define VOXAO_STORAGE VOXAO_STORAGE_BUFFER
 #endif
@@ -111,9 +108,6 @@ inline void voxao_tangent_frame(float3 n, float3 *t, float3 *b) {
  * the outer half; shifting each by VOXAO_FACE_OFFSET voxel along its outward normal (outwards
  * for occupied, inwards for empty) puts both halves on the face between them, the boundary of
  * the voxel solid, instead of half a voxel on either side of it. */
-#ifndef VOXAO_FACE_OFFSET
-#define VOXAO_FACE_OFFSET 0.5f
-#endif
 inline float3 voxao_element_position(int4 v, float4 e) {
     const float len = length(e.xyz);
     const float3 centre = convert_float3(v.xyz) + 0.5f;

@@ -14,17 +14,7 @@
  */
 #include "common.h"
 
-#ifndef VOXAO_BRICK
-#define VOXAO_BRICK 4
-#endif
-#ifndef VOXAO_GROUPS
-#define VOXAO_GROUPS 6
-#endif
-#define VOXAO_MIN_AREA 1e-4f
-
-#ifndef VOXAO_GROUPING
-#define VOXAO_GROUPING 1
-#endif
+/* VOXAO_BRICK, VOXAO_GROUPS, VOXAO_GROUPING and VOXAO_MIN_AREA: voxao_cl/constants.py. */
 #if VOXAO_GROUPING == 0 && VOXAO_GROUPS != 8
 #error "octant grouping needs VOXAO_GROUPS 8"
 #endif

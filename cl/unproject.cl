@@ -10,11 +10,11 @@
  */
 #include "common.h"
 
-/* Depth kinds (voxao_cl/camera.py, DEPTH_KINDS): what the per-pixel depth value means. */
-#define VOXAO_DEPTH_DISTANCE 0 /* distance along the unit ray from the eye */
-#define VOXAO_DEPTH_WINDOW 1   /* OpenGL window depth in [0, 1] */
-#define VOXAO_DEPTH_REVERSE 2  /* reverse-Z: near (far - z) / (z (far - near)); far may be inf */
-#define VOXAO_DEPTH_LINEAR 3   /* eye-space z along the forward axis */
+/* Depth kinds (ids in voxao_cl/constants.py): what the per-pixel depth value means.
+ *   VOXAO_DEPTH_DISTANCE  distance along the unit ray from the eye
+ *   VOXAO_DEPTH_WINDOW    OpenGL window depth in [0, 1]
+ *   VOXAO_DEPTH_REVERSE   reverse-Z: near (far - z) / (z (far - near)); far may be inf
+ *   VOXAO_DEPTH_LINEAR    eye-space z along the forward axis */
 #ifndef VOXAO_DEPTH_KIND
 #define VOXAO_DEPTH_KIND VOXAO_DEPTH_DISTANCE
 #endif

@@ -17,10 +17,7 @@
 
 /* Half size of the tested box in voxels: 0.5 plus a dilation of 2^-10 voxel so that float32
  * rounding of the vertices never loses a voxel that the float64 mesh touches. Exact in
- * float32; the host passes the same value (voxels.BOX_HALF). */
-#ifndef VOXAO_BOX_HALF
-#define VOXAO_BOX_HALF 0.5009765625f
-#endif
+ * float32: VOXAO_BOX_HALF, from voxao_cl/constants.py (BOX_HALF_VOX). */
 
 /* Row tolerance (voxels) of the crossings kernel's candidate search; candidates only, the
  * inside decision itself is the exact edge test below. */

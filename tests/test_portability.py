@@ -53,7 +53,7 @@ def test_build_errors_name_the_header_and_its_line(runtime, tmp_path):
     from voxao_cl.runtime import spliced_source
     folder = _kernel_folder_copy(tmp_path)
     lines = (folder / 'common.h').read_text().split('\n')
-    at = next(i for i, line in enumerate(lines) if line.startswith('#define VOXAO_STORAGE_BUFFER'))
+    at = next(i for i, line in enumerate(lines) if line.startswith('#define VOXAO_COMMON_H'))
     lines.insert(at + 1, 'int broken_here = undefined_identifier_x;')
     (folder / 'common.h').write_text('\n'.join(lines))
     with pytest.raises(VoxaoError, match='undefined_identifier_x') as info:

@@ -19,6 +19,9 @@ import numpy as np
 
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
+from . import constants
+from .constants import (BIN_RINGS, BIN_SECTORS, DEPTH_KIND_IDS, FACE_OFFSET_VOX, LIFT_VOX,
+                        METHOD_IDS, MIN_ELEMENT_AREA)
 from .runtime import event_ms, round_up
 
 try:
@@ -30,11 +33,8 @@ except Exception:  # pragma: no cover - reported by runtime.get_runtime
 #: the voxel methods (they shade arbitrary points too: bakes, object-space AO); every method,
 #: screen-space ones included, is in :data:`voxao_cl.estimators.REGISTRY`
 METHODS = names(VOXEL)
-# VOXAO_METHOD in cl/ao.h; the hybrid estimator (cl/hybrid.cl) uses the binned sums
-METHOD_IDS = {'formfactor': 0, 'binned': 1, 'hybrid': 1}
 SCHEDULES = ('auto', 'item', 'group')
 STENCILS = ('central', 'sobel')
-DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
 ITEM_LOCAL_SIZE = 64  # wanted sizes: Runtime.local_size clips them to the device and kernel
 #: The AO kernels run in chunks of receivers: the first this many, later ones sized to take
 #: about AO_CHUNK_MS each (an interrupt waits for the running chunk).
@@ -88,14 +88,14 @@ class AOSettings:
 
     radius_world: float
     method: str = 'hybrid'
-    rings: int = 4
-    sectors: int = 8
+    rings: int = BIN_RINGS
+    sectors: int = BIN_SECTORS
     lift_vox: float = None
     tangent_slab_vox: float = 0.0
     stencil: str = None
     schedule: str = 'auto'
     group_size: int = 64
-    face_offset_vox: float = 0.5
+    face_offset_vox: float = FACE_OFFSET_VOX
     skip: bool = True
     far_field: float = 2.0
     near_radius_vox: float = 4.0
@@ -108,7 +108,7 @@ class AOSettings:
     def __post_init__(self):
         hybrid = self.method == 'hybrid'
         if self.lift_vox is None:
-            object.__setattr__(self, 'lift_vox', 0.0 if hybrid else 1.5)
+            object.__setattr__(self, 'lift_vox', 0.0 if hybrid else LIFT_VOX)
         if self.stencil is None:
             object.__setattr__(self, 'stencil', 'sobel' if hybrid else 'central')
         r = self.radius_world
@@ -203,7 +203,7 @@ class GradientVolume:
         else:
             self.storage = VolumeStorage.upload(runtime, self.elements_host, kind)
         self.element_count = sum(  # slice by slice: no (nz, ny, nx, 3) float32 temporary
-            int((np.abs(z[..., :3].astype(np.float32)).sum(axis=-1) >= 1e-4).sum())
+            int((np.abs(z[..., :3].astype(np.float32)).sum(axis=-1) >= MIN_ELEMENT_AREA).sum())
             for z in self.elements_host)
         self._pyramid = None
 
@@ -231,9 +231,7 @@ class ElementPyramid:
     in voxel coordinates); ``count`` the elements.
     """
 
-    BRICK = 4  # 4^3 bricks: 2-4x faster far field than 8^3 on the bunny at equal error
-    GROUPING = 1  # elements grouped by dominant axis and sign (cl/pyramid.cl)
-    GROUPS = 6
+    BRICK, GROUPING, GROUPS = constants.BRICK_VOX, constants.GROUPING, constants.GROUPS
     MAX_LEVELS = 9  # the traversal stack in ao.cl holds 7 entries per level
     LOCAL = (4, 4, 4)
 

@@ -38,6 +38,7 @@ import time
 
 import numpy as np
 
+from .constants import MIN_ELEMENT_AREA
 from .errors import VoxaoError
 from .mesh import Mesh, as_mesh
 
@@ -143,7 +144,7 @@ def surface_voxels(volume):
     element (object-space AO on the voxel surface itself, as ``voxao bench`` measures it)."""
     el = volume.elements_host[..., :3].astype(np.float32)
     area = np.abs(el).sum(axis=-1)
-    k, j, i = np.nonzero(area >= 1e-4)
+    k, j, i = np.nonzero(area >= MIN_ELEMENT_AREA)
     pts = volume.grid.voxel_to_world(np.stack([i, j, k], axis=1) + 0.5)
     nrm = el[k, j, i].astype(np.float64)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import VoxaoError
-from .runtime import event_ms, get_runtime, round_up
+from .runtime import event_ms, get_runtime
 from .results import AOResult
 
 try:
@@ -29,7 +29,6 @@ except Exception:  # pragma: no cover - reported by runtime.get_runtime
 
 KERNEL_FILE = 'baselines.cl'
 LOCAL = (8, 8)
-NOISE_TILE = 4
 # 4x4 Bayer (ordered-dither) matrix: every 2x2 and 4x4 block covers the range evenly.
 BAYER4 = np.array([[0, 8, 2, 10], [12, 4, 14, 6], [3, 11, 1, 9], [15, 7, 13, 5]], np.float64)
 
@@ -95,7 +94,7 @@ class _ScreenSpaceAO:
     def __init__(self, runtime=None):
         self.runtime = get_runtime(runtime)
         self.kernel = self.runtime.kernel(KERNEL_FILE, self.kernel_name,
-                                          NOISE_TILE=NOISE_TILE, **self.defines())
+                                          **self.defines())
         self.local = self.runtime.local_shape(LOCAL, self.kernel)
         self._tables = None
 
@@ -124,11 +123,9 @@ class _ScreenSpaceAO:
         b_pos = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pos)
         b_nrm = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
         b_out = cl.Buffer(ctx, mf.WRITE_ONLY, 4 * w * h)
-        self.kernel.set_args(b_pos, b_nrm, np.int32(w), np.int32(h), *projection(cam),
-                             np.float32(radius), *self.extra_args(radius), b_out)
-        lx, ly = self.local
-        ev = cl.enqueue_nd_range_kernel(queue, self.kernel, (round_up(w, lx), round_up(h, ly)),
-                                        (lx, ly))
+        ev = self.runtime.launch(self.kernel, (w, h), self.local, b_pos, b_nrm, np.int32(w),
+                                 np.int32(h), *projection(cam), np.float32(radius),
+                                 *self.extra_args(radius), b_out)
         ms = event_ms(ev)
         vis = np.empty((h, w), np.float32)
         cl.enqueue_copy(queue, vis, b_out)

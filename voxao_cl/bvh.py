@@ -32,14 +32,15 @@ import weakref
 import numpy as np
 
 from .errors import VoxaoError
+from .constants import BVH_STACK_SIZE
 from .mesh import as_mesh
 
 LEAF_SIZE = 4
 #: XOR tag of the integers stored in float w lanes (the bits of 1.0f; cl/bvh.h VOXAO_BVH_TAG).
 INT_TAG = 0x3F800000
-#: Depth of the private traversal stack in cl/bvh.h (VOXAO_BVH_STACK_SIZE); the builder
-#: guarantees every root-to-leaf path has fewer inner nodes than this.
-STACK_SIZE = 64
+#: Depth of the private traversal stack in cl/bvh.h; the builder guarantees every root-to-leaf
+#: path has fewer inner nodes than this.
+STACK_SIZE = BVH_STACK_SIZE
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:
@@ -282,9 +283,8 @@ class Tracer:
             b_d = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rd[start:stop])
             bufs = [cl.Buffer(rt.context, mf.WRITE_ONLY, max(4, out[start:stop].nbytes))
                     if out is not None else None for out in outputs]
-            kern.set_args(nodes, tris, b_o, b_d, np.int32(m), *bufs)
-            from .runtime import event_ms, round_up
-            ev = cl.enqueue_nd_range_kernel(rt.queue, kern, (round_up(m, local),), (local,))
+            from .runtime import event_ms
+            ev = rt.launch(kern, m, local, nodes, tris, b_o, b_d, np.int32(m), *bufs)
             self.last_ms += event_ms(ev)
             for out, buf in zip(outputs, bufs):
                 if out is not None:

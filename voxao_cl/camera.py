@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import constants
 from .errors import VoxaoError
 
 MAX_PIXELS = 16384 * 16384
@@ -431,7 +432,7 @@ def check_near_far(near, far):
 
 
 # -- depth conventions (mirrored by cl/unproject.cl) ----------------------------------------
-DEPTH_KINDS = ('distance', 'window', 'reverse', 'linear')
+DEPTH_KINDS = constants.DEPTH_KINDS
 
 
 def view_z_from_depth(depth, kind: str, near: float = None, far: float = None,

@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .constants import (BIN_RINGS, BIN_SECTORS, FACE_OFFSET_VOX, LIFT_ESCAPE, LIFT_MAX_VOX,
+                        LIFT_STEP_VOX, LIFT_VOX, MIN_ELEMENT_AREA)
+
 PI = np.pi
 
 
@@ -75,7 +78,8 @@ def _free(occupancy, p) -> bool:
     return occupancy[k, j, i] == 0
 
 
-def receiver_position(occupancy, p, n, radius, lift=1.5, step=0.25, lift_max=3.0, escape=2):
+def receiver_position(occupancy, p, n, radius, lift=LIFT_VOX, step=LIFT_STEP_VOX,
+                      lift_max=LIFT_MAX_VOX, escape=LIFT_ESCAPE):
     """Where voxao_receiver puts the receiver (voxels, (3,)), or None when it is enclosed."""
     if lift <= 0 or _free(occupancy, p + lift * n):
         return p + lift * n
@@ -107,8 +111,9 @@ def receiver_position(occupancy, p, n, radius, lift=1.5, step=0.25, lift_max=3.0
     return where
 
 
-def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4, sectors=8,
-              lift=1.5, tangent_slab=0.0, face_offset=0.5) -> np.ndarray:
+def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=BIN_RINGS,
+              sectors=BIN_SECTORS, lift=LIFT_VOX, tangent_slab=0.0,
+              face_offset=FACE_OFFSET_VOX) -> np.ndarray:
     """Occlusion sums (N,) of ao.cl for receivers at continuous voxel coordinates.
 
     elements: (nz, ny, nx, 4) from :func:`gradient_volume` (or the kernel's output): the
@@ -118,7 +123,7 @@ def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=4
     occupancy = elements[..., 3] > 0.5
     vec3 = elements[..., :3]
     area = np.abs(vec3).sum(axis=-1)
-    z, y, x = np.nonzero(area >= 1e-4)
+    z, y, x = np.nonzero(area >= MIN_ELEMENT_AREA)
     centres = np.stack([x, y, z], axis=1) + 0.5
     vecs = vec3[z, y, x]
     unit = vecs / np.linalg.norm(vecs, axis=1, keepdims=True)

@@ -20,6 +20,7 @@ import warnings
 import numpy as np
 
 from .errors import VoxaoError
+from .constants import kernel_defines
 
 
 def _usable_folder(path) -> bool:
@@ -452,9 +453,10 @@ class Runtime:
 
     def build(self, source: str, label: str, **defines):
         """Build OpenCL C 1.2 ``source`` (headers already spliced, see
-        :func:`spliced_source`) with ``-D`` defines; a failure is one VoxaoError line
+        :func:`spliced_source`) with ``-D`` defines over the shared constants of
+        :func:`voxao_cl.constants.kernel_defines`; a failure is one VoxaoError line
         carrying the build log. ``label`` names the source in that message."""
-        options = ['-cl-std=CL1.2'] + _define_flags(defines)
+        options = ['-cl-std=CL1.2'] + _define_flags({**kernel_defines(), **defines})
         try:
             return cl.Program(self.context, source).build(options=options)
         except cl.RuntimeError as exc:
@@ -471,6 +473,19 @@ class Runtime:
             self.check_local_memory(kern, f'{name} ({filename})')
             self._kernels[key] = kern
         return kern
+
+    # -- launches -----------------------------------------------------------------------
+    def launch(self, kernel, global_size, local_size, *args, wait_for=None):
+        """Set ``args`` (when given) and enqueue ``kernel`` over ``global_size`` rounded up to
+        whole work-groups of ``local_size`` (1-3D tuples or ints; the kernels guard their own
+        tail). Returns the event; nothing waits, so launches chain through ``wait_for``."""
+        glob = np.atleast_1d(global_size).astype(int)
+        local = np.atleast_1d(local_size).astype(int)
+        if args:
+            kernel.set_args(*args)
+        return cl.enqueue_nd_range_kernel(
+            self.queue, kernel, tuple(round_up(g, l) for g, l in zip(glob, local)),
+            tuple(int(l) for l in local), wait_for=wait_for)
 
     def __repr__(self):
         return f'Runtime({self.name!r} on {self.properties["platform"]!r})'

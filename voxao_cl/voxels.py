@@ -22,21 +22,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .constants import BOX_HALF_VOX, STORAGE_IDS
 from .errors import VoxaoError
 from .files import atomic_path
 from .mesh import as_mesh
 from .runtime import cl, event_ms, get_runtime, round_up
 
 MAX_RESOLUTION = 2048
-#: Half edge of the box the triangle/box test uses, in voxels: 0.5 plus a 2^-10 voxel
-#: dilation (exact in float32) so float32 vertex rounding never drops a touched voxel.
-BOX_HALF = 0.5 + 2.0 ** -10
+#: Half edge of the triangle/box test's box, in voxels (see voxao_cl/constants.py).
+BOX_HALF = BOX_HALF_VOX
 #: Fraction of physical host memory one grid (plus its working copies) may use.
 HOST_MEMORY_FRACTION = 0.5
 #: Work-group size of every 1D kernel here (PoCL recompiles per local size: keep it fixed).
 LOCAL_SIZE = 64
 
-STORAGE_DEFINES = {'image3d': 0, 'image2d_array': 1, 'buffer': 2}
+STORAGE_DEFINES = STORAGE_IDS
 
 
 # -- grid placement ----------------------------------------------------------------------------

@@ -1,0 +1,83 @@
+"""Every value the host and the kernels share, written once.
+
+:meth:`voxao_cl.runtime.Runtime.build` passes :func:`kernel_defines` as ``-D`` options to
+every program, so no ``.cl`` file writes these numbers itself: the kernels name them and this
+module says what they are. A stage that builds a kernel with its own value of a knob (a lift,
+a bin count) passes it as a define of that build, which takes precedence over the default here.
+
+Units: ``_VOX`` values are in voxels (the grid's cell edge), areas in voxel faces (h^2).
+"""
+from __future__ import annotations
+
+# -- surface elements (cl/normals.cl, cl/pyramid.cl, cl/ao.h) ------------------------------------
+#: An element whose summed |gradient| is below this (in h^2) is empty space or interior: the
+#: gradient of a uniform region. Anything on a boundary has at least 1/8 (one corner voxel).
+MIN_ELEMENT_AREA = 1e-4
+#: Elements sit on the voxel face they stand for: shifted half a voxel along their normal from
+#: the voxel centre (cl/common.h, voxao_element_position).
+FACE_OFFSET_VOX = 0.5
+
+# -- the receiver lift of the voxel estimators (cl/ao.h voxao_receiver, numpy_ref) ---------------
+#: Default lift along n, out of the receiver's own band of elements (binned and formfactor).
+LIFT_VOX = 1.5
+#: When the lifted point is inside the solid, the lift grows in steps of LIFT_STEP_VOX up to
+#: LIFT_MAX_VOX, and the receiver counts as enclosed unless LIFT_ESCAPE free voxels follow.
+LIFT_STEP_VOX = 0.25
+LIFT_MAX_VOX = 3.0
+LIFT_ESCAPE = 2
+
+# -- direction bins of the binned and hybrid estimators (cl/ao.h) ---------------------------------
+#: Rings (equal cosine-weighted measure) and azimuth sectors of the hemisphere's bins.
+BIN_RINGS = 4
+BIN_SECTORS = 8
+
+# -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
+#: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny
+#: at equal error.
+BRICK_VOX = 4
+#: Elements are grouped per node by dominant axis and sign (GROUPING 1: 6 groups, so the faces
+#: of boxes, floors and walls never mix), or by the octant of their normal (GROUPING 0: 8).
+GROUPING = 1
+GROUPS = 6
+
+# -- enumerations the kernels switch on at compile time ------------------------------------------
+#: Voxel storage (cl/common.h): 3D image, layered 2D image, plain buffer.
+STORAGE_IDS = {'image3d': 0, 'image2d_array': 1, 'buffer': 2}
+#: The voxel sums (cl/ao.h VOXAO_METHOD); the hybrid's far field uses the binned sums.
+METHOD_IDS = {'formfactor': 0, 'binned': 1, 'hybrid': 1}
+#: What a depth value means (cl/unproject.cl): distance along the unit ray, OpenGL window depth
+#: in [0, 1], reverse-Z, eye-space z along the forward axis.
+DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
+DEPTH_KINDS = tuple(DEPTH_KIND_IDS)
+
+# -- BVH (cl/bvh.h) -------------------------------------------------------------------------------
+#: Depth of the private traversal stack; the builder keeps every root-to-leaf path shorter.
+BVH_STACK_SIZE = 64
+
+# -- voxelizer (cl/voxelize.cl) -------------------------------------------------------------------
+#: Half edge of the triangle/box test's box: 0.5 voxel plus a 2^-10 dilation (exact in float32),
+#: so float32 vertex rounding never drops a touched voxel.
+BOX_HALF_VOX = 0.5 + 2.0 ** -10
+
+# -- screen-space baselines (cl/baselines.cl) -----------------------------------------------------
+#: Side of the tiled per-pixel rotation pattern (a 4x4 Bayer matrix).
+NOISE_TILE = 4
+
+
+def kernel_defines() -> dict:
+    """The ``-D`` name -> value of every shared constant (ints stay ints, floats become float
+    literals)."""
+    defines = {
+        'VOXAO_MIN_AREA': MIN_ELEMENT_AREA, 'VOXAO_FACE_OFFSET': FACE_OFFSET_VOX,
+        'VOXAO_LIFT': LIFT_VOX, 'VOXAO_LIFT_STEP': LIFT_STEP_VOX,
+        'VOXAO_LIFT_MAX': LIFT_MAX_VOX, 'VOXAO_ESCAPE': LIFT_ESCAPE,
+        'VOXAO_BIN_RINGS': BIN_RINGS, 'VOXAO_BIN_SECTORS': BIN_SECTORS,
+        'VOXAO_BRICK': BRICK_VOX, 'VOXAO_GROUPING': GROUPING, 'VOXAO_GROUPS': GROUPS,
+        'VOXAO_BVH_STACK_SIZE': BVH_STACK_SIZE, 'VOXAO_BOX_HALF': BOX_HALF_VOX,
+        'NOISE_TILE': NOISE_TILE,
+    }
+    for prefix, ids in (('VOXAO_STORAGE_', STORAGE_IDS), ('VOXAO_DEPTH_', DEPTH_KIND_IDS),
+                        ('VOXAO_METHOD_', {k: v for k, v in METHOD_IDS.items()
+                                           if k != 'hybrid'})):
+        defines.update({prefix + name.upper(): value for name, value in ids.items()})
+    return defines
