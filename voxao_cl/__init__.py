@@ -10,7 +10,7 @@ from .runtime import Runtime, get_runtime, list_devices
 from .voxels import VoxelGrid, voxelize
 from .bvh import BVH, Tracer
 from .gbuffer import GBuffer, gbuffer_from_depth, render_gbuffer
-from .ao import AOSettings
+from .settings import AOSettings
 from .results import AOResult, FrameStats
 from .scene import Scene, render_ao
 from .images import composite, save_npy, save_png

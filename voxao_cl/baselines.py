@@ -53,7 +53,7 @@ def view_space(gbuffer):
     pos[mask, 3] = 1.0
     normals = gbuffer.normal_world
     if normals is None:
-        from .ao import normals_from_positions
+        from .unproject import normals_from_positions
         normals = normals_from_positions(gbuffer.pos_world, cam.ray_origins())
     nrm_w = np.asarray(normals, np.float64)
     bad = mask & ~np.isfinite(nrm_w).all(-1)

@@ -13,7 +13,9 @@ import time
 import numpy as np
 
 from . import estimators
-from .ao import AOSettings, GradientVolume, Unprojector, normals_from_positions
+from .gradient import GradientVolume
+from .settings import AOSettings
+from .unproject import Unprojector, normals_from_positions
 from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .estimators import EstimatorInputs, Frame, Receivers

@@ -1,0 +1,85 @@
+"""The element pyramid: per brick of the gradient volume, how many elements it holds and
+their per-group aggregates, level by level (cl/pyramid.cl), so the AO sums skip empty space
+and sum far nodes as aggregates."""
+from __future__ import annotations
+
+import numpy as np
+
+from . import constants
+from .runtime import event_ms, round_up
+
+try:
+    import pyopencl as cl
+    import pyopencl.array as cla
+except Exception:  # pragma: no cover - reported by runtime.get_runtime
+    cl = cla = None
+
+
+class ElementPyramid:
+    """Per-brick element counts and group aggregates, level by level (cl/pyramid.cl).
+
+    Level 0 nodes are bricks of ``BRICK``^3 voxels, each further level 2x coarser, up to the
+    level whose grid is at most 4 nodes along every axis. ``levels`` (L, 4) int32 rows are
+    (nx, ny, nz, first node index); ``oct_vec``/``oct_pos`` hold GROUPS float4 per node, one
+    per group of similarly facing elements (summed area-weighted normal and weight; centroid
+    in voxel coordinates); ``count`` the elements.
+    """
+
+    BRICK, GROUPING, GROUPS = constants.BRICK_VOX, constants.GROUPING, constants.GROUPS
+    MAX_LEVELS = 9  # the traversal stack in ao.cl holds 7 entries per level
+    LOCAL = (4, 4, 4)
+
+    def __init__(self, runtime, volume):
+        self.runtime = runtime
+        queue = runtime.queue
+        nx, ny, nz = volume.grid.dims
+        dims = np.array([nx, ny, nz])
+        level_dims = [-(-dims // self.BRICK)]
+        while level_dims[-1].max() > 4 and len(level_dims) < self.MAX_LEVELS:
+            level_dims.append(-(-level_dims[-1] // 2))
+        offsets = np.cumsum([0] + [int(np.prod(d)) for d in level_dims])
+        self.levels = np.array([[*d, off] for d, off in zip(level_dims, offsets)], np.int32)
+        n_nodes = int(offsets[-1])
+        self.oct_vec = cla.zeros(queue, n_nodes * self.GROUPS * 4, np.float32)
+        self.oct_pos = cla.zeros(queue, n_nodes * self.GROUPS * 4, np.float32)
+        self.count = cla.zeros(queue, n_nodes, np.uint32)
+        self.levels_dev = cla.to_device(queue, self.levels)
+        defines = dict(VOXAO_BRICK=self.BRICK, VOXAO_GROUPING=self.GROUPING,
+                       VOXAO_GROUPS=self.GROUPS)
+        bricks = runtime.kernel('pyramid.cl', 'voxao_pyramid_bricks', **defines)
+        parents = runtime.kernel('pyramid.cl', 'voxao_pyramid_parents', **defines)
+        self.local = (runtime.local_shape(self.LOCAL, bricks), runtime.local_shape(self.LOCAL, parents))
+        events = [bricks(queue, self._global(level_dims[0], self.local[0]), self.local[0],
+                         volume.elements_buffer.data, np.array([nx, ny, nz, 0], np.int32),
+                         self.levels[0], self.oct_vec.data, self.oct_pos.data,
+                         self.count.data)]
+        for child, parent in zip(self.levels[:-1], self.levels[1:]):
+            events.append(parents(queue, self._global(parent[:3], self.local[1]), self.local[1],
+                                  child, parent,
+                                  self.oct_vec.data, self.oct_pos.data, self.count.data))
+        self.build_ms = sum(event_ms(e) for e in events)
+        counts = self.count.get()
+        self.bricks = int(np.prod(level_dims[0]))
+        self.empty_bricks = int((counts[:self.bricks] == 0).sum())
+
+    @staticmethod
+    def _global(shape, local):
+        return tuple(round_up(int(n), l) for n, l in zip(shape, local))
+
+    def start_level(self, radius_vox: float, items: int) -> int:
+        """The level whose nodes spread one pixel's neighbourhood over ``items`` work-items:
+        the coarsest level that still gives each item at least two start nodes (the top level
+        for one item per pixel)."""
+        if items <= 1:
+            return len(self.levels) - 1
+        for level in range(len(self.levels) - 1, -1, -1):
+            size = self.BRICK << level
+            if (2.0 * radius_vox / size + 1.0) ** 3 >= 2 * items:
+                return level
+        return 0
+
+    @property
+    def stats(self) -> dict:
+        return {'pyramid_ms': self.build_ms, 'pyramid_levels': len(self.levels),
+                'bricks': self.bricks, 'bricks_empty': self.empty_bricks,
+                'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes)}

@@ -1,0 +1,145 @@
+"""What an AO run is asked to do: :class:`AOSettings`, validated once, read by every stage.
+
+The values shared with the kernels (bins, lift, face offset) come from
+:mod:`voxao_cl.constants`; each method's own defaults are resolved here.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constants import BIN_RINGS, BIN_SECTORS, FACE_OFFSET_VOX, LIFT_VOX
+from .errors import VoxaoError
+from .estimators import REGISTRY, VOXEL, names
+
+#: the voxel methods (they shade arbitrary points too: bakes, object-space AO); every method,
+#: screen-space ones included, is in :data:`voxao_cl.estimators.REGISTRY`
+METHODS = names(VOXEL)
+SCHEDULES = ('auto', 'item', 'group')
+STENCILS = ('central', 'sobel')
+#: Largest magnitude of a float setting: it becomes a float32 literal of the kernel build,
+#: and 1e6 voxels (or a kappa of 1e6) is already far beyond any grid.
+MAX_SETTING = 1e6
+
+
+@dataclass(frozen=True)
+class AOSettings:
+    """What the estimator computes. Lengths in world units unless the name says voxels.
+
+    radius_world: AO radius R. method: a name of :data:`voxao_cl.estimators.REGISTRY`:
+    'hybrid' (default: exact near field by short rays, voxel far field, see
+    :mod:`voxao_cl.hybrid`), 'binned' (occlusion-aware voxel sum), 'formfactor' (the plain sum
+    of the report), or the screen-space 'ssao' and 'gtao' (:mod:`voxao_cl.baselines`). rings x sectors: the direction bins of equal
+    cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels (adapted
+    per receiver to the free space along the normal, see cl/ao.h); default 1.5 for the voxel
+    methods and 0 for the hybrid, whose near field covers the receiver's own voxel band (a
+    lifted receiver over-darkens creases, measured). tangent_slab_vox:
+    elements closer than this to the lifted receiver's tangent plane are ignored.
+    face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
+    stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume;
+    default 'central' for the voxel methods and 'sobel' for the hybrid: its receivers on the
+    true surface see voxel staircases edge-on, where unsmoothed risers count and treads do not
+    (a 60-degree V-groove apex: V 0.34 with central, 0.49 with sobel; exact 0.5).
+    schedule: 'auto', 'item' (work-item per pixel) or 'group' (work-group per pixel).
+    group_size: work-items per pixel in the group schedule (power of two).
+    skip: traverse the element pyramid, skipping empty and unreachable bricks (exact).
+    far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
+    summed as its group aggregates (0 = off, exact). Needs ``skip``.
+    near_radius_vox, near_rays: the hybrid method's exact near field (cl/hybrid.cl): rays
+    against the triangles out to this many voxels, ``near_rays`` per direction bin; the voxel
+    sum covers the rest of the radius from the true surface point (no lift), starting
+    ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
+    front of the true surface, so an occluder just beyond the rays has its elements just
+    inside them (the per-bin cap keeps the overlap from counting twice).
+    denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
+    pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
+    far_stride: the hybrid's sparse far field in images: summed for one receiver per block
+    of far_stride x far_stride pixels (and for receivers unlike their block's anchor), the
+    others reuse its bins (1 = every pixel, the default: 2 halves the far-field time but
+    raised the bunny's RMSE at 256x256 from 0.0149 to 0.0175, measured; see
+    :func:`voxao_cl.hybrid.far_sources`).
+    seed: the hybrid's per-pixel sample rotation. The hybrid always walks the pyramid (its
+    empty-space skipping is exact); ``skip=False`` turns its far-field aggregates off.
+    """
+
+    radius_world: float
+    method: str = 'hybrid'
+    rings: int = BIN_RINGS
+    sectors: int = BIN_SECTORS
+    lift_vox: float = None
+    tangent_slab_vox: float = 0.0
+    stencil: str = None
+    schedule: str = 'auto'
+    group_size: int = 64
+    face_offset_vox: float = FACE_OFFSET_VOX
+    skip: bool = True
+    far_field: float = 2.0
+    near_radius_vox: float = 4.0
+    near_overlap_vox: float = 1.0
+    near_rays: int = 1
+    denoise_px: int = 1
+    seed: int = 0
+    far_stride: int = 1
+
+    def __post_init__(self):
+        hybrid = self.method == 'hybrid'
+        if self.lift_vox is None:
+            object.__setattr__(self, 'lift_vox', 0.0 if hybrid else LIFT_VOX)
+        if self.stencil is None:
+            object.__setattr__(self, 'stencil', 'sobel' if hybrid else 'central')
+        r = self.radius_world
+        if not (isinstance(r, (int, float, np.floating, np.integer)) and not isinstance(r, bool)
+                and np.isfinite(r) and r > 0):
+            raise VoxaoError(f'AO radius must be a positive number, got {r!r}')
+        for name, value, allowed in (('method', self.method, tuple(REGISTRY)),
+                                     ('schedule', self.schedule, SCHEDULES),
+                                     ('stencil', self.stencil, STENCILS)):
+            if value not in allowed:
+                raise VoxaoError(f'unknown {name} {value!r}; use one of {", ".join(allowed)}')
+        for name in ('rings', 'sectors', 'group_size'):  # they become -D integer defines
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise VoxaoError(f'{name} must be a whole number, got {value!r}')
+        for name in ('lift_vox', 'tangent_slab_vox', 'face_offset_vox', 'far_field'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                                 np.floating)):
+                raise VoxaoError(f'{name} must be a number, got {value!r}')
+            if not np.isfinite(value) or abs(value) > MAX_SETTING:  # a float32 -D literal
+                raise VoxaoError(f'{name} must be finite and at most {MAX_SETTING:g}, got '
+                                 f'{value!r}' + (' (0 gives the exact sum)'
+                                                 if name == 'far_field' else ''))
+        if not isinstance(self.skip, (bool, np.bool_)):
+            raise VoxaoError(f'skip must be True or False, got {self.skip!r}')
+        if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:
+            raise VoxaoError('bins must be at least 1x1 and at most 256 in all')
+        if self.group_size < 1 or self.group_size & (self.group_size - 1):
+            raise VoxaoError(f'group size must be a power of two, got {self.group_size}')
+        if not (np.isfinite(self.far_field) and self.far_field >= 0):
+            raise VoxaoError(f'far-field kappa must be >= 0 (0 turns it off), got {self.far_field}')
+        if self.far_field > 0 and not self.skip and self.method != 'hybrid':
+            raise VoxaoError('the far field needs the pyramid: use skip=True or far_field=0')
+        if self.method == 'hybrid':
+            if not (np.isfinite(self.near_radius_vox) and self.near_radius_vox > 0):
+                raise VoxaoError('near_radius_vox must be a positive number of voxels')
+            if not (isinstance(self.denoise_px, (int, np.integer)) and 0 <= self.denoise_px <= 8):
+                raise VoxaoError(f'denoise_px must be a whole number from 0 to 8, got '
+                                 f'{self.denoise_px!r}')
+            if not (isinstance(self.far_stride, (int, np.integer)) and 1 <= self.far_stride <= 8):
+                raise VoxaoError(f'far_stride must be a whole number from 1 to 8, got '
+                                 f'{self.far_stride!r}')
+            if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
+                raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
+                                 f'{self.near_rays!r}')
+        if not (self.lift_vox >= 0 and self.tangent_slab_vox >= 0):
+            raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
+
+    def replace(self, **changes) -> 'AOSettings':
+        """A copy with ``changes``; a new method brings its own default lift and stencil
+        unless they are given too."""
+        if changes.get('method', self.method) != self.method:
+            changes.setdefault('lift_vox', None)
+            changes.setdefault('stencil', None)
+        return dataclasses.replace(self, **changes)
