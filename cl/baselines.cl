@@ -96,6 +96,20 @@ inline float3 surface_on_ray(float3 org, float3 dir, float3 q, float3 nq, float4
     return distance(s, q) <= PLANE_MAX_PIXELS * pixel_footprint(q.z, proj, ortho) ? s : q;
 }
 
+/* The receiver of pixel (i, j): its view-space point p and unit normal n. False outside the
+ * image, and on background, where the output is NaN. */
+inline bool baseline_receiver(__global const float4 *pos, __global const float4 *nrm,
+                              int i, int j, int width, int height, __global float *out,
+                              int *idx, float3 *p, float3 *n) {
+    if (i >= width || j >= height) return false;
+    *idx = j * width + i;
+    const float4 p4 = pos[*idx];
+    if (p4.w == 0.0f) { out[*idx] = NAN; return false; }
+    *p = p4.xyz;
+    *n = normalize(nrm[*idx].xyz);
+    return true;
+}
+
 /* ---------------------------------------------------------------------------------------
  * Crytek-style SSAO (Mittring 2007), normal-oriented hemisphere variant.
  *
@@ -114,12 +128,9 @@ __kernel void voxao_ssao(__global const float4 *pos, __global const float4 *nrm,
                          __global const float4 *kern, __global const float *noise,
                          __global float *out) {
     const int i = get_global_id(0), j = get_global_id(1);
-    if (i >= width || j >= height) return;
-    const int idx = j * width + i;
-    const float4 p4 = pos[idx];
-    if (p4.w == 0.0f) { out[idx] = NAN; return; }
-    const float3 p = p4.xyz;
-    const float3 n = normalize(nrm[idx].xyz);
+    int idx;
+    float3 p, n;
+    if (!baseline_receiver(pos, nrm, i, j, width, height, out, &idx, &p, &n)) return;
     /* orthonormal basis around n, rotated by the tile's angle */
     float3 t0, b0;
     voxao_tangent_frame(n, &t0, &b0);
@@ -174,12 +185,9 @@ __kernel void voxao_gtao(__global const float4 *pos, __global const float4 *nrm,
                          const float radius, __global const float *rotation,
                          __global const float *step_frac, __global float *out) {
     const int i = get_global_id(0), j = get_global_id(1);
-    if (i >= width || j >= height) return;
-    const int idx = j * width + i;
-    const float4 p4 = pos[idx];
-    if (p4.w == 0.0f) { out[idx] = NAN; return; }
-    const float3 p = p4.xyz;
-    const float3 n = normalize(nrm[idx].xyz);
+    int idx;
+    float3 p, n;
+    if (!baseline_receiver(pos, nrm, i, j, width, height, out, &idx, &p, &n)) return;
     const float3 v = ortho ? (float3)(0.0f, 0.0f, -1.0f) : normalize(-p);
     const float radius_px = radius / pixel_footprint(p.z, proj, ortho); /* R projected at p */
     const float min_s = GTAO_MIN_PIXELS / radius_px;
