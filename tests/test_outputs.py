@@ -120,7 +120,7 @@ def _forbid_work(monkeypatch):
     """Make loading a mesh or building a scene fail loudly: a refusal must come first."""
     def no_work(*args, **kwargs):
         raise AssertionError('work started before the outputs were checked')
-    monkeypatch.setattr('voxao_cl.cli._load_mesh_arg', no_work)
+    monkeypatch.setattr('voxao_cl.scenes.demo_scene', no_work)
     monkeypatch.setattr('voxao_cl.reference.reference_ao', no_work)
     monkeypatch.setattr('voxao_cl.mesh.load_mesh', no_work)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .batch import _WORKER, SceneCache
+from .batch_run import _WORKER, SceneCache
 from .errors import VoxaoError
 
 

@@ -2,11 +2,14 @@
 
 Every failure the user can fix prints one line ``voxao: error: ...`` and exits with status 2;
 set VOXAO_DEBUG=1 to see a traceback instead.
+
+This module holds the parser and the dispatch; the commands live in :mod:`voxao_cl.cli_render`,
+:mod:`voxao_cl.cli_reference` (reference and compare) and the modules of ``MODULE_COMMANDS``;
+:mod:`voxao_cl.cli_inputs` reads the mesh, camera and outputs they share.
 """
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import json
 import os
@@ -14,12 +17,14 @@ import re
 import signal
 import sys
 import threading
-import time
 
 import numpy as np
 
+from .cli_inputs import _check_outputs
+from .cli_reference import cmd_compare, cmd_reference
+from .cli_render import cmd_render
 from .errors import VoxaoError
-from .files import OutputSet, atomic_path, remove_temporaries, write_json
+from .files import remove_temporaries
 
 VECTOR_FLAGS = ('--eye', '--target', '--up', '--view-matrix', '--proj-matrix', '--intrinsics')
 _NUMBER_LIST = re.compile(r'^-?[\d.eE+-]+(,-?[\d.eE+-]+)*$')
@@ -103,9 +108,6 @@ def _add_scene_flags(p):
 
 
 def build_parser():
-    from .ao import SCHEDULES
-    from .estimators import DEFAULT_METHOD, help_text, names
-    from .scene import FILLS
     parser = _Parser(prog='voxao', description='Voxel-based screen-space ambient occlusion '
                      '(OpenCL).')
     from . import __version__
@@ -124,6 +126,19 @@ def build_parser():
     p.add_argument('--margin', type=float, default=0.0, help='empty margin in world units')
     p.add_argument('--device')
 
+    _add_render_parser(sub)
+    _add_reference_parser(sub)
+    _add_compare_parser(sub)
+    for name, module in MODULE_COMMANDS.items():
+        mod = importlib.import_module(module)
+        mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.__doc__))
+    return parser
+
+
+def _add_render_parser(sub):
+    from .ao import SCHEDULES
+    from .estimators import DEFAULT_METHOD, help_text, names
+    from .scene import FILLS
     p = sub.add_parser('render', help='render an AO image')
     _add_scene_flags(p)
     p.add_argument('--resolution', type=_positive_int, default=128,
@@ -157,6 +172,8 @@ def build_parser():
     p.add_argument('--json', help='write the run statistics as JSON')
     _add_renderer_flags(p)
 
+
+def _add_reference_parser(sub):
     p = sub.add_parser('reference', help='ray-traced reference AO (Monte Carlo on the mesh)')
     _add_scene_flags(p)
     p.add_argument('--samples', type=_positive_int, required=True,
@@ -175,6 +192,8 @@ def build_parser():
     p.add_argument('--json', help='write the run statistics as JSON')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
 
+
+def _add_compare_parser(sub):
     p = sub.add_parser('compare', help='error metrics of an AO image against a reference',
                        description='Prints one JSON line: pixels, rmse, mae, bias, max_abs, '
                        'psnr (null when the images are identical), ssim (null below 7x7), '
@@ -185,27 +204,6 @@ def build_parser():
                    'floor)')
     p.add_argument('--diff', help='write the signed error image (test - reference) as PNG '
                    '(needs matplotlib)')
-
-    for name, module in MODULE_COMMANDS.items():
-        mod = importlib.import_module(module)
-        mod.add_arguments(sub.add_parser(name, help=mod.HELP, description=mod.__doc__))
-    return parser
-
-
-def _load_mesh_arg(path):
-    from .mesh import load_mesh
-    from .scenes import demo_scene
-    return demo_scene() if path is None else load_mesh(path)
-
-
-def _camera_from_args(args, bounds, size=None):
-    from .camera import Camera
-    width, height = args.size if size is None else size
-    if getattr(args, 'view_matrix', None) is not None or getattr(args, 'proj_matrix', None) \
-            is not None or getattr(args, 'intrinsics', None) is not None:
-        return _renderer_camera(args, bounds, width, height)
-    return Camera.default_for_bounds(bounds, width, height, args.fov, eye=args.eye,
-                                     target=args.target, up=args.up)
 
 
 def cmd_devices(args):
@@ -229,15 +227,6 @@ def cmd_devices(args):
     return 0
 
 
-def _check_outputs(*flag_paths) -> OutputSet:
-    """Every (flag, path) output checked before any work (files.check_output), no two the same
-    file."""
-    outputs = OutputSet()
-    for flag, path in flag_paths:
-        outputs.add(path, flag)
-    return outputs
-
-
 def cmd_voxelize(args):
     from .mesh import load_mesh
     from .runtime import get_runtime
@@ -255,117 +244,6 @@ def cmd_voxelize(args):
     print(f'{args.out}: {nx}x{ny}x{nz} voxels of {grid.voxel_size:.6g}, '
           f'{int(grid.occupancy.sum())} set ({"solid" if args.solid else "surface"})')
     return 0
-
-
-def _check_render_options(args):
-    """Option checks that need no mesh, done before anything is loaded."""
-    if args.orbit is not None and args.orbit < 1:
-        raise VoxaoError(f'--orbit needs at least one view, got {args.orbit}')
-    if args.orbit and not args.anim.lower().endswith('.gif'):
-        raise VoxaoError(f'animations are written as GIF; name --anim *.gif, got {args.anim}')
-    from .images import image_format
-    png = None if args.no_png or args.out == '-' else args.out
-    outputs = _check_outputs(('--out', png), ('--npy', args.npy),
-                             ('--composite', args.composite), ('--json', args.json),
-                             ('--anim', args.anim if args.orbit else None))
-    if png:
-        image_format(png, args.png_bits)  # an unknown image extension is refused up front
-    if args.composite:
-        image_format(args.composite)
-    return png, outputs
-
-
-def _check_render_memory(args, mesh, camera):
-    """Refuse, before the BVH or the grid exist, a run whose grid, gradient volume, pyramid,
-    frame buffers and kept orbit frames cannot fit (voxels.check_memory)."""
-    from .runtime import get_runtime
-    from .voxels import check_memory, grid_for_bounds
-    dims = grid_for_bounds(mesh.bounds, args.resolution)[2]
-    check_memory(dims, True, len(mesh.faces), get_runtime(args.device), elements=True,
-                 pyramid=not args.no_skip, frame_pixels=camera.width * camera.height,
-                 frames=args.orbit or 0)
-
-
-def cmd_render(args):
-    from .images import animation_writer, composite, save_npy, save_png
-    from .scene import Scene
-    png, outputs = _check_render_options(args)
-    mesh = _load_mesh_arg(args.mesh)
-    frame = _user_frame(args)  # --depth: shade the user's depth buffer instead of a G-buffer
-    camera = _camera_from_args(args, mesh.bounds, None if frame is None else frame['size'])
-    if frame is not None and args.orbit:
-        raise VoxaoError('--orbit renders its own views; it cannot be combined with --depth')
-    _check_render_memory(args, mesh, camera)
-    cameras = [camera] if not args.orbit else [camera.orbit(360.0 * k / args.orbit)
-                                               for k in range(args.orbit)]
-    t0 = time.perf_counter()
-    scene = Scene(mesh, resolution=args.resolution, radius=args.radius, storage=args.storage,
-                  device=args.device, method=args.method, schedule=args.schedule, fill=args.fill,
-                  skip=not args.no_skip, far_field=0.0 if args.no_skip else args.far_field,
-                  view=cameras if args.view_limited else None)
-    result, frame_ms, empty_views = None, [], 0
-    with outputs.writing():  # all written as temporaries first, then renamed together
-        # orbit frames are streamed to the GIF as they are rendered: one frame in memory
-        with (animation_writer(args.anim, args.fps) if args.orbit else
-              contextlib.nullcontext()) as anim:
-            for cam in _progress(cameras, args.orbit):
-                t1 = time.perf_counter()
-                view = (scene.render(cam) if frame is None else
-                        _shade_frame(scene, cam, frame, mesh.bounds))
-                result = view if result is None else result
-                empty_views += view.stats['pixels_shaded'] == 0
-                if anim is not None:
-                    anim.append(view.visibility)
-                frame_ms.append(1e3 * (time.perf_counter() - (t0 if not frame_ms else t1)))
-        s = result.stats.as_dict()  # the JSON is the FrameStats' flat dict
-        if args.orbit:
-            s['orbit'] = {'frames': len(frame_ms), 'first_frame_ms': frame_ms[0],
-                          'next_frame_ms_median': float(np.median(frame_ms[1:]))
-                          if len(frame_ms) > 1 else None, 'empty_views': empty_views}
-        if png:
-            save_png(png, result.visibility, args.png_bits)
-        if args.npy:
-            save_npy(args.npy, result.visibility)
-        if args.composite:
-            save_png(args.composite, composite(result.visibility, result.normals))
-        if args.json:
-            write_json(args.json, s)
-    _print_render_summary(args, png, camera, s)
-    return 0
-
-
-def _print_render_summary(args, png, camera, s):
-    from .estimators import SCREEN, get
-    nx, ny, nz = s['grid_dims']
-    head = (f"{png or '(no PNG)'}: {camera.width}x{camera.height}, {s['pixels_shaded']} "
-            f"pixels shaded, grid {nx}x{ny}x{nz} ({s['storage']}), radius "
-            f"{s['radius_world']:.4g}")
-    if get(s['method']).family == SCREEN:  # no voxel work: the G-buffer only
-        print(f"{head}, method {s['method']} (screen space)")
-        print(f"  device {s['device']} ({s['device_platform']}); ms: gbuffer "
-              f"{s['gbuffer_ms']:.1f}, ao {s['ao_ms']:.1f}")
-    else:
-        _print_voxel_summary(head, s)
-    if args.orbit:
-        o = s['orbit']
-        print(f"  {args.anim}: {o['frames']} views, first frame {o['first_frame_ms']:.0f} ms "
-              f"(with voxelization), next frames {o['next_frame_ms_median'] or 0:.0f} ms")
-        if o['empty_views']:
-            print(f"voxao: warning: {o['empty_views']} of {o['frames']} views see none of the "
-                  'mesh; they are all background', file=sys.stderr)
-    elif s.get('warning'):
-        print(f"voxao: warning: {s['warning']}", file=sys.stderr)
-
-
-def _print_voxel_summary(head, s):
-    print(f"{head} ({s['radius_voxels']:.1f} voxels), method {s['method']}, schedule {s['schedule']}")
-    print(f"  device {s['device']} ({s['device_platform']}); ms: voxelize {s['voxelize_wall_ms']:.0f}, normals "
-          f"{s['normals_ms']:.1f}, gbuffer {s['gbuffer_ms']:.1f}, unproject "
-          f"{s['compact_ms'] + s['unproject_ms']:.2f}, ao {s['ao_ms']:.1f}")
-    print(f"  skipped: {s['pixels_skipped_background']} background pixels, "
-          f"{s['nodes_skipped_empty']} brick visits (empty), "
-          f"{s.get('voxelize_voxels_not_voxelized', 0)} voxels not voxelized; "
-          f"{s['voxel_lookups'] / 1e6:.1f}M voxel lookups, {s['far_terms']} far-field terms")
 
 
 # -- another renderer's frame: its camera matrices and depth buffer ---------------------------
@@ -394,222 +272,6 @@ def _add_renderer_flags(p):
                    'orthographic), .npy or 16 numbers row by row (replaces --fov)')
     g.add_argument('--intrinsics', metavar='FX,FY,CX,CY', help='pinhole intrinsics in pixels, '
                    'OpenCV convention (pixel centres at integers; replaces --fov)')
-
-
-def _matrix_arg(text, flag):
-    if text.lower().endswith('.npy'):
-        if not os.path.exists(text):
-            raise VoxaoError(f'{flag} file not found: {text}')
-        try:
-            m = np.load(text, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise VoxaoError(f'{text}: not a readable .npy array ({exc})') from None
-    else:
-        try:
-            m = np.array([float(v) for v in text.split(',')])
-        except ValueError:
-            raise VoxaoError(f'{flag} expects a .npy file or 16 comma-separated numbers, '
-                             f'got {text!r}') from None
-    if np.size(m) != 16:
-        raise VoxaoError(f'{flag} needs a 4x4 matrix (16 numbers), got {np.size(m)}')
-    return np.asarray(m, np.float64).reshape(4, 4)
-
-
-def _renderer_camera(args, bounds, width, height):
-    """The camera of --view-matrix/--proj-matrix/--intrinsics, the usual flags filling in."""
-    import dataclasses
-    from .camera import Camera
-    view = None if args.view_matrix is None else _matrix_arg(args.view_matrix, '--view-matrix')
-    proj = None if args.proj_matrix is None else _matrix_arg(args.proj_matrix, '--proj-matrix')
-    if proj is not None and args.intrinsics is not None:
-        raise VoxaoError('give either --proj-matrix or --intrinsics, not both')
-    if view is None:
-        base = Camera.default_for_bounds(bounds, width, height, args.fov, eye=args.eye,
-                                         target=args.target, up=args.up)
-        view = base.view_matrix()
-    if proj is not None:
-        return Camera.from_view_projection(view, proj, width, height)
-    try:
-        pose = np.linalg.inv(view)
-    except np.linalg.LinAlgError:
-        raise VoxaoError('--view-matrix is singular; give the world -> eye matrix') from None
-    camera = Camera.from_pose(pose, args.fov, width, height)
-    if args.intrinsics is not None:
-        try:
-            fx, fy, cx, cy = (float(v) for v in args.intrinsics.split(','))
-        except ValueError:
-            raise VoxaoError(f'--intrinsics expects FX,FY,CX,CY, got {args.intrinsics!r}') \
-                from None
-        camera = dataclasses.replace(camera, intrinsics=(fx, fy, cx + 0.5, cy + 0.5))
-    return camera
-
-
-def _user_frame(args):
-    """The --depth buffer and what goes with it, or None without --depth."""
-    from .gbuffer import check_depth_foreground, load_depth_file
-    if getattr(args, 'depth', None) is None:
-        for flag in ('normals', 'near', 'far'):
-            if getattr(args, flag, None) is not None:
-                raise VoxaoError(f'--{flag} belongs to --depth; give the depth buffer too')
-        return None
-    kind = args.depth_kind
-    depth = load_depth_file(args.depth, kind, args.depth_scale)
-    h, w = depth.shape
-    if tuple(args.size) not in ((512, 512), (w, h)):
-        raise VoxaoError(f'--size {args.size[0]}x{args.size[1]} does not match the depth '
-                         f'buffer ({w}x{h}); leave --size out')
-    near, far = args.near, args.far
-    if args.proj_matrix is not None and (near is None or far is None):
-        from .camera import near_far_from_projection
-        n0, f0 = near_far_from_projection(_matrix_arg(args.proj_matrix, '--proj-matrix'))
-        near = n0 if near is None else near
-        far = f0 if far is None else far
-    if kind in ('window', 'reverse') and (near is None or far is None):
-        raise VoxaoError(f'--depth-kind {kind} needs the --near and --far planes it was '
-                         'rendered with (or its --proj-matrix)')
-    check_depth_foreground(depth, kind, near, far)
-    normals = None
-    if args.normals is not None:
-        if not os.path.exists(args.normals):
-            raise VoxaoError(f'normals file not found: {args.normals}')
-        try:
-            normals = np.load(args.normals, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise VoxaoError(f'{args.normals}: not a readable .npy array ({exc})') from None
-        if normals.shape != (h, w, 3):
-            raise VoxaoError(f'{args.normals}: normals must be (H, W, 3) = {(h, w, 3)}, got '
-                             f'{normals.shape}')
-    return {'depth': depth, 'kind': kind, 'near': near, 'far': far, 'normals': normals,
-            'size': (w, h)}
-
-
-def _shade_frame(scene, camera, frame, bounds):
-    from .gbuffer import check_depth_near_mesh, depth_foreground
-    kind, near, far = frame['kind'], frame['near'], frame['far']
-    with np.errstate(invalid='ignore', divide='ignore'):
-        pos = camera.unproject(frame['depth'], kind, near, far)
-    check_depth_near_mesh(pos, depth_foreground(frame['depth'], kind) &
-                          np.isfinite(pos).all(-1), bounds)
-    result = scene.shade_depth(camera, frame['depth'].astype(np.float32), kind, near, far,
-                               normals=frame['normals'])
-    result.stats.update(gbuffer_ms=0.0, depth_source=f'{kind}')
-    return result
-
-
-def _progress(items, enabled):
-    if not enabled or not sys.stderr.isatty():
-        return items
-    from tqdm import tqdm
-    return tqdm(items, desc='views', unit='view')
-
-
-def cmd_reference(args):
-    from .images import image_format, save_npy, save_png
-    from .reference import reference_ao
-    from .runtime import get_runtime
-    if args.out:
-        image_format(args.out, args.png_bits)  # refused before the rays, not after
-    outputs = _check_outputs(('--npy', args.npy), ('--se-npy', args.se_npy),
-                             ('--out', args.out), ('--json', args.json))
-    mesh = _load_mesh_arg(args.mesh)
-    camera = _camera_from_args(args, mesh.bounds)
-    progress = False if args.no_progress else None
-    # everything is computed first; outputs are written only once the run has completed
-    # (an interrupt leaves no file behind, and existing files untouched)
-    res = reference_ao(mesh, camera, radius=args.radius, samples=args.samples,
-                       target_se=args.target_se, se_of='max' if args.max_se else 'mean',
-                       seed=args.seed, runtime=get_runtime(args.device), progress=progress)
-    s = res.stats
-    with outputs.writing():
-        save_npy(args.npy, res.visibility)
-        if args.se_npy:
-            save_npy(args.se_npy, res.std_error)
-        if args.out:
-            save_png(args.out, res.visibility, args.png_bits)
-        if args.json:
-            write_json(args.json, dict(s, samples=res.samples))
-    print(f"{args.npy}: {camera.width}x{camera.height}, {s['foreground']} pixels, "
-          f"{res.samples} samples/pixel ({s['passes']} passes, stopped by {s['stopped']}), "
-          f"radius {s['radius']:.4g}; standard error mean {s['mean_se']:.4g} max "
-          f"{s['max_se']:.4g}; {s['rays'] / 1e6:.1f} M rays at "
-          f"{s['rays_per_s'] / 1e6:.2f} M rays/s on {s['device']}")
-    return 0
-
-
-def _load_npy(path, what):
-    if not os.path.exists(path):
-        raise VoxaoError(f'{what} file not found: {path}')
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001 - a damaged header can raise almost anything
-        text = str(exc).strip().splitlines()
-        raise VoxaoError(f'{path}: not a readable .npy array ({type(exc).__name__}'
-                         f'{": " + text[0] if text else ""}); write it with numpy.save') \
-            from None
-    if not isinstance(arr, np.ndarray) or arr.ndim != 2 or not (
-            np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
-        raise VoxaoError(f'{path}: expected a real-valued (H, W) array, got '
-                         f'{getattr(arr, "shape", "?")} {getattr(arr, "dtype", "")}')
-    return arr
-
-
-def _save_diff(path, test, ref):
-    """Signed error image (test - reference) with a colour bar; background grey."""
-    try:
-        import matplotlib
-        matplotlib.use('Agg')
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise VoxaoError('--diff needs matplotlib; install it with `pip install matplotlib`') \
-            from None
-    d = test.astype(np.float64) - ref.astype(np.float64)
-    fg = np.isfinite(d)
-    lim = float(np.max(np.abs(d[fg]))) if fg.any() else 1.0
-    lim = lim if lim > 0 else 1e-6
-    h, w = d.shape
-    fig = plt.figure(figsize=(max(3.0, w / 100 + 1.2), max(2.5, h / 100 + 0.4)), dpi=100)
-    ax = fig.add_subplot(1, 1, 1)
-    cmap = plt.get_cmap('RdBu_r').with_extremes(bad='0.85')
-    im = ax.imshow(np.ma.masked_invalid(d), cmap=cmap, vmin=-lim, vmax=lim,
-                   interpolation='nearest')
-    ax.set_axis_off()
-    ax.set_title('test - reference (red: too bright)', fontsize=8)
-    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
-    ext = DIFF_FORMATS[os.path.splitext(path)[1].lower()]
-    with atomic_path(path, '.' + ext) as tmp:
-        fig.savefig(tmp, format=ext, bbox_inches='tight')
-    plt.close(fig)
-
-
-#: --diff formats matplotlib writes, by extension.
-DIFF_FORMATS = {'.png': 'png', '.jpg': 'jpg', '.jpeg': 'jpg', '.tif': 'tiff', '.tiff': 'tiff'}
-
-
-def cmd_compare(args):
-    from .images import image_format
-    from .metrics import compare
-    if args.diff:
-        image_format(args.diff, formats={k: (8,) for k in DIFF_FORMATS})
-    outputs = _check_outputs(('--diff', args.diff))
-    test = _load_npy(args.test, 'test image')
-    ref = _load_npy(args.ref, 'reference')
-    if test.shape != ref.shape:
-        raise VoxaoError(f'shape mismatch: {args.test} is {test.shape}, {args.ref} is '
-                         f'{ref.shape}; render both at the same --size')
-    se = None
-    if args.ref_se:
-        se = _load_npy(args.ref_se, 'reference standard error')
-        if se.shape != ref.shape:
-            raise VoxaoError(f'shape mismatch: {args.ref_se} is {se.shape}, {args.ref} is '
-                             f'{ref.shape}')
-    metrics = compare(test, ref, se)
-    if args.diff:
-        with outputs.writing():
-            _save_diff(args.diff, test, ref)
-    # valid JSON: no NaN or Infinity tokens; psnr is null for identical images (infinite)
-    print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                      for k, v in metrics.items()}, allow_nan=False))
-    return 0
 
 
 COMMANDS = {'devices': cmd_devices, 'voxelize': cmd_voxelize, 'render': cmd_render,

@@ -120,8 +120,7 @@ def _check_samples(samples, target_se):
 def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of, seed,
                   runtime, progress, batch_rays, label):
     """Core loop. p_local (N, 3) float32, normals (N, 3), eps (N,). Returns (hits, S, stats)."""
-    import pyopencl as cl
-    from .runtime import event_ms, get_runtime, round_up
+    from .runtime import get_runtime
     rt = get_runtime(runtime)
     n = len(p_local)
     radius = float(radius)
@@ -132,8 +131,6 @@ def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of,
         batch_rays = BATCH_RAYS_CPU if rt.is_cpu else BATCH_RAYS_GPU
     batch_rays = max(int(batch_rays), PER_ITEM)
     hits = np.zeros(n, np.int64)
-    # beyond float32 a radius is infinite for the rays (every hit counts), not an overflow
-    ray_radius = np.float32(min(radius, float(np.finfo(np.float32).max)))
     stats = {'rays': 0, 'ms': 0.0, 'passes': 0, 'radius': radius, 'seed': seed,
              'device': rt.name, 'target_se': target_se,
              'offset_world': float(np.median(eps)) if n else 0.0}
@@ -142,60 +139,15 @@ def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of,
         stats.update(wall_ms=0.0, rays_per_s=0.0, mean_se=0.0, max_se=0.0, stopped='budget')
         return hits, samples, stats
 
-    pts = np.zeros((n, 4), np.float32)
-    pts[:, :3] = p_local
-    pts[:, 3] = eps
-    nrm = np.zeros((n, 4), np.float32)
-    nrm[:, :3] = normals
-    mf = cl.mem_flags
-    nodes, tris = bvh.to_device(rt)
-    b_pts = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
-    b_nrm = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
-    kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_ao', **bvh.program_defines())
-    local = rt.local_size(REFERENCE_LOCAL, kern)
-
-    bar = None
-    if progress is None:
-        progress = sys.stderr.isatty() and n * samples >= PROGRESS_MIN_RAYS
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=n * samples, unit='ray', unit_scale=True, desc=label,
-                   dynamic_ncols=True, leave=False)
-
+    launcher = _Launcher(rt, bvh, p_local, normals, eps, radius, seed)
+    bar = _progress_bar(progress, n * samples, label)
     done = 0           # samples per point traced so far
     try:
         while done < samples:
-            # size of this pass
-            if target_se is None:
-                todo = min(samples - done, MAX_PASS)
-            elif done == 0:
-                todo = min(samples, FIRST_PASS)
-            else:
-                cur = _se_stat(stopping_se(hits, done), se_of)
-                if cur <= target_se:
-                    break
-                need = int(math.ceil(done * (cur / target_se) ** 2 * 1.1)) - done
-                todo = int(min(max(need, FIRST_PASS), done, samples - done, MAX_PASS))
-            # launches: a chunk of points x the whole pass
-            groups_total = -(-todo // PER_ITEM)
-            pts_per_launch = max(1, batch_rays // max(todo, 1))
-            for k0 in range(0, n, pts_per_launch):
-                k1 = min(n, k0 + pts_per_launch)
-                m = k1 - k0
-                b_hits = cl.Buffer(rt.context, mf.WRITE_ONLY, 4 * m * groups_total)
-                kern.set_args(nodes, tris, b_pts, b_nrm, np.int32(m), np.uint32(k0), np.uint32(done), np.int32(todo),
-                              np.int32(PER_ITEM), ray_radius, np.uint32(seed),
-                              b_hits)
-                ev = cl.enqueue_nd_range_kernel(rt.queue, kern,
-                                                (round_up(m, local), groups_total),
-                                                (local, 1))
-                stats['ms'] += event_ms(ev)
-                out = np.empty((groups_total, m), np.uint32)
-                cl.enqueue_copy(rt.queue, out, b_hits)
-                hits[k0:k1] += out.sum(axis=0, dtype=np.int64)
-                stats['rays'] += m * todo
-                if bar is not None:
-                    bar.update(m * todo)
+            todo = _pass_size(hits, done, samples, target_se, se_of)
+            if todo is None:
+                break
+            launcher.trace_pass(hits, done, todo, batch_rays, stats, bar)
             done += todo
             stats['passes'] += 1
     except BaseException:
@@ -213,6 +165,80 @@ def _trace_points(bvh, p_local, normals, eps, radius, samples, target_se, se_of,
                         and _se_stat(stopping_se(hits, done), se_of) <= target_se
                         else 'budget')
     return hits, done, stats
+
+
+def _progress_bar(progress, rays, label):
+    """A tqdm bar over ``rays`` (None: only on a terminal for long runs), or None."""
+    if progress is None:
+        progress = sys.stderr.isatty() and rays >= PROGRESS_MIN_RAYS
+    if not progress:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=rays, unit='ray', unit_scale=True, desc=label, dynamic_ncols=True,
+                leave=False)
+
+
+def _pass_size(hits, done, samples, target_se, se_of):
+    """Samples per point of the next pass, or None when the target error is reached."""
+    if target_se is None:
+        return min(samples - done, MAX_PASS)
+    if done == 0:
+        return min(samples, FIRST_PASS)
+    cur = _se_stat(stopping_se(hits, done), se_of)
+    if cur <= target_se:
+        return None
+    need = int(math.ceil(done * (cur / target_se) ** 2 * 1.1)) - done
+    return int(min(max(need, FIRST_PASS), done, samples - done, MAX_PASS))
+
+
+class _Launcher:
+    """The reference kernel and its inputs on the device, for the passes of one run."""
+
+    def __init__(self, rt, bvh, p_local, normals, eps, radius, seed):
+        import pyopencl as cl
+        n = len(p_local)
+        pts = np.zeros((n, 4), np.float32)
+        pts[:, :3] = p_local
+        pts[:, 3] = eps
+        nrm = np.zeros((n, 4), np.float32)
+        nrm[:, :3] = normals
+        mf = cl.mem_flags
+        self.rt, self.n, self.seed = rt, n, seed
+        self.nodes, self.tris = bvh.to_device(rt)
+        self.b_pts = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
+        self.b_nrm = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
+        self.kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_ao', **bvh.program_defines())
+        self.local = rt.local_size(REFERENCE_LOCAL, self.kern)
+        # beyond float32 a radius is infinite for the rays (every hit counts), not an overflow
+        self.ray_radius = np.float32(min(radius, float(np.finfo(np.float32).max)))
+
+    def trace_pass(self, hits, done, todo, batch_rays, stats, bar):
+        """Samples [done, done + todo) of every point, added to ``hits`` (N,) int64; the
+        launches each take a chunk of points x the whole pass."""
+        import pyopencl as cl
+        from .runtime import event_ms, round_up
+        rt = self.rt
+        groups_total = -(-todo // PER_ITEM)
+        pts_per_launch = max(1, batch_rays // max(todo, 1))
+        for k0 in range(0, self.n, pts_per_launch):
+            k1 = min(self.n, k0 + pts_per_launch)
+            m = k1 - k0
+            b_hits = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, 4 * m * groups_total)
+            self.kern.set_args(self.nodes, self.tris, self.b_pts, self.b_nrm, np.int32(m),
+                               np.uint32(k0), np.uint32(done), np.int32(todo),
+                               np.int32(PER_ITEM), self.ray_radius, np.uint32(self.seed),
+                               b_hits)
+            ev = cl.enqueue_nd_range_kernel(rt.queue, self.kern,
+                                            (round_up(m, self.local), groups_total),
+                                            (self.local, 1))
+            stats['ms'] += event_ms(ev)
+            out = np.empty((groups_total, m), np.uint32)
+            cl.enqueue_copy(rt.queue, out, b_hits)
+            hits[k0:k1] += out.sum(axis=0, dtype=np.int64)
+            stats['rays'] += m * todo
+            if bar is not None:
+                bar.update(m * todo)
+
 
 
 def _default_radius(bvh, radius):
