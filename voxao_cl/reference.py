@@ -216,7 +216,7 @@ class _Launcher:
         """Samples [done, done + todo) of every point, added to ``hits`` (N,) int64; the
         launches each take a chunk of points x the whole pass."""
         import pyopencl as cl
-        from .runtime import event_ms, round_up
+        from .runtime import event_ms
         rt = self.rt
         groups_total = -(-todo // PER_ITEM)
         pts_per_launch = max(1, batch_rays // max(todo, 1))
@@ -224,13 +224,10 @@ class _Launcher:
             k1 = min(self.n, k0 + pts_per_launch)
             m = k1 - k0
             b_hits = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, 4 * m * groups_total)
-            self.kern.set_args(self.nodes, self.tris, self.b_pts, self.b_nrm, np.int32(m),
-                               np.uint32(k0), np.uint32(done), np.int32(todo),
-                               np.int32(PER_ITEM), self.ray_radius, np.uint32(self.seed),
-                               b_hits)
-            ev = cl.enqueue_nd_range_kernel(rt.queue, self.kern,
-                                            (round_up(m, self.local), groups_total),
-                                            (self.local, 1))
+            ev = rt.launch(self.kern, (m, groups_total), (self.local, 1), self.nodes,
+                           self.tris, self.b_pts, self.b_nrm, np.int32(m), np.uint32(k0),
+                           np.uint32(done), np.int32(todo), np.int32(PER_ITEM),
+                           self.ray_radius, np.uint32(self.seed), b_hits)
             stats['ms'] += event_ms(ev)
             out = np.empty((groups_total, m), np.uint32)
             cl.enqueue_copy(rt.queue, out, b_hits)
@@ -356,7 +353,7 @@ def sample_directions(normal, count, key=0, seed=0, sample_start=0, runtime=None
     """The (count, 3) unit directions the reference traces for a point with rotation key
     ``key`` around ``normal`` (for checking the sampler)."""
     import pyopencl as cl
-    from .runtime import get_runtime, round_up, to_float4
+    from .runtime import get_runtime, to_float4
     rt = get_runtime(runtime)
     n = np.asarray(normal, np.float64)
     n = n / np.linalg.norm(n)
@@ -364,9 +361,8 @@ def sample_directions(normal, count, key=0, seed=0, sample_start=0, runtime=None
     buf = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, 16 * max(count, 1))
     kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_dirs')
     local = rt.local_size(REFERENCE_LOCAL, kern)
-    kern.set_args(to_float4(n), np.uint32(key), np.uint32(int(seed) & 0xFFFFFFFF),
-                  np.uint32(sample_start), np.int32(count), buf)
-    cl.enqueue_nd_range_kernel(rt.queue, kern, (round_up(count, local),), (local,))
+    rt.launch(kern, count, local, to_float4(n), np.uint32(key),
+              np.uint32(int(seed) & 0xFFFFFFFF), np.uint32(sample_start), np.int32(count), buf)
     out = np.empty((max(count, 1), 4), np.float32)
     cl.enqueue_copy(rt.queue, out, buf)
     rt.queue.finish()
