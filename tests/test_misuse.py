@@ -12,10 +12,11 @@ import pytest
 import trimesh
 
 import voxao_cl as vx
-from voxao_cl import VoxaoError, stress
+from voxao_cl import VoxaoError
 from voxao_cl.cli import main
 from voxao_cl.scenes import demo_scene
 
+from clirun import cli_error_ok, run_cli
 from conftest import shared_mesh
 
 TRI = 'v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n'
@@ -26,12 +27,12 @@ def _cli(argv):
     """(status, stderr lines) of voxao in this process, with warnings recorded as errors."""
     with warnings.catch_warnings():
         warnings.simplefilter('error')  # a RuntimeWarning/ComplexWarning leaking is a failure
-        return stress.run_cli(argv)
+        return run_cli(argv)
 
 
 def _one_line_error(status, lines, pattern):
     assert status == 2, (status, lines)
-    assert stress.cli_error_ok(status, lines, pattern), lines
+    assert cli_error_ok(status, lines, pattern), lines
     assert lines[-1].startswith('voxao: error:') and 'Traceback' not in '\n'.join(lines)
 
 
@@ -488,13 +489,6 @@ def test_no_warning_leaks_and_the_right_thing_is_blamed(tmp_path, tri, monkeypat
     assert 'up vector' not in lines[-1]
     if '--eye' not in argv:  # only a camera the user gave may be blamed
         assert 'camera eye' not in lines[-1]
-
-
-def test_stress_bad_input_prints_no_compiler_chatter(capfd, runtime):
-    rows = stress.case_bad_input(runtime)
-    assert all(r.ok for r in rows), stress.format_table([r for r in rows if not r.ok])
-    captured = capfd.readouterr()
-    assert 'error generated' not in captured.err + captured.out
 
 
 def test_reference_radius_beyond_float32_is_every_hit(runtime, tmp_path):

@@ -1,57 +1,41 @@
 """Bad input at the CLI and the Python API: one clear line, non-zero exit, no traceback.
-Extends tests/test_cli.py and tests/test_camera_mesh.py (those cases are not repeated here)."""
-import tempfile
-
+Extends tests/test_cli.py and tests/test_camera_mesh.py (those cases are not repeated here).
+The damaged files are written by tests/stress/badfiles.py into each test's tmp_path; the
+faults that need patching are in test_faults.py."""
 import numpy as np
 import pytest
 
 from voxao_cl import VoxaoError, stress
-from voxao_cl.cli import main
 
-with tempfile.TemporaryDirectory() as _folder:
-    CLI_LABELS = [label for label, _, _ in stress.bad_input_cli_cases(_folder)]
+from clirun import cli_error_ok, run_cli
+from .badfiles import bad_input_cli_cases, write_bad_input_files
+
+CLI_LABELS = [label for label, _, _ in bad_input_cli_cases('.')]
 
 
 @pytest.mark.parametrize('label', CLI_LABELS)
 def test_cli_bad_input_is_one_line(tmp_path, monkeypatch, label):
     monkeypatch.chdir(tmp_path)
-    _, argv, pattern = next(c for c in stress.bad_input_cli_cases(str(tmp_path))
-                            if c[0] == label)
-    status, lines = stress.run_cli(argv)
-    assert stress.cli_error_ok(status, lines, pattern), (status, lines)
+    write_bad_input_files(str(tmp_path))
+    _, argv, pattern = next(c for c in bad_input_cli_cases(str(tmp_path)) if c[0] == label)
+    status, lines = run_cli(argv)
+    assert cli_error_ok(status, lines, pattern), (status, lines)
 
 
-def test_no_opencl_platform_says_how_to_install_pocl(tmp_path, capsys):
-    from voxao_cl.runtime import get_runtime
-    with stress.no_opencl_platform():
-        with pytest.raises(VoxaoError, match='pocl-binary-distribution'):
-            get_runtime()
-        assert main(['devices']) == 2
-        assert main(['devices', '--json']) == 0  # an empty list is an answer
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and 'pocl' in err[0]
-    get_runtime()  # restored afterwards
-
-
-def test_kernel_build_failure_carries_the_build_log(runtime):
-    from voxao_cl.runtime import Runtime
-    fresh = Runtime(context=runtime.context)
-    with stress.broken_kernel_source():
-        with pytest.raises(VoxaoError, match='undefined_identifier') as info:
-            fresh.program('broken.cl')
-    assert 'broken.cl' in str(info.value) and '\n' not in str(info.value)
-    fresh.program('unproject.cl')  # the real source builds again
-
-
-def test_failed_write_never_truncates_existing_output(tmp_path):
-    rows = [r for r in stress.case_bad_input() if 'failed write' in r.case]
-    assert rows and rows[0].ok, rows
+def test_latin1_obj_comment_renders(tmp_path):
+    """A Latin-1 comment is not an error: the mesh renders."""
+    write_bad_input_files(str(tmp_path))
+    out = tmp_path / 'latin1.png'
+    status, lines = run_cli(['render', str(tmp_path / 'latin1.obj'), '--size', '16x16',
+                             '--resolution', '8', '--out', str(out)])
+    assert status == 0 and out.exists(), (status, lines)
 
 
 def test_api_bad_input(runtime):
-    _ok = [r for r in stress.case_bad_input(runtime) if r.case.startswith('bad_input/api')]
-    bad = [r for r in _ok if not r.ok]
-    assert _ok and not bad, stress.format_table(bad)
+    rows = stress.run_case('bad_input', runtime)
+    api = [r for r in rows if r.case.startswith('bad_input/api')]
+    bad = [r for r in api if not r.ok]
+    assert api and len(api) == len(rows) and not bad, stress.format_table(bad or rows)
 
 
 def test_memory_is_estimated_before_allocating(runtime):
