@@ -7,7 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from voxao_cl import bench
+from voxao_cl.analysis import equal_error_time, pareto_front
+from voxao_cl.bench_report import CSV_FIRST, write_outputs
+from voxao_cl.errors import VoxaoError
+from voxao_cl.sweep import VOXEL_METHODS, parse_methods, run_sweep
 from voxao_cl.cli import main
 
 TINY = dict(views=1, resolutions=[32], size=(48, 48), repeats=1, ref_samples=64, ref_se=None)
@@ -19,7 +22,7 @@ METHODS = ['binned', 'formfactor', 'binned-exact', 'ssao=8', 'gtao=2x4', 'raytra
 def sweep(tmp_path_factory, runtime):
     tmp = tmp_path_factory.mktemp('bench')
     lines = []
-    rows = bench.run_sweep(None, methods=METHODS, cache_dir=str(tmp / 'cache'),
+    rows = run_sweep(None, methods=METHODS, cache_dir=str(tmp / 'cache'),
                            device=runtime, log=lambda *a, **k: lines.append(a[0]), **TINY)
     return rows, tmp, lines
 
@@ -34,7 +37,7 @@ def test_tiny_sweep_rows(sweep):
         assert r['mem_bytes_est'] > 0
         if r['method'] != 'objectspace':
             assert 0 <= r['rmse'] < 0.5 and np.isfinite(r['bias']) and r['pixels'] > 0
-    vox = [r for r in rows if r['method'] in bench.VOXEL_METHODS]
+    vox = [r for r in rows if r['method'] in VOXEL_METHODS]
     for r in vox:
         for key in ('voxelize_ms', 'normals_ms', 'bvh_ms', 'gbuffer_ms', 'unproject_ms',
                     'ao_ms', 'host_ms', 'voxel_lookups', 'mlookups_per_s'):
@@ -51,7 +54,7 @@ def test_reference_is_cached(sweep, runtime):
     rows, tmp, _ = sweep
     cached = list((tmp / 'cache').glob('*.npz'))
     assert len(cached) == 1
-    again = bench.run_sweep(None, methods=['ssao=8'], cache_dir=str(tmp / 'cache'),
+    again = run_sweep(None, methods=['ssao=8'], cache_dir=str(tmp / 'cache'),
                             device=runtime, log=None, **TINY)
     assert again[0]['ref_cached'] is True and len(list((tmp / 'cache').glob('*.npz'))) == 1
     assert again[0]['ref_samples'] == 64
@@ -60,7 +63,7 @@ def test_reference_is_cached(sweep, runtime):
 def test_outputs(sweep):
     rows, tmp, _ = sweep
     out = tmp / 'out'
-    paths = bench.write_outputs(rows, str(out))
+    paths = write_outputs(rows, str(out))
     for name in ('results.json', 'results.csv', 'results.md', 'bench_pareto.png',
                  'bench_scaling.png'):
         assert (out / name).stat().st_size > 0, name
@@ -69,7 +72,7 @@ def test_outputs(sweep):
     with open(paths['csv']) as fh:
         table = list(csv.DictReader(fh))
     assert len(table) == len(rows)
-    assert list(table[0])[:len(bench.CSV_FIRST)] == bench.CSV_FIRST
+    assert list(table[0])[:len(CSV_FIRST)] == CSV_FIRST
     md = (out / 'results.md').read_text()
     assert '| method | config | time ms | RMSE | bias | SSIM | Mlookups/s |' in md
     assert 'Object space' in md and 'Per-stage' in md
@@ -94,20 +97,20 @@ def test_cli_bench_rejects_unknown_method(tmp_path, capsys):
 
 
 def test_parse_methods():
-    m = bench.parse_methods(['binned,ssao', 'gtao=2x4,8x16', 'binned-full=64'])
+    m = parse_methods(['binned,ssao', 'gtao=2x4,8x16', 'binned-full=64'])
     assert m == {'binned': None, 'ssao': None, 'gtao': ['2x4', '8x16'], 'binned-full': [64]}
-    with pytest.raises(bench.VoxaoError):
-        bench.parse_methods(['gtao=4'])
+    with pytest.raises(VoxaoError):
+        parse_methods(['gtao=4'])
 
 
 def test_pareto_front_and_equal_error_time():
     pts = [dict(time_ms=1, error=0.1), dict(time_ms=2, error=0.2), dict(time_ms=3, error=0.05),
            dict(time_ms=4, error=0.05)]
-    assert [p['time_ms'] for p in bench.pareto_front(pts)] == [1, 3]
+    assert [p['time_ms'] for p in pareto_front(pts)] == [1, 3]
     # Monte Carlo: time ~ spp, error ~ spp^-1/2 -> exact in log-log
     curve = [dict(params=str(s), config=f'{s} spp', time_ms=2.0 * s, error=0.4 / math.sqrt(s))
              for s in (4, 16, 64)]
-    t, extra = bench.equal_error_time(curve, 0.4 / math.sqrt(32))
+    t, extra = equal_error_time(curve, 0.4 / math.sqrt(32))
     assert not extra and t == pytest.approx(64.0)
-    t, extra = bench.equal_error_time(curve, 0.4 / math.sqrt(256))
+    t, extra = equal_error_time(curve, 0.4 / math.sqrt(256))
     assert extra and t == pytest.approx(512.0)

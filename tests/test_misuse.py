@@ -313,26 +313,26 @@ def test_bench_summary_never_prints_nan_speedup(tmp_path, monkeypatch, capsys):
 
 
 def test_bench_damaged_cache_entry_is_recomputed(tmp_path, runtime):
-    from voxao_cl import bench
+    from voxao_cl import refcache
     from voxao_cl.bvh import BVH
     mesh = demo_scene()
     cam = vx.Camera.default_for_bounds(mesh.bounds, 12, 10)
     bvh = BVH(mesh)
     gb = vx.render_gbuffer(bvh, cam, runtime=runtime)
-    args = (str(tmp_path), mesh.name, bench.mesh_hash(mesh), bvh, cam, 0.3, gb)
+    args = (str(tmp_path), mesh.name, refcache.mesh_hash(mesh), bvh, cam, 0.3, gb)
     log = []
-    V, se, info = bench.cached_reference(*args, ref_samples=16, ref_se=None, runtime=runtime,
+    V, se, info = refcache.cached_reference(*args, ref_samples=16, ref_se=None, runtime=runtime,
                                          log=log.append)
-    path = bench.reference_path(str(tmp_path), mesh.name, bench.mesh_hash(mesh), cam, 0.3)
+    path = refcache.reference_path(str(tmp_path), mesh.name, refcache.mesh_hash(mesh), cam, 0.3)
     data = open(path, 'rb').read()
     for damaged in (data[:len(data) // 2], b'', b'PK\x03\x04garbage'):
         with open(path, 'wb') as fh:
             fh.write(damaged)
-        V2, _, info2 = bench.cached_reference(*args, ref_samples=16, ref_se=None,
+        V2, _, info2 = refcache.cached_reference(*args, ref_samples=16, ref_se=None,
                                               runtime=runtime, log=log.append)
         assert info2['ref_cached'] is False and np.array_equal(V, V2, equal_nan=True)
         assert any('damaged' in line and os.path.basename(path) in line for line in log)
-    assert bench.cached_reference(*args, ref_samples=16, ref_se=None, runtime=runtime,
+    assert refcache.cached_reference(*args, ref_samples=16, ref_se=None, runtime=runtime,
                                   log=log.append)[2]['ref_cached'] is True
 
 

@@ -17,10 +17,11 @@ from .images import composite, save_npy, save_png
 from .reference import reference_ao
 from .metrics import compare
 from .bake import bake_texture, bake_vertices
+from .objectspace import ObjectSpaceAO, object_space_ao
 
 __version__ = '0.1.0'
 __all__ = ['VoxaoError', 'Camera', 'Mesh', 'load_mesh', 'Runtime', 'get_runtime',
            'list_devices', 'VoxelGrid', 'voxelize', 'BVH', 'Tracer', 'GBuffer',
            'gbuffer_from_depth', 'render_gbuffer', 'AOSettings', 'AOResult', 'FrameStats', 'Scene',
            'render_ao', 'composite', 'save_npy', 'save_png', 'reference_ao', 'compare',
-           'bake_vertices', 'bake_texture']
+           'bake_vertices', 'bake_texture', 'object_space_ao', 'ObjectSpaceAO']

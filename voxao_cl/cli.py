@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from .argtypes import positive_float as _positive_float, positive_int as _positive_int, \
+    size as _size
 from .errors import VoxaoError
 from .files import OutputSet, atomic_path, remove_temporaries, write_json
 
@@ -47,33 +49,6 @@ def _vector(text):
     if len(values) != 3:
         raise argparse.ArgumentTypeError(f'expected three comma-separated numbers, got {text!r}')
     return np.array(values)
-
-
-def _size(text):
-    m = re.match(r'^(\d+)[xX](\d+)$', text.strip())
-    if not m:
-        raise argparse.ArgumentTypeError(f'expected WIDTHxHEIGHT such as 512x512, got {text!r}')
-    return int(m.group(1)), int(m.group(2))
-
-
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a whole number, got {text!r}') from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f'must be positive, got {value}')
-    return value
-
-
-def _positive_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-    if not (np.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f'must be a positive number, got {text}')
-    return value
 
 
 class _Parser(argparse.ArgumentParser):
