@@ -1,5 +1,6 @@
 """Measurements of issue 7 (empty-space skipping, far field, view-limited voxelization, frame
-reuse), all configurations side by side in one run; writes docs/skipping.md and its figures.
+reuse), all configurations side by side in one run; fills the generated blocks of
+docs/skipping.md (the prose around them is written in the doc) and writes its figures.
 
     python benchmarks/skipping.py --ref /tmp/ref/bunny_512.npz [--mesh BUNNY.obj]
         [--out docs/skipping.md] [--images docs/images] [--json results.json] [--quick]
@@ -17,7 +18,7 @@ Items (docs/skipping.md has one table each):
  3. cost against occupancy: a small object in a large, mostly empty domain (figure
     skip_occupancy.png), skipping on and off, identical output;
  4. voxel-lookup rate of the AO kernel against a bare kernel with the same receivers and rows
-    and no arithmetic (source below, built against the packaged cl/ folder);
+    and no arithmetic (benchmarks/skipping_kernels.cl, built against the packaged cl/ folder);
  5. equal-RMSE comparison: best voxel configuration vs the project's ray-traced AO and Embree
     (embreex through trimesh, cosine-weighted, one core, its time halved);
  6. frame reuse (first vs next frame) and view-limited voxelization of the field scene.
@@ -27,7 +28,6 @@ Embree); a warm-up (kernel build) at a tiny image first, then the median of up t
 runs (a single run once one takes longer than --max-run-s).
 """
 import argparse
-import json
 import math
 import os
 import statistics
@@ -40,17 +40,24 @@ import pyopencl as cl
 import pyopencl.array as cla
 
 from voxao_cl import load_mesh
+from voxao_cl.analysis import equal_error_time
 from voxao_cl.ao import ITEM_LOCAL_SIZE
-from voxao_cl.bench import equal_error_time, timed
 from voxao_cl.camera import Camera
 from voxao_cl.metrics import compare
 from voxao_cl.mesh import Mesh
-from voxao_cl.reference import reference_ao, refine_positions
+from voxao_cl.reference import reference_ao
 from voxao_cl.runtime import event_ms, round_up, spliced_source
 from voxao_cl.scene import Scene
+from voxao_cl.report import write_json
+from voxao_cl.sweep import timed
+
+from skipping_embree import embree_ao
+from skipping_report import COLORS, write_report
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+BARE_KERNEL = os.path.join(HERE, 'skipping_kernels.cl')
+DOC = os.path.join(ROOT, 'docs', 'skipping.md')
 DEFAULT_MESH = os.path.join(ROOT, '..', 'shared', 'meshes', 'stanford-bunny.obj')
 
 FULL = dict(skip=False, far_field=0.0)
@@ -59,38 +66,6 @@ EXACT = dict(skip=True, far_field=0.0)
 
 def far(kappa):
     return dict(skip=True, far_field=float(kappa))
-
-
-#: The bare kernel of item 4: the AO kernel's receivers (voxao_receiver, adaptive lift
-#: included) and rows (voxao_row_range: sphere and tangent half-space), one element read per
-#: voxel with voxao_read_h4, e.x summed to keep the loads alive; no form factor, no bins.
-BARE_SOURCE = r'''
-#include "ao.cl"
-__kernel void bare_rows(__global const float4 *pos_voxel, __global const float4 *normal,
-                        const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
-                        const float radius, __global float *out, __global uint *count) {
-    const int k = get_global_id(0);
-    if (k >= n_list) return;
-    float3 x, n;
-    int4 lo, hi;
-    float acc = 0.0f;
-    uint lookups = 0;
-    if (voxao_receiver(elements, pos_voxel[k], normal[k], radius, dims, &x, &n, &lo, &hi) == 1) {
-        const int rows_y = hi.y - lo.y + 1;
-        const int rows = rows_y * (hi.z - lo.z + 1);
-        for (int row = 0; row < rows; ++row) {
-            const int y = lo.y + row % rows_y, z = lo.z + row / rows_y;
-            int i0, i1;
-            if (!voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1)) continue;
-            for (int i = i0; i <= i1; ++i)
-                acc += voxao_read_h4(elements, (int4)(i, y, z, 0), dims).x;
-            lookups += (uint)(i1 - i0 + 1);
-        }
-    }
-    out[k] = acc;
-    count[k] = lookups;
-}
-'''
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -253,8 +228,12 @@ def item4(scene, cam, args):
     m = len(sel)
     pos_d, nrm_d = cla.to_device(queue, pos_h), cla.to_device(queue, nrm_h)
     est = scene.with_settings(**FULL)
+    # the AO kernel's own -D values, so the bare kernel reads the same storage the same way
+    # (AOEstimator has no public accessor for them yet: the one private call of this script)
     defines = dict(est._defines(ITEM_LOCAL_SIZE), VOXAO_GROUP_KERNELS=0)
-    prg = rt.build(spliced_source('bare_rows.cl', source=BARE_SOURCE), 'bare_rows', **defines)
+    with open(BARE_KERNEL) as fh:
+        source = spliced_source(os.path.basename(BARE_KERNEL), source=fh.read())
+    prg = rt.build(source, 'bare_rows', **defines)
     bare = cl.Kernel(prg, 'bare_rows')
     local = rt.local_size(ITEM_LOCAL_SIZE, bare)
     out = cla.zeros(queue, m, np.float32)
@@ -297,64 +276,6 @@ def item4(scene, cam, args):
 
 
 # -- item 5 -----------------------------------------------------------------------------------
-def embree_ao(mesh, gb, bvh, radius, spp_list, seed, args):
-    """Cosine-weighted AO with Embree (embreex through trimesh.ray.ray_pyembree): rays of length
-    R from the refined G-buffer positions offset 1e-5 x diagonal along the normal. Returns
-    rows with V and the summed wall time of the occlusion queries only (one core)."""
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
-    inter = RayMeshIntersector(mesh.to_trimesh())
-    wrap = inter._scene  # _EmbreeWrap: scaled coordinates for precision
-    mask = gb.mask
-    pos, _ = refine_positions(bvh, gb)
-    nrm = gb.normal_world[mask].astype(np.float64)
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    org = pos + 1e-5 * mesh.diagonal * nrm
-    # tangent frame per pixel
-    a = np.where(np.abs(nrm[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    t = np.cross(nrm, a)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    b = np.cross(nrm, t)
-    n_pix = len(org)
-    rng = np.random.default_rng(seed)
-    wrap.run(org[:64], nrm[:64], dists=np.full(64, radius * wrap.scale, np.float32),
-             query='OCCLUDED')  # warm-up: embree builds its BVH on the first query
-    rows = []
-    batch = 16
-    for spp in spp_list:
-        hits = np.zeros(n_pix, np.int64)
-        t_q = 0.0
-        done = 0
-        # Hammersley set (i / S, radical inverse of i) with a per-pixel Cranley-Patterson
-        # rotation: stratified like the project's rotated Sobol sampler, fair to Embree
-        i_all = np.arange(spp, dtype=np.uint64)
-        rev = np.zeros(spp)
-        for bit in range(32):
-            rev += ((i_all >> np.uint64(bit)) & np.uint64(1)) * 2.0 ** -(bit + 1)
-        h1, h2 = (i_all + 0.5) / spp, rev
-        rot = rng.random((n_pix, 2))
-        while done < spp:
-            s = min(batch, spp - done)
-            u1 = (h1[done:done + s][None] + rot[:, :1]) % 1.0
-            u2 = (h2[done:done + s][None] + rot[:, 1:]) % 1.0
-            r = np.sqrt(u1)
-            phi = 2 * np.pi * u2
-            lx, ly, lz = r * np.cos(phi), r * np.sin(phi), np.sqrt(1.0 - u1)
-            d = (lx[..., None] * t[:, None] + ly[..., None] * b[:, None]
-                 + lz[..., None] * nrm[:, None]).reshape(-1, 3)
-            o = np.repeat(org, s, axis=0)
-            dists = np.full(len(d), radius * wrap.scale, np.float32)
-            t0 = time.perf_counter()
-            occ = wrap.run(o, d, dists=dists, query='OCCLUDED')
-            t_q += time.perf_counter() - t0
-            hits += (np.asarray(occ).reshape(n_pix, s) >= 0).sum(axis=1)  # geomID; -1: free
-            done += s
-        vis = np.full(gb.shape, np.nan, np.float32)
-        vis[mask] = 1.0 - hits / spp
-        rows.append(dict(spp=spp, config=f'{spp} spp', wall_ms_1core=1e3 * t_q, time_ms=0.5 * 1e3 * t_q,
-                         rays=n_pix * spp, rays_per_s_1core=n_pix * spp / t_q, V=vis))
-    return rows
-
-
 def item5(scene, cam, ref, item1_rows, args):
     from voxao_cl.gbuffer import render_gbuffer
     gb = render_gbuffer(scene.bvh, cam, runtime=scene.runtime)
@@ -445,272 +366,7 @@ def item6(mesh, runtime, args):
     return out
 
 
-# -- figures ----------------------------------------------------------------------------------
-COLORS = {'full sum': 'tab:red', 'skipping, exact': 'tab:blue', 'far field kappa 2': 'tab:green'}
-
-
-def plot_radius(rows, path):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    for label, c in COLORS.items():
-        rs = sorted((r for r in rows if r['config'] == label), key=lambda r: r['r_vox'])
-        x = [r['r_vox'] for r in rs]
-        a1.loglog(x, [r['ao_ms'] for r in rs], 'o-', color=c, label=label)
-        a2.semilogx(x, [r['rmse'] for r in rs], 'o-', color=c, label=label)
-    x = np.array(sorted({r['r_vox'] for r in rows}), float)
-    base = min(r['ao_ms'] for r in rows if r['config'] == 'far field kappa 2' and r['r_vox'] == x[0])
-    a1.loglog(x, base * 1.5 ** np.log2(x / x[0]), 'k:', label='1.5x per doubling')
-    full0 = min(r['ao_ms'] for r in rows if r['config'] == 'full sum' and r['r_vox'] == x[0])
-    a1.loglog(x, full0 * 8.0 ** np.log2(x / x[0]), 'k--', lw=0.8, label='8x per doubling')
-    a1.set_xlabel('AO radius (voxels)')
-    a1.set_ylabel('AO kernel time (ms)')
-    a1.set_title('cost against radius (bunny)')
-    a1.legend(fontsize=8)
-    a2.set_xlabel('AO radius (voxels)')
-    a2.set_ylabel('RMSE vs per-radius reference')
-    a2.set_title('error against radius')
-    for a in (a1, a2):
-        a.grid(True, which='both', alpha=0.3)
-        a.set_xticks(x)
-        a.set_xticks([], minor=True)
-        a.set_xticklabels([f'{v:g}' for v in x])
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_occupancy(rows, path):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    for label, c in COLORS.items():
-        rs = sorted((r for r in rows if r['config'] == label), key=lambda r: r['occupancy'])
-        x = [100 * r['occupancy'] for r in rs]
-        a1.loglog(x, [r['ao_ms'] for r in rs], 'o-', color=c, label=label)
-        if label != 'full sum':
-            a2.semilogx(x, [r['speedup'] for r in rs], 'o-', color=c, label=label)
-    a2.axhline(10, color='k', ls=':', label='target 10x')
-    a1.set_xlabel('occupied voxels (% of grid)')
-    a1.set_ylabel('AO kernel time (ms)')
-    a1.set_title('cost against occupancy (skipping on / off)')
-    a2.set_xlabel('occupied voxels (% of grid)')
-    a2.set_ylabel('speed-up over the full sum')
-    a2.set_yscale('log')
-    for a in (a1, a2):
-        a.grid(True, which='both', alpha=0.3)
-        a.legend(fontsize=8)
-        occ = sorted({100 * r['occupancy'] for r in rows})
-        a.set_xticks(occ)
-        a.set_xticks([], minor=True)
-        a.set_xticklabels([f'{v:.2g}' for v in occ])
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-# -- report -----------------------------------------------------------------------------------
-def met(ok):
-    return '**met**' if ok else '**not met**'
-
-
-def markdown(res, args):
-    L = []
-    m = res['meta']
-    L += ['# Skipping: empty space, far field, view-limited voxelization, frame reuse', '',
-          'Measurements for issue 7. Regenerate (figures included) with', '',
-          f"    {m['command']}", '',
-          f"* Device: **{m['device']}**, an OpenCL **CPU** device (PoCL) with **2 cores**, a "
-          'machine shared with another engineer\'s benchmark during this session (load average '
-          f"{m['load_before']} at the start of this run): absolute times are noisy; all "
-          'configurations of a table were measured side by side in the same run. No GPU was measured.',
-          f"* Run started {m['started']}, took {m['run_s'] / 60:.1f} min; source: "
-          f"{m['source']}.",
-          f"* Kernel times are OpenCL profiling events (AO kernel only unless stated); a warm-up "
-          f"at a 32x32 image (kernel build) first, then the median of up to {args.repeats} "
-          f"runs (one run only once a run took more than {args.max_run_s:g} s; the `runs` "
-          'column says how many).',
-          '* Error: RMSE and foreground SSIM (`voxao_cl.metrics.compare`) against a converged '
-          'ray-traced reference of the same view.', '']
-    # item 1
-    r1 = res['item1']
-    full = r1[0]
-    L += ['## 1. Default bunny view', '',
-          f"Stanford bunny, default camera, {args.size}x{args.size} ({full['pixels']} "
-          f"foreground pixels), resolution {args.resolution} (grid {m['grid']}), default radius "
-          f"R = 0.1 x diagonal = {full['radius_voxels']:.1f} voxels, method binned, one "
-          f"work-item per pixel. Reference: `{os.path.basename(args.ref)}` (mean SE "
-          f"{m['ref_mean_se']:.4f}).", '',
-          '| configuration | runs | AO ms | speed-up vs full sum | voxel lookups (M) | '
-          'far-field terms (M) | nodes skipped empty (M) | RMSE | RMSE - full | SSIM | '
-          'target (>= 10x, RMSE <= full + 0.005) |', '|' + '---|' * 11]
-    for r in r1:
-        tgt = '-' if r is full else f"{met(r['target_met'])} ({r['speedup']:.1f}x, " \
-              f"{r['rmse_excess']:+.4f})"
-        L.append(f"| {r['config']} | {r['runs']} | {r['ao_ms']:.0f} | {r['speedup']:.1f}x | "
-                 f"{r['lookups'] / 1e6:.1f} | {r['far_terms'] / 1e6:.2f} | "
-                 f"{r['nodes_skipped_empty'] / 1e6:.2f} | {r['rmse']:.4f} | "
-                 f"{r['rmse_excess']:+.4f} | {r['ssim']:.3f} | {tgt} |")
-    L.append('')
-    # item 2
-    r2 = res['item2']
-    L += ['## 2. Cost against the radius', '',
-          f"Bunny, resolution {args.resolution}, default camera at {args.radius_size}x"
-          f"{args.radius_size} ({r2[0]['pixels']} foreground pixels), radius doubling in voxels "
-          '(R = r x voxel size). Each radius has its own reference (`reference_ao`, seed 0, '
-          f'progressive until the mean SE <= {args.radius_se}).', '',
-          '![cost against radius](images/skip_radius.png)', '',
-          '| r (voxels) | reference spp / mean SE | configuration | runs | AO ms | x previous '
-          'radius | lookups (M) | RMSE | RMSE - full sum |', '|' + '---|' * 9]
-    prev = {}
-    fullr = {r['r_vox']: r['rmse'] for r in r2 if r['config'] == 'full sum'}
-    for r in r2:
-        p = prev.get(r['config'])
-        step = f"{r['ao_ms'] / p:.2f}x" if p else '-'
-        prev[r['config']] = r['ao_ms']
-        L.append(f"| {r['r_vox']:g} | {r['ref_spp']} / {r['ref_mean_se']:.4f} | {r['config']} | "
-                 f"{r['runs']} | {r['ao_ms']:.1f} | {step} | {r['lookups'] / 1e6:.2f} | "
-                 f"{r['rmse']:.4f} | {r['rmse'] - fullr[r['r_vox']]:+.4f} |")
-    L += ['', '| configuration | time per doubling, each step | geometric mean over the sweep |'
-          ' target (far field <= 1.5x per doubling) |', '|---|---|---|---|']
-    for cfg, d in res['item2_doubling'].items():
-        steps = ', '.join(f"{s:.2f}x" for _, s in d['steps'])
-        if cfg == 'far field kappa 2':
-            worst = max(s for _, s in d['steps'])
-            excess = max(r['rmse'] - fullr[r['r_vox']] for r in r2 if r['config'] == cfg)
-            tgt = (f"every step: {met(worst <= 1.5)} (worst {worst:.2f}x); mean: "
-                   f"{met(d['geomean'] <= 1.5)} ({d['geomean']:.2f}x); RMSE within 0.005 of "
-                   f"the full sum at every radius: {met(excess <= 0.005)} (worst {excess:+.4f})")
-        else:
-            tgt = '-'
-        L.append(f"| {cfg} | {steps} | {d['geomean']:.2f}x | {tgt} |")
-    L.append('')
-    # item 3
-    r3 = res['item3']
-    L += ['## 3. Cost against occupancy', '',
-          'A small object (a sphere of radius 0.3 resting above a 1 x 0.05 x 1 slab) and 8 '
-          'specks (cubes of 0.01 k) at the corners of a cube k times the object size around '
-          f"it, voxelized at resolution {args.occupancy_res} along the cube: the grid is the "
-          'cube, the object takes a small part of it. Default radius (0.1 x the diagonal of '
-          'everything, specks included: the same number of voxels at every k); camera: the '
-          f"default view of the object alone, {args.occupancy_size}x{args.occupancy_size}. "
-          'Occupancy = solid voxels set / grid voxels. "max |diff|": largest difference of the '
-          'visibility from the full sum over the foreground (marked "masks differ" where the '
-          'foreground pixels are not the same).', '',
-          '![cost against occupancy](images/skip_occupancy.png)', '',
-          '| k | grid | occupied | surface elements | empty 4^3 bricks | configuration | runs | '
-          'AO ms | speed-up | max abs diff vs full sum | target (exact: >= 10x, diff <= 1e-6) |',
-          '|' + '---|' * 11]
-    for r in r3:
-        if r['config'] == 'skipping, exact':
-            ok = r['speedup'] >= 10 and r['max_diff'] <= 1e-6 and r['same_mask']
-            tgt = f"{met(ok)} ({r['speedup']:.1f}x, {r['max_diff']:.1e})"
-        else:
-            tgt = '-'
-        tgt += '' if r['same_mask'] else ' (masks differ)'
-        L.append(f"| {r['k']:g} | {'x'.join(map(str, r['grid']))} | {100 * r['occupancy']:.3f}% | "
-                 f"{100 * r['surface_fraction']:.3f}% | {100 * r['bricks_empty_fraction']:.1f}% | "
-                 f"{r['config']} | {r['runs']} | {r['ao_ms']:.1f} | {r['speedup']:.1f}x | "
-                 f"{r['max_diff']:.1e} | {tgt} |")
-    L.append('')
-    # item 4
-    r4 = res['item4']
-    bare = r4[-1]
-    L += ['## 4. Voxel-lookup rate', '',
-          f"The default bunny view of item 1 (resolution {args.resolution}, default radius), "
-          f"every {args.lookup_stride}th foreground pixel ({bare['receivers']} receivers), the "
-          'same receivers for every kernel. The bare kernel (source in `benchmarks/skipping.py`, '
-          'built against the packaged `cl/` folder with the AO kernel\'s defines) uses the AO '
-          "kernel's own receiver (`voxao_receiver`) and row ranges (`voxao_row_range`) and only "
-          'loads each element (`voxao_read_h4`), summing `e.x`. Rate = voxel lookups / kernel '
-          f"time. Element storage: {m['storage']}.", '',
-          '| kernel | runs | kernel ms | voxel lookups (M) | Mlookups/s | ratio to bare | '
-          'target (>= 0.5) |', '|' + '---|' * 7]
-    for r in r4:
-        tgt = met(r['ratio_to_bare'] >= 0.5) + f" ({r['ratio_to_bare']:.2f})" \
-            if r is r4[0] else '-'
-        L.append(f"| {r['kernel']} | {r['runs']} | {r['ms']:.0f} | {r['lookups'] / 1e6:.1f} | "
-                 f"{r['rate'] / 1e6:.0f} | {r['ratio_to_bare']:.2f} | {tgt} |")
-    L += ['', 'The target is read on the full-sum kernel (the same lookups as the bare kernel). '
-          'The tree kernels make far fewer lookups and spend their time on traversal and '
-          'far-field terms, so their lookup rate is lower by construction; it is shown for '
-          'completeness.', '']
-    # item 5
-    r5 = res['item5']
-    L += ['## 5. Equal RMSE: voxels vs ray tracing', '',
-          "Same view, reference and G-buffer as item 1. Voxel time: unprojection + AO "
-          'kernels (profiling events). Project ray tracing: `voxao_cl.reference.reference_ao`, '
-          'seed 1 (the reference used seed 0), its summed kernel time (`stats["ms"]`). Embree: '
-          'embreex through `trimesh.ray.ray_pyembree` (its scaled embreex scene, `OCCLUDED` '
-          'queries with tfar = R), cosine-weighted directions (numpy: a Hammersley set with a per-pixel Cranley-Patterson rotation, seed 12345, stratified like the project\'s rotated Sobol sampler) from the '
-          'refined G-buffer positions offset 1e-5 x diagonal along the normal; the time is the '
-          'wall time of the occlusion queries only (direction generation and scene build '
-          'excluded), traced on **one core, halved** to credit a second core.', '',
-          '| ray tracer | spp | time ms | RMSE | SSIM | Mrays/s |', '|---|---|---|---|---|---|']
-    for r in r5['raytrace']:
-        L.append(f"| project (reference_ao) | {r['spp']} | {r['time_ms']:.0f} | {r['rmse']:.4f} | "
-                 f"{r['ssim']:.3f} | {r['rays_per_s'] / 1e6:.2f} |")
-    for r in r5['embree']:
-        L.append(f"| Embree, halved (1-core wall {r['wall_ms_1core']:.0f} ms) | {r['spp']} | "
-                 f"{r['time_ms']:.0f} | {r['rmse']:.4f} | {r['ssim']:.3f} | "
-                 f"{r['rays_per_s_1core'] / 1e6:.2f} (1 core) |")
-    L += ['', 'Ray-traced time at the voxel RMSE: log-log interpolation along each curve '
-          '(`voxao_cl.bench.equal_error_time`; "extrap." = outside the measured spp range).', '',
-          '| voxel configuration | time ms | RMSE | project RT ms at that RMSE | ratio | '
-          'Embree ms (halved) at that RMSE | ratio | targets (>= 10x RT, >= 3x Embree) |',
-          '|' + '---|' * 8]
-    for c in r5['candidates']:
-        best = c['config'] == r5['best']
-        tgt = (f"RT: {met(c['vs_rt'] >= 10)}, Embree: {met(c['vs_embree'] >= 3)}"
-               if best else '-')
-        L.append(f"| {c['config']}{' (best)' if best else ''} | {c['time_ms']:.0f} | "
-                 f"{c['rmse']:.4f} | {c['rt_ms']:.0f}{' extrap.' if c['rt_extrapolated'] else ''} "
-                 f"| {c['vs_rt']:.2f}x | {c['embree_ms']:.0f}"
-                 f"{' extrap.' if c['embree_extrapolated'] else ''} | {c['vs_embree']:.2f}x | {tgt} |")
-    L.append('')
-    # item 6
-    r6 = res['item6']
-    u = r6['reuse']
-    L += ['## 6. Frame reuse and view-limited voxelization', '',
-          f"Bunny, resolution {args.resolution}, default settings (skipping, far field 2), "
-          f"{args.size}x{args.size}. First frame = `Scene(...)` (BVH, voxelize, normals, pyramid) "
-          f"+ first `render`; next frame = `render` of a new camera (`Camera.orbit`), median of "
-          f"{u['frames']} orbit views. Wall clock, in the same process after the kernels were "
-          'built (kernel compilation excluded).', '',
-          '| first frame ms | of which set-up ms (BVH / voxelize / normals / pyramid) | first '
-          'render ms | next frame ms (AO kernel ms) | first / next |', '|---|---|---|---|---|',
-          f"| {u['first_frame_ms']:.0f} | {u['setup_ms']:.0f} ({u['bvh_ms']:.0f} / "
-          f"{u['voxelize_ms']:.0f} / {u['normals_ms']:.0f} / {u['pyramid_ms'] or 0:.0f}) | "
-          f"{u['first_render_ms']:.0f} | {u['next_frame_ms']:.0f} ({u['next_ao_ms']:.0f}) | "
-          f"{u['ratio']:.1f}x |", '']
-    f = r6['field']
-    fg, vl = f['full grid'], f['view-limited']
-    L += [f"View-limited voxelization: `field_scene(count={args.field_count})` (a floor with "
-          f"{args.field_count ** 2} objects) seen by `field_camera` at {args.field_size}x"
-          f"{args.field_size}, resolution {args.field_res}, R = {args.field_radius}; the same "
-          'voxel size and lattice for both grids. Set-up = `Scene(...)` wall time (the '
-          'view-limited one includes the G-buffer that finds the region).', '',
-          '| grid | dims | voxels | occupied | set-up ms | voxelize ms | AO ms exact / far 2 | '
-          'max abs diff vs full, exact | max abs diff vs full, far field 2 |',
-          '|' + '---|' * 9]
-    for label, r in f.items():
-        d0 = f"{r['max_diff_ff0']:.1e}" + ('' if r['same_mask_ff0'] else ' (masks differ)') \
-            if 'max_diff_ff0' in r else '-'
-        d2 = f"{r['max_diff_ff2']:.1e}" if 'max_diff_ff2' in r else '-'
-        L.append(f"| {label} | {'x'.join(map(str, r['grid']))} | {r['voxels']:,} | "
-                 f"{r['occupied']:,} | {r['setup_ms']:.0f} | {r['voxelize_ms']:.0f} | "
-                 f"{r['ao_ms_ff0']:.0f} / {r['ao_ms_ff2']:.0f} | {d0} | {d2} |")
-    saved = 1 - vl['voxels'] / fg['voxels']
-    L += ['', f"Saved: {fg['voxels'] - vl['voxels']:,} voxels ({100 * saved:.1f}% of the full "
-          f"grid), {fg['setup_ms'] - vl['setup_ms']:.0f} ms of set-up "
-          f"({100 * (1 - vl['setup_ms'] / fg['setup_ms']):.0f}%). Exact output: "
-          f"{met(vl['max_diff_ff0'] <= 1e-6 and vl['same_mask_ff0'])} (max abs diff "
-          f"{vl['max_diff_ff0']:.1e}).", '']
-    return '\n'.join(L)
-
-
+# -- the run ----------------------------------------------------------------------------------
 def source_state():
     """The commit measured and the kernel / package files that differed from it."""
     import subprocess
@@ -725,7 +381,14 @@ def source_state():
     return head + (f" with uncommitted changes to {', '.join(dirty)}" if dirty else '')
 
 
-def main(argv=None):
+QUICK = dict(resolution=64, repeats=2, size=64, out='/tmp/skip_quick/skipping.md',
+             images='/tmp/skip_quick/images', radii=[2, 4, 8], radius_size=32, radius_se=0.02,
+             occupancy_k=[1.5, 4.0], occupancy_res=64, occupancy_size=32, lookup_stride=1,
+             rt_spp=[8, 16, 32], embree_spp=[8, 16], orbit_frames=2, field_count=4,
+             field_size=48, field_res=96)
+
+
+def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--ref', default='/tmp/ref/bunny_512.npz')
     p.add_argument('--mesh', default=DEFAULT_MESH)
@@ -733,10 +396,12 @@ def main(argv=None):
     p.add_argument('--resolution', type=int, default=256)
     p.add_argument('--repeats', type=int, default=3)
     p.add_argument('--max-run-s', type=float, default=15.0)
-    p.add_argument('--out', default=os.path.join(ROOT, 'docs', 'skipping.md'))
+    p.add_argument('--out', default=DOC, help='the doc to fill (its generated blocks; '
+                   'default docs/skipping.md, which is also the template of a new one)')
     p.add_argument('--images', default=os.path.join(ROOT, 'docs', 'images'))
     p.add_argument('--json', help='also write all measurements as JSON here')
-    p.add_argument('--quick', action='store_true', help='toy sizes (smoke test)')
+    p.add_argument('--quick', action='store_true', help='toy sizes (smoke test; writes '
+                   'under /tmp/skip_quick)')
     p.add_argument('--items', default='1,2,3,4,5,6')
     args = p.parse_args(argv)
     args.radii = [5, 10, 20, 40, 80]
@@ -748,40 +413,25 @@ def main(argv=None):
     args.orbit_frames = 3
     args.field_count, args.field_size, args.field_res, args.field_radius = 8, 256, 512, 0.5
     if args.quick:
-        args.resolution, args.repeats, args.size = 64, 2, 64
-        args.out = '/tmp/skip_quick/skipping.md'
-        args.images = '/tmp/skip_quick/images'
-        args.radii = [2, 4, 8]
-        args.radius_size, args.radius_se = 32, 0.02
-        args.occupancy_k, args.occupancy_res, args.occupancy_size = [1.5, 4.0], 64, 32
-        args.lookup_stride = 1
-        args.rt_spp = [8, 16, 32]
-        args.embree_spp = [8, 16]
-        args.orbit_frames = 2
-        args.field_count, args.field_size, args.field_res = 4, 48, 96
-    items = {int(i) for i in args.items.split(',')}
-    started = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
-    t_start = time.perf_counter()
-    mesh = load_mesh(args.mesh)
-    ref = dict(np.load(args.ref))
-    scene = Scene(mesh, resolution=args.resolution)
-    cam = Camera.default_for_bounds(mesh.bounds, args.size, args.size)
-    if ref['V'].shape != (cam.height, cam.width):
+        vars(args).update(QUICK)
+    return args
+
+
+def load_reference(args, scene, cam):
+    ref = dict(np.load(args.ref)) if os.path.exists(args.ref) or not args.quick else {}
+    if ref.get('V') is None or ref['V'].shape != (cam.height, cam.width):
         if not args.quick:
             sys.exit(f"reference is {ref['V'].shape}, the view is {args.size}x{args.size}")
-        log('quick: reference of the wrong size; making a rough one')
+        log('quick: no reference of this size; making a rough one')
         rr = reference_ao(scene.bvh, cam, radius=scene.radius, samples=256, seed=0,
                           progress=False)
         ref = dict(V=rr.visibility, se=rr.std_error)
-    cmd = 'python benchmarks/skipping.py' + ''.join(
-        f' {a}' for a in (argv if argv is not None else sys.argv[1:]))
-    res = dict(meta=dict(device=scene.runtime.name, started=started, command=cmd,
-                         source=source_state(),
-                         load_before=' / '.join(f'{x:.2f}' for x in os.getloadavg()),
-                         grid='x'.join(map(str, scene.grid.dims)),
-                         ref_mean_se=float(np.nanmean(ref['se'])),
-                         storage=scene.volume.storage.kind))
-    log('device', scene.runtime.name, 'grid', scene.grid.dims)
+        args.ref = 'a rough 256-spp reference (quick mode)'
+    return ref
+
+
+def run_items(items, mesh, scene, cam, ref, args):
+    res = {}
     if 1 in items or 5 in items:
         res['item1'] = item1(scene, cam, ref, args)
     if 4 in items:
@@ -798,19 +448,38 @@ def main(argv=None):
         res['item3'] = item3(args, scene.runtime)
     if 6 in items:
         res['item6'] = item6(mesh, scene.runtime, args)
+    return res
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    items = {int(i) for i in args.items.split(',')}
+    started = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
+    t_start = time.perf_counter()
+    mesh = load_mesh(args.mesh)
+    scene = Scene(mesh, resolution=args.resolution)
+    cam = Camera.default_for_bounds(mesh.bounds, args.size, args.size)
+    ref = load_reference(args, scene, cam)
+    props = scene.runtime.properties
+    cmd = 'python benchmarks/skipping.py' + ''.join(
+        f' {a}' for a in (argv if argv is not None else sys.argv[1:]))
+    kind = next((k for k in ('GPU', 'CPU', 'ACCELERATOR') if k in props['type']), props['type'])
+    res = dict(meta=dict(device=scene.runtime.name, device_type=kind,
+                         compute_units=props['compute_units'], started=started, command=cmd,
+                         source=source_state(),
+                         load_before=' / '.join(f'{x:.2f}' for x in os.getloadavg()),
+                         grid='x'.join(map(str, scene.grid.dims)),
+                         ref_mean_se=float(np.nanmean(ref['se'])),
+                         storage=scene.volume.storage.kind))
+    log('device', scene.runtime.name, 'grid', scene.grid.dims)
+    res.update(run_items(items, mesh, scene, cam, ref, args))
     res['meta']['run_s'] = time.perf_counter() - t_start
     log(f"done in {res['meta']['run_s']:.0f} s")
     if args.json:
-        with open(args.json, 'w') as fh:
-            json.dump(res, fh, indent=1, default=float)
+        write_json(args.json, res)
     if items == {1, 2, 3, 4, 5, 6}:
-        os.makedirs(args.images, exist_ok=True)
-        plot_radius(res['item2'], os.path.join(args.images, 'skip_radius.png'))
-        plot_occupancy(res['item3'], os.path.join(args.images, 'skip_occupancy.png'))
-        os.makedirs(os.path.dirname(args.out), exist_ok=True)
-        with open(args.out, 'w') as fh:
-            fh.write(markdown(res, args))
-        log('wrote', args.out)
+        template = open(args.out if os.path.exists(args.out) else DOC).read()
+        log('wrote', write_report(res, args, template))
     return 0
 
 
