@@ -15,7 +15,6 @@ Writes DIR/accuracy.json and DIR/accuracy.md (default: benchmarks/results/).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -24,9 +23,10 @@ import numpy as np
 
 import voxao_cl as vx
 from voxao_cl.baselines import GTAO
-from voxao_cl.bench import cached_reference, mesh_hash
+from voxao_cl.refcache import cached_reference, mesh_hash
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
+from voxao_cl.report import save_figure, subplots, table, write_json, write_text
 from voxao_cl.scenes import demo_scene
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -109,39 +109,31 @@ def run_mesh(name, mesh, configs, size, cache, ref_se, image_dir, log):
 
 
 def save_signed_error(path, test, ref):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    d = test - ref
-    fig, ax = plt.subplots(1, 3, figsize=(9, 3.2))
+    fig, ax = subplots(1, 3, panel=(3.0, 3.2))
     for a, img, title, cmap, lim in ((ax[0], ref, 'reference', 'gray', (0, 1)),
                                      (ax[1], test, 'estimate', 'gray', (0, 1)),
-                                     (ax[2], d, 'estimate - reference', 'RdBu_r', (-0.3, 0.3))):
-        m = np.ma.masked_invalid(img)
-        a.imshow(m, cmap=cmap, vmin=lim[0], vmax=lim[1])
+                                     (ax[2], test - ref, 'estimate - reference', 'RdBu_r',
+                                      (-0.3, 0.3))):
+        a.imshow(np.ma.masked_invalid(img), cmap=cmap, vmin=lim[0], vmax=lim[1])
         a.set_title(title, fontsize=9)
         a.axis('off')
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)
 
 
 def markdown(rows):
-    lines = ['| mesh | config | RMSE | SSIM | crease bias | >0.2 too bright | AO ms |',
-             '|---|---|---|---|---|---|---|']
-    for r in rows:
-        lines.append(f"| {r['mesh']} | {r['config']} | {r['rmse']:.4f} | {r['ssim']:.3f} | "
-                     f"{r['crease_bias']:+.3f} | {100 * r['bright_frac']:.2f}% | "
-                     f"{r['ao_ms']:.0f} |")
+    lines = table(['mesh', 'config', 'RMSE', 'SSIM', 'crease bias', '>0.2 too bright', 'AO ms'],
+                  [[r['mesh'], r['config'], f"{r['rmse']:.4f}", f"{r['ssim']:.3f}",
+                    f"{r['crease_bias']:+.3f}", f"{100 * r['bright_frac']:.2f}%",
+                    f"{r['ao_ms']:.0f}"] for r in rows])
     worst = {}
     for r in rows:
         w = worst.setdefault(r['config'], r)
         if r['rmse'] > w['rmse']:
             worst[r['config']] = r
-    lines += ['', '| config | worst mesh | worst RMSE | mean RMSE |', '|---|---|---|---|']
-    for c, w in worst.items():
-        mean = np.mean([r['rmse'] for r in rows if r['config'] == c])
-        lines.append(f"| {c} | {w['mesh']} | {w['rmse']:.4f} | {mean:.4f} |")
+    lines += ['', *table(['config', 'worst mesh', 'worst RMSE', 'mean RMSE'], [
+        [c, w['mesh'], f"{w['rmse']:.4f}",
+         f"{np.mean([r['rmse'] for r in rows if r['config'] == c]):.4f}"]
+        for c, w in worst.items()])]
     return '\n'.join(lines) + '\n'
 
 
@@ -167,13 +159,11 @@ def main(argv=None):
         r, _ = run_mesh(name, mesh, configs, a.size, a.cache, a.ref_se, image_dir,
                         lambda s: print(s, flush=True))
         rows += r
-    with open(os.path.join(a.out, 'accuracy.json'), 'w') as f:
-        json.dump(dict(device=device, size=a.size, configs=dict(configs), rows=rows), f,
-                  indent=1)
+    write_json(os.path.join(a.out, 'accuracy.json'),
+               dict(device=device, size=a.size, configs=dict(configs), rows=rows))
     md = markdown(rows)
-    with open(os.path.join(a.out, 'accuracy.md'), 'w') as f:
-        f.write(f'Device: {device}; {a.size}x{a.size}, default views, R = 0.1 diagonal.\n\n')
-        f.write(md)
+    write_text(os.path.join(a.out, 'accuracy.md'),
+               f'Device: {device}; {a.size}x{a.size}, default views, R = 0.1 diagonal.\n\n' + md)
     print(md)
     return 0
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from voxao_cl import load_mesh
 from voxao_cl.metrics import compare
+from voxao_cl.report import table, write_json, write_text
 from voxao_cl.scene import Scene
 
 CONFIGS = [  # (label, estimator settings)
@@ -75,26 +76,23 @@ def main(argv=None):
             rows.append(row)
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
                               for k, v in row.items()}), flush=True)
-    table = markdown(rows)
-    print(table)
+    text = markdown(rows)
+    print(text)
     if args.out:
-        with open(args.out, 'w') as fh:
-            fh.write(table)
+        write_text(args.out, text)
     if args.json:
-        with open(args.json, 'w') as fh:
-            json.dump(rows, fh, indent=1)
+        write_json(args.json, rows)
     return 0
 
 
 def markdown(rows):
-    head = ('| N | configuration | AO ms | lookups (M) | Mlookups/s | RMSE | bias | SSIM (fg) |'
-            ' normals ms | G-buffer ms | unproject ms |\n|' + '---|' * 11 + '\n')
-    body = ''.join(
-        f"| {r['resolution']} | {r['config']} | {r['ao_ms']:.0f} | {r['lookups_M']:.0f} | "
-        f"{r['lookups_per_s_M']:.0f} | {r['rmse']:.4f} | {r['bias']:+.4f} | {r['ssim']:.3f} | "
-        f"{r['normals_ms']:.1f} | {r['gbuffer_ms']:.1f} | {r['unproject_ms']:.2f} |\n"
-        for r in rows)
-    return head + body
+    return '\n'.join(table(
+        ['N', 'configuration', 'AO ms', 'lookups (M)', 'Mlookups/s', 'RMSE', 'bias', 'SSIM (fg)',
+         'normals ms', 'G-buffer ms', 'unproject ms'],
+        [[r['resolution'], r['config'], f"{r['ao_ms']:.0f}", f"{r['lookups_M']:.0f}",
+          f"{r['lookups_per_s_M']:.0f}", f"{r['rmse']:.4f}", f"{r['bias']:+.4f}",
+          f"{r['ssim']:.3f}", f"{r['normals_ms']:.1f}", f"{r['gbuffer_ms']:.1f}",
+          f"{r['unproject_ms']:.2f}"] for r in rows])) + '\n'
 
 
 if __name__ == '__main__':

@@ -35,8 +35,9 @@ import numpy as np
 from voxao_cl import get_runtime, load_mesh
 from voxao_cl.bake import (bake_texture, bake_vertices, rasterize_uv, texel_receivers,
                            textured_mesh, vertex_normals)
-from voxao_cl.bench import equal_error_time
+from voxao_cl.analysis import equal_error_time
 from voxao_cl.reference import reference_points
+from voxao_cl.report import fmt, table, verdict, write_json, write_text
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_MESHES = os.path.join(os.path.dirname(ROOT), 'shared', 'meshes')
@@ -228,57 +229,72 @@ def _config(cfg):
     return method + ''.join(f', {k}={v}' for k, v in cfg.items())
 
 
+def ok(good):
+    return verdict(good, 'met', 'MISSED')
+
+
+VERTEX_HEADER = ['mesh', 'vertices', 'RMSE', 'bias', 'p99 abs', 'RMSE crease (n)', 'RMSE smooth',
+                 'dark vertices', 'traced vertices', 'ref. noise', 'bake s', 'target',
+                 'binned RMSE', 'binned s']
+
+
+def _vertex_row(r):
+    return [r['mesh'], r['vertices'], f"{r['rmse']:.4f}", f"{r['bias']:+.4f}",
+            f"{r['p99_abs']:.3f}", f"{fmt(r['rmse_crease'], '.4f')} ({r['crease_vertices']})",
+            f"{r['rmse_smooth']:.4f}", r['dark_vertices'], r['traced_vertices'],
+            f"{r['ref_noise']:.4f}", f"{r['time_s']:.2f}", ok(r['rmse'] <= TARGET_RMSE),
+            f"{r['rmse_binned']:.4f}", f"{r['time_binned_s']:.2f}"]
+
+
+def _texture_lines(tex):
+    return ['', f"Texture ({tex['mesh']}, {tex['size']}x{tex['size']}, "
+            f"{tex['texels_covered']} covered texels, {tex['texels_traced']} traced): "
+            f"RMSE {tex['rmse']:.4f} (bias {tex['bias']:+.4f}, reference noise "
+            f"{tex['ref_noise']:.4f}), {tex['time_s']:.2f} s: "
+            f"{ok(tex['rmse'] <= TARGET_RMSE)}. Binned: RMSE {tex['rmse_binned']:.4f}, "
+            f"{tex['time_binned_s']:.2f} s."]
+
+
+def _speed_lines(spd):
+    cells = [[_config(r['config']), f"{r['time_s']:.3f}", f"{r['rmse']:.4f}", r['traced']]
+             for r in spd['bake']]
+    cells += [[f"ray traced {r['params']} rays", f"{r['time_s']:.3f}", f"{r['rmse']:.4f}", 'all']
+              for r in spd['raytrace']]
+    lines = ['', f"Speed on {spd['mesh']} ({spd['vertices']} vertices):", '',
+             *table(['bake', 'time s', 'RMSE', 'traced vertices'], cells)]
+    for key, what in (('equal_rmse', "the default bake's"), ('best_equal_rmse', 'the best')):
+        e = spd[key]
+        where = f" ({_config(e['config'])})" if 'config' in e else ''
+        lines += ['', f"At {what} RMSE {e['rmse']:.4f}{where}: ray traced "
+                  f"{e['raytrace_s']:.3f} s{' (extrapolated)' if e['extrapolated'] else ''}, "
+                  f"bake {e['bake_s']:.3f} s: {e['speedup']:.2f}x "
+                  f"({ok(e['speedup'] >= 3)} the 3x target)."]
+    return lines + _libigl_lines(spd)
+
+
+def _libigl_lines(spd):
+    lib = spd.get('libigl')
+    if not lib:
+        return []
+    fast = spd['fastest_at_target']
+    lines = ['', f"libigl `igl.embree.ambient_occlusion`, 64 rays: "
+             f"{lib['time_s']:.3f} s, RMSE {lib['rmse_vs_reference']:.4f} against our "
+             f"reference (bias {lib['bias_vs_reference']:+.4f}; uniform directions, "
+             "no radius)."]
+    if fast:
+        lines.append(f"Fastest bake at RMSE <= 0.02 ({_config(fast['config'])}, RMSE "
+                     f"{fast['rmse']:.4f}): {fast['time_s']:.3f} s = "
+                     f"{lib['ratio']:.2f}x libigl's time "
+                     f"({ok(lib['ratio'] < 1 / 3)} the < 1/3 target).")
+    else:
+        lines.append('No bake configuration reached RMSE <= 0.02 (MISSED).')
+    return lines
+
+
 def markdown(rows, tex, spd) -> str:
-    ok = lambda good: 'met' if good else 'MISSED'  # noqa: E731
-    lines = ['| mesh | vertices | RMSE | bias | p99 abs | RMSE crease (n) | RMSE smooth | '
-             'dark vertices | traced vertices | ref. noise | bake s | target | binned RMSE | '
-             'binned s |', '|' + ' --- |' * 14]
-    for r in rows:
-        rc = '-' if r['rmse_crease'] is None else f"{r['rmse_crease']:.4f}"
-        lines.append(f"| {r['mesh']} | {r['vertices']} | {r['rmse']:.4f} | {r['bias']:+.4f} | "
-                     f"{r['p99_abs']:.3f} | {rc} ({r['crease_vertices']}) | "
-                     f"{r['rmse_smooth']:.4f} | {r['dark_vertices']} | "
-                     f"{r['traced_vertices']} | {r['ref_noise']:.4f} | {r['time_s']:.2f} | "
-                     f"{ok(r['rmse'] <= TARGET_RMSE)} | {r['rmse_binned']:.4f} | "
-                     f"{r['time_binned_s']:.2f} |")
-    if tex:
-        lines += ['', f"Texture ({tex['mesh']}, {tex['size']}x{tex['size']}, "
-                  f"{tex['texels_covered']} covered texels, {tex['texels_traced']} traced): "
-                  f"RMSE {tex['rmse']:.4f} (bias {tex['bias']:+.4f}, reference noise "
-                  f"{tex['ref_noise']:.4f}), {tex['time_s']:.2f} s: "
-                  f"{ok(tex['rmse'] <= TARGET_RMSE)}. Binned: RMSE {tex['rmse_binned']:.4f}, "
-                  f"{tex['time_binned_s']:.2f} s."]
-    if spd:
-        lines += ['', f"Speed on {spd['mesh']} ({spd['vertices']} vertices):", '',
-                  '| bake | time s | RMSE | traced vertices |', '| --- | --- | --- | --- |']
-        for r in spd['bake']:
-            lines.append(f"| {_config(r['config'])} | {r['time_s']:.3f} | {r['rmse']:.4f} | "
-                         f"{r['traced']} |")
-        for r in spd['raytrace']:
-            lines.append(f"| ray traced {r['params']} rays | {r['time_s']:.3f} | "
-                         f"{r['rmse']:.4f} | all |")
-        for key, what in (('equal_rmse', "the default bake's"), ('best_equal_rmse', 'the best')):
-            e = spd[key]
-            lines += ['', f"At {what} RMSE {e['rmse']:.4f} ({_config(e['config'])}): " if
-                      'config' in e else f"At {what} RMSE {e['rmse']:.4f}: "]
-            lines[-1] += (f"ray traced {e['raytrace_s']:.3f} s"
-                          f"{' (extrapolated)' if e['extrapolated'] else ''}, bake "
-                          f"{e['bake_s']:.3f} s: {e['speedup']:.2f}x "
-                          f"({ok(e['speedup'] >= 3)} the 3x target).")
-        lib = spd.get('libigl')
-        if lib:
-            fast = spd['fastest_at_target']
-            lines += ['', f"libigl `igl.embree.ambient_occlusion`, 64 rays: "
-                      f"{lib['time_s']:.3f} s, RMSE {lib['rmse_vs_reference']:.4f} against our "
-                      f"reference (bias {lib['bias_vs_reference']:+.4f}; uniform directions, "
-                      "no radius)."]
-            if fast:
-                lines.append(f"Fastest bake at RMSE <= 0.02 ({_config(fast['config'])}, RMSE "
-                             f"{fast['rmse']:.4f}): {fast['time_s']:.3f} s = "
-                             f"{lib['ratio']:.2f}x libigl's time "
-                             f"({ok(lib['ratio'] < 1 / 3)} the < 1/3 target).")
-            else:
-                lines.append('No bake configuration reached RMSE <= 0.02 (MISSED).')
+    lines = table(VERTEX_HEADER, [_vertex_row(r) for r in rows])
+    lines += _texture_lines(tex) if tex else []
+    lines += _speed_lines(spd) if spd else []
     return '\n'.join(lines) + '\n'
 
 
@@ -308,10 +324,9 @@ def main(argv=None):
     text = (f'Device: {rt.name}; reference {args.ref_samples} rays per point.\n\n'
             + markdown(rows, tex, spd))
     print(text)
-    with open(args.out, 'w') as fh:
-        fh.write(text)
-    with open(os.path.splitext(args.out)[0] + '.json', 'w') as fh:
-        json.dump(dict(vertices=rows, texture=tex, speed=spd), fh, indent=1, default=str)
+    write_text(args.out, text)
+    write_json(os.path.splitext(args.out)[0] + '.json', dict(vertices=rows, texture=tex,
+                                                             speed=spd))
 
 
 if __name__ == '__main__':

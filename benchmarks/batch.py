@@ -168,31 +168,37 @@ def measure(label, jobs_path, n_jobs, work, repeats):
     return out
 
 
-def table2(results):
-    lines = ['| jobs | workers | start-up + stop (s) | idle per job, worker side (ms) | frame in '
-             'the worker / in the loop (ms) |', '|' + ' --- |' * 5]
-    for r in results:
-        for w in (1, 2):
-            x = r[f'w{w}']
-            lines.append(f"| {r['label']} | {w} | {x['batch_s'] - x['span_s']:.1f} | "
-                         f"{1e3 * x['idle_per_job_s']:.0f} | {x['frame_ms']:.0f} / "
-                         f"{r['loop_frame_ms']:.0f} |")
-    return '\n'.join(lines)
+def _table(header, cells):
+    from voxao_cl.report import table  # late, as voxao_cl everywhere in this script
+    return table(header, cells)
 
 
-def table(results):
-    lines = ['| jobs | loop: s/job | loop jobs/min | 1 worker jobs/min (span) | 2 workers '
-             'jobs/min (span) | overhead/job, 1 worker: total (span) | 2 workers: total '
-             '(span) |', '|' + ' --- |' * 7]
-    for r in results:
-        w1, w2 = r['w1'], r['w2']
-        lines.append(
-            f"| {r['label']} ({r['jobs']}) | {r['loop_job_s']:.3f} | {r['loop_jobs_per_min']:.1f}"
-            f" | {w1['jobs_per_min']:.1f} ({w1['jobs_per_min_span']:.1f}) | "
-            f"{w2['jobs_per_min']:.1f} ({w2['jobs_per_min_span']:.1f}) | "
-            f"{100 * w1['overhead_frac']:+.1f}% ({100 * w1['span_overhead_frac']:+.1f}%) | "
-            f"{100 * w2['overhead_frac']:+.1f}% ({100 * w2['span_overhead_frac']:+.1f}%) |")
-    return '\n'.join(lines)
+def overhead_table(results):
+    cells = [[r['label'], w, f"{r[f'w{w}']['batch_s'] - r[f'w{w}']['span_s']:.1f}",
+              f"{1e3 * r[f'w{w}']['idle_per_job_s']:.0f}",
+              f"{r[f'w{w}']['frame_ms']:.0f} / {r['loop_frame_ms']:.0f}"]
+             for r in results for w in (1, 2)]
+    return '\n'.join(_table(['jobs', 'workers', 'start-up + stop (s)',
+                            'idle per job, worker side (ms)',
+                            'frame in the worker / in the loop (ms)'], cells))
+
+
+def _pct(x, key):
+    return f"{100 * x[key]:+.1f}%"
+
+
+def throughput_table(results):
+    cells = [[f"{r['label']} ({r['jobs']})", f"{r['loop_job_s']:.3f}",
+              f"{r['loop_jobs_per_min']:.1f}",
+              f"{r['w1']['jobs_per_min']:.1f} ({r['w1']['jobs_per_min_span']:.1f})",
+              f"{r['w2']['jobs_per_min']:.1f} ({r['w2']['jobs_per_min_span']:.1f})",
+              f"{_pct(r['w1'], 'overhead_frac')} ({_pct(r['w1'], 'span_overhead_frac')})",
+              f"{_pct(r['w2'], 'overhead_frac')} ({_pct(r['w2'], 'span_overhead_frac')})"]
+             for r in results]
+    return '\n'.join(_table(['jobs', 'loop: s/job', 'loop jobs/min', '1 worker jobs/min (span)',
+                            '2 workers jobs/min (span)',
+                            'overhead/job, 1 worker: total (span)', '2 workers: total (span)'],
+                           cells))
 
 
 def main():
@@ -225,16 +231,16 @@ def main():
     finally:
         shutil.rmtree(work, ignore_errors=True)
     from voxao_cl import get_runtime
+    from voxao_cl.report import write_json
     report = {'meshes': [os.path.basename(p) for p in paths], 'views': args.views,
               'cpus': os.cpu_count(), 'load_average_1min': [load_before, os.getloadavg()[0]],
               'device': get_runtime(os.environ.get(
                   'VOXAO_BENCH_DEVICE')).name, 'results': results}
     if not args.quick:
-        with open(args.json, 'w') as fh:
-            json.dump(report, fh, indent=1)
-    print(table(results))
+        write_json(args.json, report)
+    print(throughput_table(results))
     print()
-    print(table2(results))
+    print(overhead_table(results))
     print(json.dumps(report, indent=1))
 
 

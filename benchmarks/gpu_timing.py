@@ -11,7 +11,6 @@ whole-frame wall time. Writes gpu_timing.json and gpu_timing.md under --out and 
 table. Used by benchmarks/gpu_check.sh.
 """
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -20,6 +19,7 @@ import time
 import numpy as np
 
 from voxao_cl import load_mesh
+from voxao_cl.report import table, write_json, write_text
 from voxao_cl.runtime import Runtime, choose_device, device_properties
 from voxao_cl.scene import Scene
 from voxao_cl.scenes import demo_scene
@@ -62,17 +62,13 @@ def time_mesh(label, mesh, runtime, sizes, repeats):
 
 
 def markdown(rows):
-    lines = ['| mesh | device | grid | setup ms | size | schedule | storage | AO kernel ms '
-             '(median) | frame wall ms (median) | first frame ms | mean V |',
-             '|---|---|---|---|---|---|---|---|---|---|---|']
-    for r in rows:
-        for f in r['frames']:
-            lines.append(f"| {r['mesh']} | {r['device']} | {r['grid']} | "
-                         f"{r['setup_wall_ms']:.0f} | {f['size']} | {f['schedule']} | "
-                         f"{f['storage']} | {f['ao_ms_median']:.2f} | "
-                         f"{f['frame_wall_ms_median']:.1f} | {f['first_frame_ms']:.0f} | "
-                         f"{f['mean_visibility']:.4f} |")
-    return '\n'.join(lines)
+    return '\n'.join(table(
+        ['mesh', 'device', 'grid', 'setup ms', 'size', 'schedule', 'storage',
+         'AO kernel ms (median)', 'frame wall ms (median)', 'first frame ms', 'mean V'],
+        [[r['mesh'], r['device'], r['grid'], f"{r['setup_wall_ms']:.0f}", f['size'],
+          f['schedule'], f['storage'], f"{f['ao_ms_median']:.2f}",
+          f"{f['frame_wall_ms_median']:.1f}", f"{f['first_frame_ms']:.0f}",
+          f"{f['mean_visibility']:.4f}"] for r in rows for f in r['frames']]))
 
 
 def main(argv=None):
@@ -102,12 +98,10 @@ def main(argv=None):
         for label, mesh in meshes:
             rows.append(time_mesh(label, mesh, runtime, sizes, args.repeats))
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, 'gpu_timing.json'), 'w') as fh:
-        json.dump(rows, fh, indent=1)
-    table = markdown(rows)
-    with open(os.path.join(args.out, 'gpu_timing.md'), 'w') as fh:
-        fh.write(table + '\n')
-    print(table)
+    write_json(os.path.join(args.out, 'gpu_timing.json'), rows)
+    text = markdown(rows)
+    write_text(os.path.join(args.out, 'gpu_timing.md'), text)
+    print(text)
     return 0
 
 

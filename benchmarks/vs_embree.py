@@ -1,7 +1,7 @@
 """The default estimator against Embree on all cores, at equal error (issue 11).
 
 For each mesh (default view, R = 0.1 x diagonal, 512x512): the project's G-buffer, the cached
-converged reference (``voxao_cl.bench.cached_reference``), then, side by side in one run:
+converged reference (``voxao_cl.refcache.cached_reference``), then, side by side in one run:
 
 * the default estimator (``Scene(mesh)``: the hybrid), median of ``--repeats`` frames after a
   warm-up: its frame wall time (G-buffer included) and its AO time (near + far kernels and
@@ -31,7 +31,6 @@ Writes OUT/vs_embree.json and OUT/vs_embree.md.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import multiprocessing as mp
 import os
@@ -228,7 +227,7 @@ def estimator_frames(scene, cam, repeats):
 # -- the measurements --------------------------------------------------------------------------------
 def run_mesh(name, mesh, pool, args, log):
     import voxao_cl as vx
-    from voxao_cl.bench import cached_reference, mesh_hash
+    from voxao_cl.refcache import cached_reference, mesh_hash
     from voxao_cl.gbuffer import render_gbuffer
     from voxao_cl.metrics import compare
     from voxao_cl.reference import reference_ao
@@ -348,38 +347,38 @@ def radius_sweep(scene, cam, repeats, log):
     return rows
 
 
-# -- report --------------------------------------------------------------------------------------------
+# -- report (voxao_cl.report imported late: the spawned Embree workers never load voxao_cl)
 def mib(b):
-    return '-' if b is None else f'{b / 2 ** 20:.1f}'
+    from voxao_cl.report import fmt
+    return fmt(None if b is None else b / 2 ** 20, '.1f')
 
 
-def markdown(res):
-    L = [f"Device: {res['device']}; Embree: embreex, {res['workers']} processes (one per core). "
-         f"{res['size']}x{res['size']}, default views, R = 0.1 diagonal. Times are medians of "
-         f"{res['repeats']} frames after a warm-up, measured side by side in one run.", '',
-         '| mesh | default RMSE | frame ms | AO ms (near/far/denoise) | Embree ms at equal RMSE '
-         '(spp) | speed-up vs Embree (frame / AO only) | OpenCL RT ms at equal RMSE | speed-up '
-         'vs OpenCL RT (frame / AO only) | device MiB scene / frame |',
-         '|---|---|---|---|---|---|---|---|---|']
-    for r in res['meshes']:
-        e = r['estimator']
-        star = lambda k: '*' if r[f'{k}_extrapolated'] else ''
-        L.append(f"| {r['mesh']} | {e['rmse']:.4f} | {e['frame_ms']:.0f} | {e['ao_ms']:.0f} "
-                 f"({e['near_ms']:.0f}/{e['far_ms']:.0f}/{e['denoise_ms']:.0f}) | "
-                 f"{r['embree_ms_at_rmse']:.0f}{star('embree')} ({r['embree_spp_at_rmse']:.1f}) | "
-                 f"{r['speedup_vs_embree']:.2f}x / {r['speedup_vs_embree_ao_only']:.2f}x | "
-                 f"{r['opencl_rt_ms_at_rmse']:.0f}{star('opencl_rt')} | "
-                 f"{r['speedup_vs_opencl_rt']:.2f}x / {r['speedup_vs_opencl_rt_ao_only']:.2f}x | "
-                 f"{mib(e['device_bytes_scene'])} / {mib(e['device_bytes_frame'])} |")
-    L += ['', '(* extrapolated beyond the measured spp range.)', '',
-          'Embree curves (spp: ms, RMSE):', '']
-    for r in res['meshes']:
-        L.append(f"* {r['mesh']}: " + '; '.join(f"{p['spp']}: {p['ms']:.0f} ms, {p['rmse']:.4f}"
-                                                for p in r['embree_curve']))
-    L += ['', 'OpenCL ray tracer curves (spp: kernel ms, RMSE):', '']
-    for r in res['meshes']:
-        L.append(f"* {r['mesh']}: " + '; '.join(f"{p['spp']}: {p['ms']:.0f} ms, {p['rmse']:.4f}"
-                                                for p in r['opencl_rt_curve']))
+MESH_HEADER = ['mesh', 'default RMSE', 'frame ms', 'AO ms (near/far/denoise)',
+               'Embree ms at equal RMSE (spp)', 'speed-up vs Embree (frame / AO only)',
+               'OpenCL RT ms at equal RMSE', 'speed-up vs OpenCL RT (frame / AO only)',
+               'device MiB scene / frame']
+
+
+def _mesh_row(r):
+    e = r['estimator']
+    star = lambda k: '*' if r[f'{k}_extrapolated'] else ''  # noqa: E731
+    return [r['mesh'], f"{e['rmse']:.4f}", f"{e['frame_ms']:.0f}",
+            f"{e['ao_ms']:.0f} ({e['near_ms']:.0f}/{e['far_ms']:.0f}/{e['denoise_ms']:.0f})",
+            f"{r['embree_ms_at_rmse']:.0f}{star('embree')} ({r['embree_spp_at_rmse']:.1f})",
+            f"{r['speedup_vs_embree']:.2f}x / {r['speedup_vs_embree_ao_only']:.2f}x",
+            f"{r['opencl_rt_ms_at_rmse']:.0f}{star('opencl_rt')}",
+            f"{r['speedup_vs_opencl_rt']:.2f}x / {r['speedup_vs_opencl_rt_ao_only']:.2f}x",
+            f"{mib(e['device_bytes_scene'])} / {mib(e['device_bytes_frame'])}"]
+
+
+def _curves(res, key):
+    return [f"* {r['mesh']}: " + '; '.join(f"{p['spp']}: {p['ms']:.0f} ms, {p['rmse']:.4f}"
+                                           for p in r[key]) for r in res['meshes']]
+
+
+def _extras(res):
+    from voxao_cl.report import fmt, table
+    L = []
     f = res.get('first_frame')
     if f:
         L += ['', f"First frame on {res['extra_mesh']} (Scene construction + render, kernels "
@@ -395,12 +394,24 @@ def markdown(res):
     rs = res.get('radius')
     if rs:
         L += ['', f"Radius (on {res['extra_mesh']}, AO time = near + far + denoise):", '',
-              '| radius voxels | AO ms | near ms | far ms | x previous |', '|---|---|---|---|---|']
-        for r in rs:
-            ratio = r.get('ratio_to_previous')
-            L.append(f"| {r['radius_vox']} | {r['ao_ms']:.0f} | {r['near_ms']:.0f} | "
-                     f"{r['far_ms']:.0f} | {'-' if ratio is None else f'{ratio:.2f}'} |")
-    return '\n'.join(L) + '\n'
+              *table(['radius voxels', 'AO ms', 'near ms', 'far ms', 'x previous'],
+                     [[r['radius_vox'], f"{r['ao_ms']:.0f}", f"{r['near_ms']:.0f}",
+                       f"{r['far_ms']:.0f}", fmt(r.get('ratio_to_previous'), '.2f')]
+                      for r in rs])]
+    return L
+
+
+def markdown(res):
+    from voxao_cl.report import table
+    L = [f"Device: {res['device']}; Embree: embreex, {res['workers']} processes (one per core). "
+         f"{res['size']}x{res['size']}, default views, R = 0.1 diagonal. Times are medians of "
+         f"{res['repeats']} frames after a warm-up, measured side by side in one run.", '',
+         *table(MESH_HEADER, [_mesh_row(r) for r in res['meshes']])]
+    L += ['', '(* extrapolated beyond the measured spp range.)', '',
+          'Embree curves (spp: ms, RMSE):', '', *_curves(res, 'embree_curve')]
+    L += ['', 'OpenCL ray tracer curves (spp: kernel ms, RMSE):', '',
+          *_curves(res, 'opencl_rt_curve')]
+    return '\n'.join(L + _extras(res)) + '\n'
 
 
 def main(argv=None):
@@ -451,11 +462,10 @@ def main(argv=None):
     finally:
         pool.close()
     os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, 'vs_embree.json'), 'w') as f:
-        json.dump(res, f, indent=1, default=float)
+    from voxao_cl.report import write_json, write_text
+    write_json(os.path.join(a.out, 'vs_embree.json'), res)
     md = markdown(res)
-    with open(os.path.join(a.out, 'vs_embree.md'), 'w') as f:
-        f.write(md)
+    write_text(os.path.join(a.out, 'vs_embree.md'), md)
     print(md)
     return 0
 
