@@ -98,6 +98,48 @@ __kernel void voxao_unproject(__global const int *pixel_list, const int n_list,
     /* world position minus grid origin */
     const float3 p_rel = voxao_ray_origin(i, j, eye_grid, right_s, up_s, forward) + t * dir;
     pos_voxel[k] = (float4)(p_rel / voxel_size, 0.0f);
-    const float3 n = normal_image[pixel].xyz;
+    float3 n = normal_image[pixel].xyz;
+    /* a pixel without a usable normal (unknown, degenerate face) faces the eye */
+    if (!isfinite(n.x) || !isfinite(n.y) || !isfinite(n.z) ||
+        fabs(n.x) + fabs(n.y) + fabs(n.z) == 0.0f) n = -dir;
     normal_list[k] = (float4)(n * rsqrt(dot(n, n)), 0.0f);
+}
+
+/* Seen air (voxao_cl/freespace.py): one work-item per pixel; counts the pixels whose seed,
+ * the visible point moved backoff_vox voxels back along its ray (never past its origin),
+ * may lie in an occupied voxel. Conservative: a seed within 1e-3 voxel of a voxel face
+ * counts when either side is occupied, so the host (which decides in float64) never misses
+ * one; a count of 0 means no seed is in the fill. occupancy: uchar (nz, ny, nx), 0 = air. */
+__kernel void voxao_count_fill_seeds(__global const float *depth, const int width,
+                                     const int height, const float4 eye_grid,
+                                     const float4 right_s, const float4 up_s,
+                                     const float4 forward, const float voxel_size,
+                                     const float near, const float far, const float backoff_vox,
+                                     __global const uchar *occupancy, const int4 dims,
+                                     __global int *count) {
+    const int i = get_global_id(0), j = get_global_id(1);
+    if (i >= width || j >= height) return;
+    const float d = depth[j * width + i];
+    if (!voxao_depth_is_surface(d)) return;
+    const float3 dir = voxao_ray_dir(i, j, width, height, right_s, up_s, forward);
+#if VOXAO_DEPTH_KIND == VOXAO_DEPTH_DISTANCE
+    const float t = d;
+#else
+    const float t = voxao_view_z(d, near, far, forward.w > 0.5f) / dot(dir, forward.xyz);
+#endif
+    if (!isfinite(t) || !(t > 0.0f)) return;
+    const float back = fmin(backoff_vox * voxel_size, t);  /* the origin is t away */
+    const float3 origin = voxao_ray_origin(i, j, eye_grid, right_s, up_s, forward);
+    const float3 c = (origin + (t - back) * dir) / voxel_size;
+    const float eps = 1e-3f;
+    for (int corner = 0; corner < 8; ++corner) {
+        const float3 s = (float3)(corner & 1 ? eps : -eps, corner & 2 ? eps : -eps,
+                                  corner & 4 ? eps : -eps);
+        const int3 v = convert_int3_sat(floor(c + s));
+        if (any(v < (int3)(0)) || v.x >= dims.x || v.y >= dims.y || v.z >= dims.z) continue;
+        if (occupancy[((size_t)v.z * dims.y + v.y) * dims.x + v.x]) {
+            atomic_inc(count);
+            return;
+        }
+    }
 }

@@ -55,6 +55,24 @@ def run_in_chunks(runtime, n, launch, stats):
         chunk = round_up(int(count * grow), align)
 
 
+def work_totals(runtime, work, n) -> np.ndarray:
+    """(4,) int64 sums over the first n receivers of a kernel's uint4 ``work`` counters
+    (lookups, far terms, empty and visited nodes), reduced on the device (cl/denoise.cl
+    voxao_sum_work): 32 bytes come back instead of 16 per receiver."""
+    if not n:
+        return np.zeros(4, np.int64)
+    def defines_for(local):
+        return dict(VOXAO_SUM_LOCAL=local)
+    kern, local = runtime.fitted_kernel('denoise.cl', 'voxao_sum_work', SUM_LOCAL, defines_for)
+    totals = cla.empty(runtime.queue, 4, np.uint64)
+    event = runtime.launch(kern, local, local, work.data, np.int32(n), totals.data)
+    return runtime.to_host(totals, wait_for=[event]).astype(np.int64)
+
+
+#: wanted work-group size of the work-counter sum (a power of two; clipped to the device)
+SUM_LOCAL = 64
+
+
 class AOEstimator:
     """The analytic AO kernels over a :class:`GradientVolume` (see cl/ao.cl)."""
 
@@ -81,7 +99,9 @@ class AOEstimator:
         self.check_storage()
         receivers = frame.receivers()
         occlusion, stats = self.run_receivers(receivers, frame)
-        return frame.scatter(occlusion, receivers), {**receivers.stats, **stats}
+        image, event = frame.scatter_device(occlusion, receivers)
+        return frame.to_host(image, [event] if event else None), \
+            {**receivers.stats, **stats}
 
     def check_storage(self):
         """VoxaoError when the voxel storage was released: the kernels would read freed
@@ -175,7 +195,7 @@ class AOEstimator:
             glob = round_up(m, local) if schedule == 'item' else m * local
             return event_ms(kern(queue, (glob,), (local,), *chunk_args))
         run_in_chunks(rt, n, launch, stats)
-        totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
+        totals = work_totals(rt, work, n)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]))
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
@@ -186,16 +206,15 @@ class AOEstimator:
         (N, 3) with unit normals (N, 3)."""
         n = len(pos_voxel)
         occ, stats = self.run(*self.receivers_on_device(pos_voxel, normals), n)
-        return occ.get()[:n], stats
+        return self.runtime.to_host(occ, n), stats
 
     def receivers_on_device(self, pos_voxel, normals):
         """(positions, normals) as padded float4 device arrays, from (N, 3) each."""
-        queue = self.runtime.queue
         out = []
         for a in (pos_voxel, normals):
             a4 = np.zeros((len(a), 4), np.float32)
             a4[:, :3] = a
-            out.append(cla.to_device(queue, a4))
+            out.append(self.runtime.to_device(a4))
         return out
 
     def occlusion_at(self, points_world, normals_world) -> np.ndarray:

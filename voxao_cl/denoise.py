@@ -74,3 +74,49 @@ def pixel_footprint(camera, pos_world) -> np.ndarray:
         return np.full(pos_world.shape[:2], 1.0 / fx)
     _, _, f = camera.basis()
     return np.abs((np.asarray(pos_world, np.float64) - camera.eye) @ f) / fx
+
+
+# -- on the device (cl/denoise.cl): the same maths, the reference above ----------------------
+DENOISE_FILE = 'denoise.cl'
+IMAGE_LOCAL = (8, 8)
+SCATTER_LOCAL = 64
+
+
+def scatter_device(runtime, pixel_list, occlusion, n, n_pixels, wait_for=None):
+    """(n_pixels device array, event): 1 - clip(occlusion[k], 0, 1) at pixel_list[k] for the
+    n receivers, NaN elsewhere (cl/denoise.cl voxao_scatter_visibility)."""
+    import pyopencl.array as cla
+    image = cla.empty(runtime.queue, n_pixels, np.float32)
+    fill = image.fill(np.float32(np.nan), wait_for=wait_for)
+    events = [fill.events[-1]] if getattr(fill, 'events', None) else None
+    if not n:
+        return image, events[-1] if events else None
+    kern = runtime.kernel(DENOISE_FILE, 'voxao_scatter_visibility')
+    local = runtime.local_size(SCATTER_LOCAL, kern)
+    event = runtime.launch(kern, n, local, pixel_list.data, occlusion.data, np.int32(n),
+                           image.data, wait_for=events)
+    return image, event
+
+
+def denoise_device(runtime, visibility, gbuffer, radius_px=1, wait_for=None):
+    """(H*W device array, event): :func:`denoise` of the device image ``visibility`` (H*W
+    float32, NaN on background) guided by the device buffers of ``gbuffer`` (a
+    :class:`voxao_cl.gbuffer.GBuffer` on ``runtime``): positions from its depth, its
+    normals (a pixel without one faces the eye), the pixel footprint of its camera."""
+    import pyopencl.array as cla
+    from .constants import DEPTH_KIND_IDS
+    cam = gbuffer.camera
+    out = cla.empty(runtime.queue, cam.width * cam.height, np.float32)
+    kern = runtime.kernel(DENOISE_FILE, 'voxao_denoise',
+                          VOXAO_DEPTH_KIND=DEPTH_KIND_IDS[gbuffer.depth_kind],
+                          VOXAO_DENOISE_RADIUS=int(radius_px),
+                          VOXAO_NORMAL_POWER=float(NORMAL_POWER),
+                          VOXAO_PLANE_FOOTPRINTS=float(PLANE_FOOTPRINTS))
+    _, right_s, up_s, forward = cam.kernel_frame()
+    local = runtime.local_shape(IMAGE_LOCAL, kern)
+    event = runtime.launch(kern, (cam.width, cam.height), local, visibility.data,
+                           gbuffer.depth_dev.data, gbuffer.normal_dev.data,
+                           np.int32(cam.width), np.int32(cam.height), right_s, up_s, forward,
+                           np.float32(gbuffer.depth_near), np.float32(gbuffer.depth_far),
+                           np.float32(cam.pixel_mapping()[0]), out.data, wait_for=wait_for)
+    return out, event

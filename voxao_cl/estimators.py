@@ -147,29 +147,27 @@ class Frame:
     """One view, as every estimator receives it.
 
     * ``camera``: the :class:`voxao_cl.camera.Camera` (H = height, W = width).
-    * ``depth`` (H, W) float32, ``kind``, ``near``, ``far``: the depth the receivers are
-      unprojected from (a G-buffer's ray distance, or the user's depth buffer as given).
-    * ``pos_world`` (H, W, 3) float64 world points, NaN on background.
-    * ``normals`` (H, W, 3) float32 unit normals facing the camera (every foreground pixel has
-      one: a pixel without a usable normal faces the eye).
+    * ``gbuffer_source``: the frame's :class:`voxao_cl.gbuffer.GBuffer`, whose device buffers
+      the voxel methods read (:meth:`receivers`) and whose host arrays the screen methods read
+      (:attr:`gbuffer`; each made on first request), or a function making it.
     * ``max_eye_distance_world``: the farthest the mesh reaches from the eye (ray offsets).
     * ``unproject``: a function returning :class:`Receivers` (called by :meth:`receivers`
       once, on the first request: screen methods never pay for it).
-    * ``gbuffer_source``: a :class:`voxao_cl.gbuffer.GBuffer`, or a function making one
-      (:attr:`gbuffer` calls it once, on the first request).
+    * ``runtime``: the :class:`voxao_cl.runtime.Runtime` the device buffers live on.
+
+    Host views of the G-buffer, made only when read: ``pos_world`` (H, W, 3) float64 world
+    points, NaN on background; ``normals`` (H, W, 3) float32 unit normals facing the camera
+    (a pixel without a usable one faces the eye); ``depth``, ``kind``, ``near``, ``far``: the
+    depth the receivers are unprojected from.
     """
 
     camera: object
-    depth: object
-    kind: str
-    near: float
-    far: float
-    pos_world: object
-    normals: object
+    gbuffer_source: object
     max_eye_distance_world: float
     unproject: Callable
-    gbuffer_source: object
+    runtime: object = None
     _receivers: Receivers = field(default=None, repr=False)
+    _normals: object = field(default=None, repr=False)
 
     def receivers(self) -> Receivers:
         """The frame's receivers in the voxel grid (made on the first call, then kept)."""
@@ -184,13 +182,48 @@ class Frame:
             self.gbuffer_source = self.gbuffer_source()
         return self.gbuffer_source
 
+    @property
+    def pos_world(self):
+        return self.gbuffer.pos_world
+
+    @property
+    def normals(self):
+        if self._normals is None:
+            self._normals = self.gbuffer.facing_normals()
+        return self._normals
+
+    @property
+    def depth(self):
+        gb = self.gbuffer
+        return gb._depth_host if gb._depth_host is not None else gb.distance
+
+    @property
+    def kind(self):
+        return self.gbuffer.depth_kind
+
+    @property
+    def near(self):
+        return self.gbuffer.depth_near
+
+    @property
+    def far(self):
+        return self.gbuffer.depth_far
+
+    def scatter_device(self, occlusion, receivers: Receivers, wait_for=None):
+        """(H*W device array, event): visibility 1 - clip(occlusion, 0, 1) at the receivers'
+        pixels, NaN elsewhere; ``occlusion`` the (n,) device array of a voxel estimator's
+        sums. Enqueued behind ``wait_for``; nothing waits."""
+        from .denoise import scatter_device
+        cam = self.camera
+        return scatter_device(self.runtime, receivers.pixel_list, occlusion, receivers.count,
+                              cam.width * cam.height, wait_for)
+
+    def to_host(self, image, wait_for=None):
+        """An H*W device image as the (H, W) float32 host array (the frame's one download)."""
+        return self.runtime.to_host(image, wait_for=wait_for).reshape(
+            self.camera.height, self.camera.width)
+
     def scatter(self, occlusion, receivers: Receivers):
-        """(H, W) float32 visibility 1 - clip(occlusion, 0, 1) at the receivers' pixels, NaN
-        elsewhere; ``occlusion`` the (n,) device array of a voxel estimator's sums."""
-        import numpy as np
-        cam, n = self.camera, receivers.count
-        visibility = np.full(cam.width * cam.height, np.nan, np.float32)
-        if n:
-            visibility[receivers.pixel_list.get()[:n]] = \
-                1.0 - np.clip(occlusion.get()[:n], 0.0, 1.0)
-        return visibility.reshape(cam.height, cam.width)
+        """(H, W) float32 host visibility of :meth:`scatter_device`."""
+        image, event = self.scatter_device(occlusion, receivers)
+        return self.to_host(image, wait_for=[event])

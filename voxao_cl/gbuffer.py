@@ -7,28 +7,53 @@ depth buffer (:func:`gbuffer_from_depth`). Lengths are in the mesh's world units
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from .bvh import TRACE_FILE, as_bvh
 from .camera import DEPTH_KINDS, Camera, check_near_far, depth_from_view_z, view_z_from_depth
 from .errors import VoxaoError
+from .frame_memory import check_frame_memory
+from .runtime import event_ms
+from .unproject import normals_from_positions
+
+try:
+    import pyopencl.array as cla
+except Exception:  # pragma: no cover - reported by runtime.get_runtime
+    cla = None
 
 PRIMARY_LOCAL = (8, 8)
 
 
-@dataclass
+#: The host arrays a G-buffer makes on request (see :class:`GBuffer`), each from what it
+#: holds: the device buffers of a traced frame, or the user's depth buffer.
+HOST_FIELDS = ('mask', 'distance', 'pos_world', 'normal_world', 'tri_id', 'depth',
+               'object_id')
+
+
 class GBuffer:
-    """Per-pixel surface data for one camera.
+    """Per-pixel surface data for one camera, kept on the device; host arrays on request.
+
+    What the frame's stages read stays in device buffers (pyopencl arrays of H*W items,
+    row-major):
+
+    * ``depth_dev`` float32 depth in the meaning of ``depth_kind`` (the traced ray distance,
+      +inf on background, or the user's buffer as given), read with the planes
+      ``depth_near``/``depth_far`` (cl/unproject.cl's depth kinds);
+    * ``normal_dev`` float4 world normals facing the camera (xyz; NaN or 0 where unknown:
+      the stages then face the pixel to the eye);
+    * ``tri_dev`` int32 face index, -1 on background (traced frames only).
+
+    Host arrays (attributes, made on first access and kept; each copy from the device is
+    counted in the runtime's ``bytes_to_host``):
 
     * ``camera``: the :class:`Camera` (H = camera.height, W = camera.width).
     * ``mask`` (H, W) bool: True where a surface is seen (foreground).
     * ``distance`` (H, W) float32: hit distance along the unit pixel ray, world units;
       +inf on background.
-    * ``pos_world`` (H, W, 3) float64: ray origin + distance * ray (computed in float64 on
-      the host; the origin is the eye, or the pixel's point on the eye plane for an
-      orthographic camera); NaN on background.
+    * ``pos_world`` (H, W, 3) float64: ray origin + distance * ray (float64 on the host; the
+      origin is the eye, or the pixel's point on the eye plane for an orthographic camera);
+      NaN on background.
     * ``normal_world`` (H, W, 3) float32 unit geometric normals facing the camera
       (normal . ray < 0); NaN on background; None when unknown (estimate them later).
     * ``tri_id`` (H, W) int32 face index into the mesh, -1 on background; None when unknown.
@@ -37,19 +62,138 @@ class GBuffer:
     * ``object_id`` (H, W) int32 object of the face seen (``Mesh.object_ids``), -1 on
       background; None when unknown.
     * ``stats``: timings and counts (``gbuffer_ms``: kernel time in milliseconds).
+
+    A G-buffer made from host arrays (:func:`gbuffer_from_depth`, :meth:`load`) uploads its
+    device buffers once, on the first :meth:`on_device`.
     """
 
-    camera: Camera
-    mask: np.ndarray
-    distance: np.ndarray
-    pos_world: np.ndarray
-    normal_world: np.ndarray | None
-    tri_id: np.ndarray | None
-    near: float
-    far: float
-    depth: np.ndarray
-    stats: dict = field(default_factory=dict)
-    object_id: np.ndarray = None
+    def __init__(self, camera, near, far, stats=None, runtime=None, depth_dev=None,
+                 depth_kind='distance', depth_near=1.0, depth_far=2.0, normal_dev=None,
+                 tri_dev=None, face_objects=None, depth_host=None, **host):
+        self.camera, self.near, self.far = camera, float(near), float(far)
+        self.stats = dict(stats or {})
+        self.runtime = runtime
+        self.depth_dev, self.normal_dev, self.tri_dev = depth_dev, normal_dev, tri_dev
+        self.depth_kind, self.depth_near, self.depth_far = depth_kind, depth_near, depth_far
+        self._depth_host = depth_host  # the user's depth (float32) to upload, if any
+        self._face_objects = face_objects
+        self._host = {}
+        for name, value in host.items():
+            if name not in HOST_FIELDS:
+                raise TypeError(f'GBuffer has no field {name!r}')
+            self._host[name] = value
+        self.events = []  # kernel events whose profiles the stats read at the end
+        #: (H, W, 3) host normals to shade with instead of ``normal_world`` (a scene's choice
+        #: for a depth buffer), uploaded by :meth:`on_device`
+        self.shade_normals = None
+        #: (H, W, 3) host positions the seen-air carving seeds from, when not pos_world
+        self.seed_pos_world = None
+        self.depth_near = 1.0 if depth_near is None else depth_near
+        self.depth_far = 2.0 if depth_far is None else depth_far
+
+    # -- host arrays, lazily ---------------------------------------------------------------
+    def __getattr__(self, name):
+        if name in HOST_FIELDS:
+            host = self.__dict__['_host']
+            if name not in host:
+                host[name] = getattr(self, '_make_' + name)()
+            return host[name]
+        raise AttributeError(name)
+
+    def __setattr__(self, name, value):
+        if name in HOST_FIELDS:
+            self._host[name] = value
+        else:
+            object.__setattr__(self, name, value)
+
+    def _download(self, array):
+        return self.runtime.to_host(array).reshape(self.shape + array.shape[1:])
+
+    def _make_tri_id(self):
+        return None if self.tri_dev is None else self._download(self.tri_dev)
+
+    def _make_mask(self):
+        if self.tri_dev is not None:
+            return self.tri_id >= 0
+        return np.isfinite(self.distance)
+
+    def _make_distance(self):
+        d = self._download(self.depth_dev)
+        if self.depth_kind != 'distance':
+            raise VoxaoError('this G-buffer holds no ray distance')
+        return np.where(self.tri_id >= 0, d, np.inf).astype(np.float32) \
+            if self.tri_dev is not None else d
+
+    def _make_pos_world(self):
+        dist64 = np.where(self.mask, self.distance.astype(np.float64), np.nan)
+        return self.camera.ray_origins() + dist64[..., None] * self.camera.ray_directions()
+
+    def _make_normal_world(self):
+        if self.normal_dev is None:
+            return None
+        n4 = self.runtime.to_host(self.normal_dev).reshape(self.shape + (4,))
+        return np.ascontiguousarray(n4[..., :3])
+
+    def _make_depth(self):
+        dist64 = np.where(self.mask, self.distance.astype(np.float64), np.nan)
+        _, _, f = self.camera.basis()
+        z = dist64 * (self.camera.ray_directions() @ f)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            depth = depth_from_view_z(z, 'window', self.near, self.far, self.camera.orthographic)
+        return np.where(self.mask, depth, 1.0).astype(np.float32)
+
+    def _make_object_id(self):
+        if self._face_objects is None or self.tri_id is None:
+            return None
+        return self._face_objects(self.tri_id)
+
+    def _base_normals(self) -> np.ndarray:
+        """``shade_normals``, else ``normal_world``, else normals from the positions by depth
+        derivatives (on the host: a depth buffer's positions are there already)."""
+        for normals in (self.shade_normals, self.normal_world):
+            if normals is not None:
+                return normals
+        return normals_from_positions(self.pos_world, self.camera.ray_origins())
+
+    def facing_normals(self) -> np.ndarray:
+        """(H, W, 3) float32 the normals the frame is shaded with: ``shade_normals`` or
+        ``normal_world`` (or, when unknown, estimated from ``pos_world`` by depth
+        derivatives), and the view direction
+        back to the eye wherever a pixel has no usable one (background included)."""
+        normals = self._base_normals()
+        normals = np.array(normals, np.float32)
+        bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
+        normals[bad] = -self.camera.ray_directions()[bad]
+        return normals
+
+    # -- device buffers --------------------------------------------------------------------
+    def on_device(self, runtime):
+        """This G-buffer with its device buffers on ``runtime`` (uploaded now, once, when it
+        was made from host arrays: the depth, and the normals, given or estimated on the
+        host from depth derivatives)."""
+        if self.depth_dev is not None:
+            if self.runtime is not runtime:
+                raise VoxaoError('this G-buffer lives on another device (Runtime); render it '
+                                 'again with this scene')
+            return self
+        self.runtime = runtime
+        if self._depth_host is None:  # loaded from a file: upload the ray distance
+            self._depth_host, self.depth_kind = self.distance, 'distance'
+        self.depth_dev = runtime.to_device(np.asarray(self._depth_host, np.float32).ravel())
+        normals = self._base_normals()
+        n4 = np.zeros(self.shape + (4,), np.float32)
+        n4[..., :3] = normals
+        self.normal_dev = runtime.to_device(n4.reshape(-1, 4))
+        return self
+
+    def device_bytes(self) -> int:
+        """Bytes of the device buffers this G-buffer holds."""
+        return int(sum(a.nbytes for a in (self.depth_dev, self.normal_dev, self.tri_dev)
+                       if a is not None) + self.stats.get('device_bytes_extra', 0))
+
+    def kernel_ms(self) -> float:
+        """Milliseconds of the primary-ray kernel (read from its event; 0 when none)."""
+        return float(sum(event_ms(e) for e in self.events))
 
     @property
     def shape(self) -> tuple:
@@ -99,68 +243,56 @@ class GBuffer:
             camera = Camera(z['eye'], z['target'], z['up'], float(fov), int(w), int(h),
                             intrinsics=z['intrinsics'] if 'intrinsics' in z else None,
                             ortho_height=ortho if np.isfinite(ortho) else None)
-            return cls(camera=camera, mask=z['mask'], distance=z['distance'],
-                       pos_world=z['pos_world'],
+            return cls(camera, float(z['near_far'][0]), float(z['near_far'][1]),
+                       mask=z['mask'], distance=z['distance'], pos_world=z['pos_world'],
                        normal_world=z['normal_world'] if 'normal_world' in z else None,
-                       tri_id=z['tri_id'] if 'tri_id' in z else None,
-                       near=float(z['near_far'][0]), far=float(z['near_far'][1]),
-                       depth=z['depth'])
+                       tri_id=z['tri_id'] if 'tri_id' in z else None, depth=z['depth'],
+                       object_id=None)
         except (KeyError, ValueError, OSError) as exc:
             raise VoxaoError(f'{path}: not a voxao G-buffer file ({exc})') from None
 
 
-def _finish(camera, mask, distance, normals, tri_id, near, far, stats=None) -> GBuffer:
-    """Build the GBuffer fields derived from the distance (float64 positions, window depth)."""
-    dirs = camera.ray_directions()
-    dist64 = np.where(mask, distance.astype(np.float64), np.nan)
-    pos = camera.ray_origins() + dist64[..., None] * dirs
-    _, _, f = camera.basis()
-    z = dist64 * (dirs @ f)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        depth = depth_from_view_z(z, 'window', near, far, camera.orthographic)
-    depth = np.where(mask, depth, 1.0).astype(np.float32)
-    distance = np.where(mask, distance, np.inf).astype(np.float32)
-    return GBuffer(camera=camera, mask=mask, distance=distance, pos_world=pos,
-                   normal_world=normals, tri_id=tri_id, near=float(near), far=float(far),
-                   depth=depth, stats=stats or {})
-
-
-def trace_primary(bvh, camera: Camera, runtime=None) -> dict:
-    """Run the primary-ray kernel; raw per-pixel outputs as a dict of (H, W[, 3]) arrays:
-    ``distance`` float32 (+inf on background), ``tri_id`` int32 (-1), ``normal`` float32
-    (NaN), ``pos_local`` float32 kernel hit positions relative to ``bvh.origin_world`` (NaN),
-    and ``ms`` the kernel time."""
-    import pyopencl as cl
-    from .runtime import event_ms, get_runtime, round_up, to_float4
+def trace_primary_device(bvh, camera: Camera, runtime=None) -> dict:
+    """Enqueue the primary-ray kernel; its outputs stay on the device: a dict of pyopencl
+    arrays of H*W items, ``distance`` float32 (+inf on background), ``tri_id`` int32 (-1),
+    ``normal`` float4 (NaN), ``pos`` float4 kernel hit positions relative to
+    ``bvh.origin_world`` (xyz, NaN) and the ray distance (w), and ``event`` (not waited for)."""
+    from .runtime import get_runtime, to_float4
     bvh = as_bvh(bvh)
     rt = get_runtime(runtime)
     nodes, tris = bvh.to_device(rt)
     w, h = camera.width, camera.height
     _, right_s, up_s, forward = camera.kernel_frame()
     eye = to_float4(bvh.to_local(camera.eye))
-    mf = cl.mem_flags
     n = w * h
-    b_dist = cl.Buffer(rt.context, mf.WRITE_ONLY, 4 * n)
-    b_tri = cl.Buffer(rt.context, mf.WRITE_ONLY, 4 * n)
-    b_nrm = cl.Buffer(rt.context, mf.WRITE_ONLY, 16 * n)
-    b_pos = cl.Buffer(rt.context, mf.WRITE_ONLY, 16 * n)
+    out = {'distance': cla.empty(rt.queue, n, np.float32),
+           'tri_id': cla.empty(rt.queue, n, np.int32),
+           'normal': cla.empty(rt.queue, (n, 4), np.float32),
+           'pos': cla.empty(rt.queue, (n, 4), np.float32)}
     kern = rt.kernel(TRACE_FILE, 'voxao_primary', **bvh.program_defines())
-    lx, ly = rt.local_shape(PRIMARY_LOCAL, kern)
-    kern.set_args(nodes, tris, np.int32(w), np.int32(h), eye, right_s, up_s, forward,
-                  np.float32(0.0), np.float32(np.inf), b_dist, b_tri, b_nrm, b_pos)
-    ev = cl.enqueue_nd_range_kernel(rt.queue, kern, (round_up(w, lx), round_up(h, ly)),
-                                    (lx, ly))
-    ms = event_ms(ev)
-    dist = np.empty((h, w), np.float32)
-    tri = np.empty((h, w), np.int32)
-    nrm = np.empty((h, w, 4), np.float32)
-    pos = np.empty((h, w, 4), np.float32)
-    for host, buf in ((dist, b_dist), (tri, b_tri), (nrm, b_nrm), (pos, b_pos)):
-        cl.enqueue_copy(rt.queue, host, buf)
-    rt.queue.finish()
-    return {'distance': dist, 'tri_id': tri, 'normal': np.ascontiguousarray(nrm[..., :3]),
-            'pos_local': np.ascontiguousarray(pos[..., :3]), 'ms': ms,
-            'device_bytes': sum(b.size for b in (b_dist, b_tri, b_nrm, b_pos))}
+    local = rt.local_shape(PRIMARY_LOCAL, kern)
+    out['event'] = rt.launch(kern, (w, h), local, nodes, tris, np.int32(w), np.int32(h), eye,
+                             right_s, up_s, forward, np.float32(0.0), np.float32(np.inf),
+                             out['distance'].data, out['tri_id'].data, out['normal'].data,
+                             out['pos'].data)
+    return out
+
+
+def trace_primary(bvh, camera: Camera, runtime=None) -> dict:
+    """Run the primary-ray kernel; raw per-pixel outputs as a dict of (H, W[, 3]) host arrays:
+    ``distance`` float32 (+inf on background), ``tri_id`` int32 (-1), ``normal`` float32
+    (NaN), ``pos_local`` float32 kernel hit positions relative to ``bvh.origin_world`` (NaN),
+    and ``ms`` the kernel time."""
+    from .runtime import get_runtime
+    rt = get_runtime(runtime)
+    dev = trace_primary_device(bvh, camera, rt)
+    h, w = camera.height, camera.width
+    host = {k: rt.to_host(dev[k]) for k in ('distance', 'tri_id', 'normal', 'pos')}
+    return {'distance': host['distance'].reshape(h, w), 'tri_id': host['tri_id'].reshape(h, w),
+            'normal': np.ascontiguousarray(host['normal'].reshape(h, w, 4)[..., :3]),
+            'pos_local': np.ascontiguousarray(host['pos'].reshape(h, w, 4)[..., :3]),
+            'ms': event_ms(dev['event']),
+            'device_bytes': sum(dev[k].nbytes for k in ('distance', 'tri_id', 'normal', 'pos'))}
 
 
 def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=None) -> GBuffer:
@@ -168,28 +300,60 @@ def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=Non
 
     ``mesh_or_bvh``: a :class:`~voxao_cl.bvh.BVH` or anything ``as_mesh`` accepts.
     ``near``/``far`` default to ``camera.near_far_for_bounds(mesh bounds)``; they only define
-    ``depth`` (hits are not clipped). ``stats['gbuffer_ms']`` is the kernel time.
+    ``depth`` (hits are not clipped). The outputs stay on the device (nothing waits for the
+    kernel); ``stats['gbuffer_ms']`` (the kernel time) and the host arrays are read on first
+    access.
     """
     if not isinstance(camera, Camera):
         raise VoxaoError(f'render_gbuffer needs a Camera, got {type(camera).__name__}')
     from .runtime import get_runtime
-    from .scene import check_frame_memory
-    check_frame_memory(camera, get_runtime(runtime))  # before the per-pixel buffers
+    rt = get_runtime(runtime)
+    check_frame_memory(camera, rt)  # before the per-pixel buffers
     bvh = as_bvh(mesh_or_bvh)
     if near is None or far is None:
         n0, f0 = camera.near_far_for_bounds(bvh.bounds_world)
         near = n0 if near is None else near
         far = f0 if far is None else far
     check_near_far(near, far)
-    raw = trace_primary(bvh, camera, runtime)
-    mask = raw['tri_id'] >= 0
-    gb = _finish(camera, mask, raw['distance'], raw['normal'], raw['tri_id'], near, far,
-                 stats={'gbuffer_ms': raw['ms'], 'rays': camera.width * camera.height,
-                        'device_bytes_gbuffer': raw['device_bytes'],
-                        'foreground': int(mask.sum())})
-    if hasattr(bvh.mesh, 'face_objects'):
-        gb.object_id = bvh.mesh.face_objects(raw['tri_id'])
-    return gb
+    dev = trace_primary_device(bvh, camera, rt)
+    gb = GBuffer(camera, near, far, runtime=rt, depth_dev=dev['distance'],
+                 normal_dev=dev['normal'], tri_dev=dev['tri_id'],
+                 face_objects=getattr(bvh.mesh, 'face_objects', None),
+                 stats={'rays': camera.width * camera.height,
+                        'device_bytes_gbuffer': sum(dev[k].nbytes for k in
+                                                    ('distance', 'tri_id', 'normal', 'pos')),
+                        'device_bytes_extra': dev['pos'].nbytes})
+    gb.events.append(dev['event'])
+    return _LazyStats.attach(gb)
+
+
+class _LazyStats(dict):
+    """A G-buffer's stats dict whose ``gbuffer_ms`` and ``foreground`` are read (the kernel
+    event, the mask) only when asked for, so rendering never waits for the primary rays."""
+
+    @classmethod
+    def attach(cls, gb):
+        stats = cls(gb.stats)
+        stats.gbuffer = gb
+        gb.stats = stats
+        return gb
+
+    def _fill(self, key):
+        if key == 'gbuffer_ms' and key not in self.keys():
+            dict.__setitem__(self, key, self.gbuffer.kernel_ms())
+        if key == 'foreground' and key not in self.keys():
+            dict.__setitem__(self, key, self.gbuffer.foreground_count)
+
+    def __getitem__(self, key):
+        self._fill(key)
+        return dict.__getitem__(self, key)
+
+    def get(self, key, default=None):
+        self._fill(key)
+        return dict.get(self, key, default)
+
+    def __contains__(self, key):
+        return key in ('gbuffer_ms', 'foreground') or dict.__contains__(self, key)
 
 
 def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, far=None,
@@ -203,6 +367,9 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
     (normalised and flipped to face the camera); None leaves ``normal_world`` None.
     For linear/distance depths without near/far, they are taken from the data; an infinite
     reverse-Z far plane is likewise replaced by one from the data (only ``depth`` uses it).
+
+    The host arrays are made here (the depth is on the host already); the device buffers
+    (the depth as given, float32, and the normals) are uploaded once, by :meth:`GBuffer.on_device`.
     """
     if not isinstance(camera, Camera):
         raise VoxaoError(f'gbuffer_from_depth needs a Camera, got {type(camera).__name__}')
@@ -216,6 +383,7 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
     if d.shape != shape:
         raise VoxaoError(f'depth shape {d.shape} does not match the camera\'s (height, width) '
                          f'{shape}')
+    given_near, given_far = near, far
     if kind in ('window', 'reverse'):
         if near is None or (far is None and kind == 'window'):
             raise VoxaoError(f'{kind} depth needs the near and far planes it was rendered with')
@@ -226,8 +394,6 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
     with np.errstate(invalid='ignore'):
         if kind == 'window':
             fg = finite & (d < 1.0)
-        elif kind == 'reverse':
-            fg = finite & (d > 0.0)
         else:
             fg = finite & (d > 0.0)
     dirs = camera.ray_directions()
@@ -264,10 +430,14 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
         nrm = np.where((nrm * dirs).sum(-1, keepdims=True) > 0, -nrm, nrm)
         nrm = np.where(fg[..., None] & np.isfinite(nrm).all(-1, keepdims=True), nrm, np.nan)
         nrm = nrm.astype(np.float32)
-    # positions from the float64 distance (not the float32 copy kept in the G-buffer)
-    gb = _finish(camera, fg, dist.astype(np.float32), nrm, None, near, far,
-                 stats={'source': f'depth:{kind}', 'foreground': int(fg.sum())})
-    gb.pos_world = camera.ray_origins() + np.where(fg, dist, np.nan)[..., None] * dirs
+    gb = GBuffer(camera, near, far, stats={'source': f'depth:{kind}', 'foreground': int(fg.sum())},
+                 depth_kind=kind, depth_host=np.asarray(d, np.float32),
+                 depth_near=1.0 if given_near is None else given_near,
+                 depth_far=2.0 if given_far is None else given_far,
+                 mask=fg, distance=dist.astype(np.float32), normal_world=nrm, tri_id=None,
+                 object_id=None,
+                 # positions from the float64 distance (not the float32 copy kept)
+                 pos_world=camera.ray_origins() + np.where(fg, dist, np.nan)[..., None] * dirs)
     return gb
 
 

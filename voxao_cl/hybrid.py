@@ -9,12 +9,10 @@ the near field left open.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from .ao import AOEstimator, run_in_chunks, sub_region
-from .denoise import denoise, pixel_footprint
+from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
+from .denoise import denoise_device
 from .runtime import event_ms, round_up
 
 try:
@@ -133,36 +131,42 @@ class HybridEstimator(AOEstimator):
         seed = np.uint32(int(self.settings.seed) & 0xFFFFFFFF)
         stats['near_ms'] = stats['far_ms'] = 0.0
 
-        def launch_near(k0, m):  # near rays of receivers [k0, k0 + m)
+        def enqueue_near(k0, m):  # near rays of receivers [k0, k0 + m); not waited for
             pos, nrm, pix, hits = (
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
                  (near_hits.data, bins)))
-            e = near(queue, (round_up(m, near_local), bins), (near_local, 1), pos, nrm,
-                     np.int32(m), nodes, tris, pix, self.grid_local,
-                     np.float32(self.near_world), eps, seed, hits)
+            return rt.launch(near, (m, bins), (near_local, 1), pos, nrm, np.int32(m), nodes,
+                             tris, pix, self.grid_local, np.float32(self.near_world), eps,
+                             seed, hits)
+
+        def launch_near(k0, m):
+            e = enqueue_near(k0, m)
             stats['near_ms'] += event_ms(e)
             return event_ms(e)
 
-        def launch(k0, m):  # near rays, then far field and combination
-            ms_near = launch_near(k0, m)
+        def launch(k0, m):  # near rays, then far field and combination, chained
+            e_near = enqueue_near(k0, m)
             pos, nrm, hits, occ, wrk = (
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (near_hits.data, bins),
                  (occlusion.data, 4), (work.data, 16)))
-            e_far = far(queue, (round_up(m, far_local),), (far_local,), pos, nrm, np.int32(m),
-                        storage.mem, np.asarray(storage.dims4, np.int32),
-                        np.float32(self.radius_vox), occ, wrk, pyramid.levels_dev.data,
-                        pyramid.oct_vec.data, pyramid.oct_pos.data, pyramid.count.data, hits)
-            stats['far_ms'] += event_ms(e_far)
-            return ms_near + event_ms(e_far)
+            e_far = rt.launch(far, m, far_local, pos, nrm, np.int32(m), storage.mem,
+                              np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
+                              occ, wrk, pyramid.levels_dev.data, pyramid.oct_vec.data,
+                              pyramid.oct_pos.data, pyramid.count.data, hits,
+                              wait_for=[e_near])
+            ms_near, ms_far = event_ms(e_near), event_ms(e_far)  # the chunk's one wait
+            stats['near_ms'] += ms_near
+            stats['far_ms'] += ms_far
+            return ms_near + ms_far
         stride = int(self.settings.far_stride)
         if stride > 1 and image_width and not own_pixel_list:
             self._run_sparse(pos_voxel, normal_list, n, pixel_list, int(image_width), stride,
                              occlusion, work, stats, launch_near, near_hits, defines)
         else:
             run_in_chunks(rt, n, launch, stats)
-        totals = work.get().reshape(-1, 4)[:n].astype(np.int64).sum(axis=0)
+        totals = work_totals(rt, work, n)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
                      near_rays=n * bins * int(self.settings.near_rays))
@@ -177,13 +181,15 @@ class HybridEstimator(AOEstimator):
         rt, queue = self.runtime, self.runtime.queue
         storage, pyramid = self.volume.storage, self.volume.pyramid
         bins = self.settings.rings * self.settings.sectors
-        pix = pixel_list.get()[:n].astype(np.int64)
-        pos = pos_voxel.get().reshape(-1, 4)[:n, :3]
-        nrm = normal_list.get().reshape(-1, 4)[:n, :3]
+        # the plan is made on the host (lexsort per block): the receivers come down, the plan
+        # goes back up (the default far_stride 1 never takes this path)
+        pix = rt.to_host(pixel_list, n).astype(np.int64)
+        pos = rt.to_host(pos_voxel, 4 * n).reshape(-1, 4)[:, :3]
+        nrm = rt.to_host(normal_list, 4 * n).reshape(-1, 4)[:, :3]
         far_list, far_src = far_sources(pix, pos, nrm, width, stride)
         m_far = len(far_list)
-        far_list_dev = cla.to_device(queue, far_list)
-        far_src_dev = cla.to_device(queue, far_src)
+        far_list_dev = rt.to_device(far_list)
+        far_src_dev = rt.to_device(far_src)
         far_bins = cla.empty(queue, max(m_far, 1) * bins, np.float32)
         stats['device_bytes_ao'] += far_list_dev.nbytes + far_src_dev.nbytes + far_bins.nbytes
         stats.update(far_receivers=int(m_far), far_stride=stride)
@@ -221,7 +227,7 @@ class HybridEstimator(AOEstimator):
                                + grid.origin_world - self.bvh.origin_world, axis=1)
         occ, stats = self.run(*self.receivers_on_device(pos_voxel, normals), n,
                               eye_distance_world=float(reach.max()) if n else 0.0)
-        return occ.get()[:n], stats
+        return self.runtime.to_host(occ, n), stats
 
     @classmethod
     def for_scene(cls, inputs, settings) -> 'HybridEstimator':
@@ -235,11 +241,15 @@ class HybridEstimator(AOEstimator):
     def shade(self, frame):
         """As :meth:`AOEstimator.shade`, then the edge-aware smoothing of the near-field
         noise over the frame's positions and normals (``settings.denoise_px``)."""
-        visibility, stats = super().shade(frame)
+        self.check_storage()
+        receivers = frame.receivers()
+        occlusion, stats = self.run_receivers(receivers, frame)
+        stats = {**receivers.stats, **stats}
+        image, event = frame.scatter_device(occlusion, receivers)
         if stats['pixels_shaded'] and self.settings.denoise_px:
-            t0 = time.perf_counter()
-            visibility = denoise(visibility, frame.pos_world, frame.normals,
-                                 pixel_footprint(frame.camera, frame.pos_world),
-                                 self.settings.denoise_px)
-            stats['denoise_ms'] = 1e3 * (time.perf_counter() - t0)
-        return visibility, stats
+            image, event = denoise_device(self.runtime, image, frame.gbuffer,
+                                          self.settings.denoise_px, wait_for=[event])
+            visibility = frame.to_host(image, [event])
+            stats['denoise_ms'] = event_ms(event)
+            return visibility, stats
+        return frame.to_host(image, [event] if event else None), stats

@@ -34,6 +34,10 @@ class FrameStats(MutableMapping):
       unprojection (voxel methods).
     * ``ao_ms`` (float): the estimator's kernels.
     * ``frame_wall_ms`` (float): host wall time of :meth:`voxao_cl.scene.Scene.render`.
+    * ``bytes_to_device``, ``bytes_to_host`` (int): bytes the frame copied host -> device
+      and device -> host (every copy counted by :meth:`voxao_cl.runtime.Runtime.to_device`
+      and :meth:`~voxao_cl.runtime.Runtime.to_host`; the G-buffer stays on the device, so a
+      default render brings back the (H, W) float32 image and a few counts).
     * ``air_carved_voxels`` (int): solid-fill voxels this view carved back to air.
     * ``warning`` (str): set when the view sees none of the mesh.
 
@@ -50,7 +54,8 @@ class FrameStats(MutableMapping):
     The hybrid's near field (:class:`voxao_cl.hybrid.HybridEstimator`):
 
     * ``near_radius_world`` (float), ``near_rays`` (int): the rays' reach and count.
-    * ``near_ms``, ``far_ms`` (float): its two kernels; ``denoise_ms`` (float, host wall).
+    * ``near_ms``, ``far_ms`` (float): its two kernels; ``denoise_ms`` (float): the
+      denoise kernel (cl/denoise.cl).
     * ``far_receivers`` (int), ``far_stride`` (int), ``resolve_ms`` (float): the sparse far
       field, when ``far_stride`` > 1.
 
@@ -77,6 +82,8 @@ class FrameStats(MutableMapping):
     unproject_ms: float = None
     ao_ms: float = None
     frame_wall_ms: float = None
+    bytes_to_device: int = None
+    bytes_to_host: int = None
     air_carved_voxels: int = None
     warning: str = None
     schedule: str = None
@@ -190,7 +197,8 @@ class AOResult:
     """One frame. visibility: (H, W) float32 in [0, 1], NaN on background. stats: its
     :class:`FrameStats` (a mapping too; a dict given here is converted). normals (H, W, 3)
     float32: the normals the frame was shaded with. object_id (H, W) int32: the object seen
-    (``Mesh.object_ids``), -1 on background; None for a depth buffer."""
+    (``Mesh.object_ids``), -1 on background; None for a depth buffer. For a rendered frame
+    both are host copies made from the device G-buffer when first read."""
 
     visibility: np.ndarray
     camera: object
@@ -205,3 +213,28 @@ class AOResult:
     @property
     def mask(self) -> np.ndarray:
         return np.isfinite(self.visibility)
+
+    def attach_gbuffer(self, gbuffer, frame) -> None:
+        """Make ``normals`` (the frame's) and ``object_id`` (the G-buffer's) lazy host copies:
+        they come from the device only when read."""
+        self._lazy = {'normals': lambda: frame.normals, 'object_id': lambda: gbuffer.object_id}
+
+
+def _lazy_field(name):
+    """A property for AOResult field ``name``: the value set, else made by the G-buffer the
+    result was attached to (:meth:`AOResult.attach_gbuffer`), once."""
+    def get(self):
+        value = self.__dict__.get('_' + name)
+        make = self.__dict__.get('_lazy', {}).pop(name, None)
+        if value is None and make is not None:
+            value = self.__dict__['_' + name] = make()
+        return value
+
+    def set(self, value):
+        self.__dict__['_' + name] = value
+        self.__dict__.get('_lazy', {}).pop(name, None)
+    return property(get, set)
+
+
+AOResult.normals = _lazy_field('normals')
+AOResult.object_id = _lazy_field('object_id')

@@ -354,6 +354,10 @@ class Runtime:
             min(cap, int(self.device.max_work_group_size))
         self._programs = {}
         self._kernels = {}
+        #: bytes copied host -> device and device -> host through :meth:`to_device` and
+        #: :meth:`to_host` (a frame reports the difference, FrameStats.bytes_to_*)
+        self.bytes_to_device = 0
+        self.bytes_to_host = 0
 
     # -- device facts -------------------------------------------------------------------
     @property
@@ -486,6 +490,30 @@ class Runtime:
         return cl.enqueue_nd_range_kernel(
             self.queue, kernel, tuple(round_up(g, l) for g, l in zip(glob, local)),
             tuple(int(l) for l in local), wait_for=wait_for)
+
+    # -- counted copies: every per-frame transfer goes through these two ------------------
+    def to_device(self, host) -> 'cla.Array':
+        """A pyopencl array holding a copy of ``host`` (counted in bytes_to_device)."""
+        import pyopencl.array as cla
+        host = np.ascontiguousarray(host)
+        self.bytes_to_device += host.nbytes
+        return cla.to_device(self.queue, host)
+
+    def to_host(self, array, count=None, wait_for=None) -> np.ndarray:
+        """The first ``count`` items (default all) of the pyopencl ``array`` as a numpy array
+        (counted in bytes_to_host)."""
+        if count is not None and count < array.size:
+            array = array[:max(int(count), 0)]
+        out = np.empty(array.shape, array.dtype)
+        if out.size:
+            cl.enqueue_copy(self.queue, out, array.base_data, src_offset=array.offset,
+                            wait_for=wait_for)
+        self.bytes_to_host += out.nbytes
+        return out
+
+    def transfers(self) -> tuple:
+        """(bytes_to_device, bytes_to_host) so far; a frame subtracts two of these."""
+        return self.bytes_to_device, self.bytes_to_host
 
     def __repr__(self):
         return f'Runtime({self.name!r} on {self.properties["platform"]!r})'

@@ -21,8 +21,10 @@ from .errors import VoxaoError
 from .estimators import EstimatorInputs, Frame, Receivers
 from .gbuffer import depth_foreground, explain_empty_depth
 from .mesh import as_mesh
+from .frame_memory import (FRAME_DEVICE_BYTES_PER_PIXEL, FRAME_HOST_BYTES_PER_PIXEL,  # noqa: F401
+                           check_frame_memory)
 from .results import AOResult, FrameStats
-from .runtime import get_runtime
+from .runtime import event_ms, get_runtime
 
 DEFAULT_RESOLUTION = 128
 DEFAULT_RADIUS_FRACTION = 0.1  # of the bounding-box diagonal
@@ -77,6 +79,11 @@ class Scene:
         self.estimator = self._make_estimator(self.settings)
         self._stale_volumes = []
         self.air_carved_voxels = 0
+        # seen-air seeds are tested on the device against the occupancy, then (once the
+        # surface shell is known) against the fill voxels: uploaded with the scene
+        self._seed_grid_dev, self._seed_grid_is_fill = None, False
+        if self.fill == 'auto':
+            self._seed_grid()
         self.unprojector = Unprojector(self.runtime)
         self.setup_stats = {
             'device': self.runtime.name, 'device_platform': self.runtime.properties['platform'],
@@ -134,25 +141,39 @@ class Scene:
         return estimators.build(EstimatorInputs(self.runtime, self.volume, self.bvh), settings)
 
     def render(self, camera=None, estimator=None) -> AOResult:
-        """AO of the mesh seen by ``camera``: G-buffer by primary rays, then the AO core."""
+        """AO of the mesh seen by ``camera``: ``shade(render_gbuffer(...))``, the G-buffer by
+        primary rays, kept on the device."""
         from .gbuffer import render_gbuffer
         camera = self.default_camera() if camera is None else camera
         if not isinstance(camera, Camera):
             raise VoxaoError(f'render needs a Camera, got {type(camera).__name__}')
         self._own_estimator(estimator)  # refused before the G-buffer is traced
         check_frame_memory(camera, self.runtime)
-        t0 = time.perf_counter()
+        t0, moved = time.perf_counter(), self.runtime.transfers()
         gbuf = render_gbuffer(self.bvh, camera, runtime=self.runtime)
-        stats = {'gbuffer_ms': float(gbuf.stats.get('gbuffer_ms', np.nan))}
-        gbuffer_bytes = int(gbuf.stats.get('device_bytes_gbuffer', 0))
-        stats['air_carved_voxels'] = self.carve_seen_air(camera, gbuf.pos_world, gbuf.mask)
-        frame = self._frame(camera, gbuf.distance, 'distance', gbuf.near, gbuf.far,
-                            gbuf.normal_world, gbuf.pos_world, gbuf)
+        return self.shade(gbuf, estimator, _since=(t0, moved))
+
+    def shade(self, gbuffer, estimator=None, _since=None) -> AOResult:
+        """AO of a :class:`voxao_cl.gbuffer.GBuffer` (from :func:`render_gbuffer` or
+        :func:`gbuffer_from_depth`): seen air carved, receivers unprojected from its device
+        buffers, the estimator run; only the (H, W) AO image comes back to the host (and
+        the G-buffer's host arrays a screen-space method asks for)."""
+        t0, moved = _since or (time.perf_counter(), self.runtime.transfers())
+        camera = gbuffer.camera
+        self._own_estimator(estimator)  # refused before any work
+        gbuffer.on_device(self.runtime)
+        carved = self.carve_seen_air(camera, gbuffer)
+        frame = self._frame(gbuffer)
         result = self._shade(frame, estimator)
-        result.stats.update(stats)
-        result.stats['device_bytes_frame'] += gbuffer_bytes
+        result.stats['air_carved_voxels'] = carved
+        if gbuffer.tri_dev is not None:
+            result.stats['gbuffer_ms'] = float(gbuffer.stats.get('gbuffer_ms', np.nan))
+        result.stats['device_bytes_frame'] += gbuffer.device_bytes()
+        to_device, to_host = self.runtime.transfers()
+        result.stats['bytes_to_device'] = int(to_device - moved[0])
+        result.stats['bytes_to_host'] = int(to_host - moved[1])
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
-        result.object_id = gbuf.object_id
+        result.attach_gbuffer(gbuffer, frame)
         return result
 
     def object_mask(self, result, key) -> np.ndarray:
@@ -198,20 +219,18 @@ class Scene:
         if kind in ('window', 'reverse'):  # reverse-Z may have an infinite far plane
             check_near_far(near, far if kind == 'window' or np.isfinite(far) else 2.0 * near)
         check_frame_memory(camera, self.runtime)
+        t0, moved = time.perf_counter(), self.runtime.transfers()
+        from .gbuffer import gbuffer_from_depth
+        gbuf = gbuffer_from_depth(camera, depth, kind, near, far)
+        # the buffer as validated (float32) and the planes as given are what is unprojected;
+        # the host positions of every pixel (the grid check, carving, normals by derivatives)
+        # come from them: the buffer is on the host already
         pos_world = _positions(camera, depth, kind, near, far)
         self._check_inside_grid(pos_world, depth, kind)
-        carved = self.carve_seen_air(camera, pos_world, np.isfinite(pos_world).all(axis=-1))
-        if normals is None:
-            facing = normals_from_positions(pos_world, camera.ray_origins())
-        else:
-            facing = camera_facing_normals(camera, normals)
-        # screen-space methods read a G-buffer of the same buffer, made only if they ask
-        from .gbuffer import gbuffer_from_depth
-        frame = self._frame(camera, depth, kind, near or 1.0, far or 2.0, facing, pos_world,
-                            lambda: gbuffer_from_depth(camera, depth, kind, near, far, normals))
-        result = self._shade(frame, estimator)
-        result.stats['air_carved_voxels'] = carved
-        return result
+        gbuf.seed_pos_world = pos_world
+        gbuf.shade_normals = (normals_from_positions(pos_world, camera.ray_origins())
+                              if normals is None else camera_facing_normals(camera, normals))
+        return self.shade(gbuf, estimator, _since=(t0, moved))
 
     def _check_inside_grid(self, pos_world, depth, kind):
         """Refuse a buffer whose every foreground pixel lands outside the grid (grown by the
@@ -225,27 +244,38 @@ class Scene:
                              'buffer lands on the scene: pass the camera and the near/far '
                              'planes the buffer was rendered with (and check the depth kind)')
 
-    def carve_seen_air(self, camera, pos_world, mask) -> int:
+    def carve_seen_air(self, camera, gbuffer=None, mask=None) -> int:
         """With fill 'auto': carve the fill regions this view sees into back to air and
         rebuild the gradient volume, pyramid and estimator (once per region: later views see
-        air there). pos_world (H, W, 3) world points, mask (H, W) foreground. Returns the
-        voxels carved now."""
-        from .freespace import fill_regions_seen, seed_points
+        air there). ``gbuffer``: the frame's :class:`voxao_cl.gbuffer.GBuffer` (or, with
+        ``mask``, world points (H, W, 3) and their (H, W) foreground). Whether any seed lands
+        in the fill is decided on the device (one count comes back); only then do the
+        positions come to the host. Returns the voxels carved now."""
+        from .freespace import SEED_BACKOFF_VOX, fill_regions_seen, seed_points
+        from .unproject import count_fill_seeds
         from .voxels import voxelize
         if self.fill != 'auto':
             return 0
+        if mask is not None:
+            pos_world = gbuffer
+        elif gbuffer.tri_dev is None:  # a depth buffer's: its positions are on the host
+            pos_world = getattr(gbuffer, 'seed_pos_world', None)
+            pos_world = gbuffer.pos_world if pos_world is None else pos_world
+            mask = np.isfinite(pos_world).all(axis=-1)
+        else:
+            if not self._seeds_may_fill(camera, gbuffer):
+                return 0  # the usual view: every seed in air or in the surface band
+            pos_world, mask = gbuffer.pos_world, gbuffer.mask
         seeds = seed_points(camera, pos_world, mask, self.grid.voxel_size)
         seeds = self.grid.voxel_index(seeds[self.grid.occupied(seeds)])
-        if not len(seeds):  # the usual outside view: every seed already in air
+        if not len(seeds):
             return 0
-        if self._surface is None:
-            self._surface = voxelize(self.mesh, self.setup_stats['resolution'], solid=False,
-                                     runtime=self.runtime, region=self._region,
-                                     casts=self._casts).occupancy
+        self._surface_occupancy()
         carve = fill_regions_seen(self.grid.occupancy, self._surface, seeds)
         carved = int(carve.sum())
         if carved:
             self.grid.occupancy[carve] = 0
+            self._seed_grid_dev = None  # uploaded again, carved, by the next frame
             self._stale_volumes.append(self.volume)
             self.volume = GradientVolume(self.runtime, self.grid, self._storage,
                                          self.settings.stencil)
@@ -257,22 +287,51 @@ class Scene:
                 self.setup_stats.update(self.volume.pyramid.stats)
         return carved
 
-    def _frame(self, camera, depth, kind, near, far, normals, pos_world,
-               gbuffer_source) -> Frame:
-        """The :class:`voxao_cl.estimators.Frame` every estimator shades: normals (H, W, 3)
-        facing the camera (a pixel without a usable one gets the view direction), receivers
-        unprojected into this scene's grid on request."""
-        normals = np.asarray(normals, np.float32)
-        bad = ~np.isfinite(normals).all(-1) | (np.abs(normals).sum(-1) == 0)
-        if bad.any():  # a pixel without a usable normal faces the camera
-            normals = normals.copy()
-            normals[bad] = -camera.ray_directions()[bad]
+    def _surface_occupancy(self) -> np.ndarray:
+        """(nz, ny, nx) the surface shell's occupancy (voxelized on first use)."""
+        from .voxels import voxelize
+        if self._surface is None:
+            self._surface = voxelize(self.mesh, self.setup_stats['resolution'], solid=False,
+                                     runtime=self.runtime, region=self._region,
+                                     casts=self._casts).occupancy
+        return self._surface
+
+    def _seed_grid(self):
+        """The uchar grid the device tests seeds against: the fill voxels once the surface is
+        known, else every occupied voxel (a superset)."""
+        if self._seed_grid_dev is None:
+            voxels = self.grid.occupancy != 0
+            if self._seed_grid_is_fill:
+                voxels &= self._surface_occupancy() == 0
+            self._seed_grid_dev = self.runtime.to_device(voxels.astype(np.uint8).ravel())
+        return self._seed_grid_dev
+
+    def _seeds_may_fill(self, camera, gbuffer) -> bool:
+        """Whether a seen-air seed of the device ``gbuffer`` (or the eye) may lie in a fill
+        voxel, decided on the device (one count comes back; conservative)."""
+        from .freespace import SEED_BACKOFF_VOX
+        from .unproject import count_fill_seeds
+        eye = self.grid.voxel_index(camera.eye[None, :])[0]
+        while True:
+            eye_in = bool(self.grid.occupied(camera.eye[None, :])[0])
+            if eye_in and self._seed_grid_is_fill:
+                eye_in = self._surface_occupancy()[eye[2], eye[1], eye[0]] == 0
+            hits = eye_in or count_fill_seeds(self.runtime, gbuffer, self.grid,
+                                              self._seed_grid(), SEED_BACKOFF_VOX) > 0
+            if not hits or self._seed_grid_is_fill:
+                return hits
+            # seeds in occupied voxels: test them against the fill itself from now on
+            self._seed_grid_is_fill, self._seed_grid_dev = True, None
+
+    def _frame(self, gbuffer) -> Frame:
+        """The :class:`voxao_cl.estimators.Frame` every estimator shades: the device
+        G-buffer, its receivers unprojected into this scene's grid on request."""
+        camera = gbuffer.camera
 
         def unproject():
-            return Receivers(*self.unprojector.run(camera, depth, normals, self.grid, kind,
-                                                   near, far))
-        return Frame(camera, depth, kind, near, far, pos_world, normals,
-                     _max_eye_distance(camera, self.mesh), unproject, gbuffer_source)
+            return Receivers(*self.unprojector.run_gbuffer(gbuffer, self.grid))
+        return Frame(camera, gbuffer, _max_eye_distance(camera, self.mesh), unproject,
+                     self.runtime)
 
     def _shade(self, frame: Frame, estimator) -> AOResult:
         estimator = self._own_estimator(estimator)
@@ -281,6 +340,8 @@ class Scene:
             stats.update({k: stats.get(k, 0) for k in EMPTY_VIEW_ZERO_STATS})
             stats['warning'] = ('no pixel of the view sees the mesh; the image is all '
                                 'background (check --eye, --target and --fov)')
+        for key, event in stats.pop('events', ()):  # chained launches, read at the end
+            stats[key] = stats.get(key, 0.0) + event_ms(event)
         stats = FrameStats.from_dict(stats, setup=self.setup_stats)
         stats.update(method=estimator.settings.method, radius_world=float(self.radius))
         # device buffers: held by the scene, and allocated for this frame (G-buffer added
@@ -288,39 +349,12 @@ class Scene:
         stats['device_bytes_scene'] = self.device_bytes()
         stats['device_bytes_frame'] = int(stats.get('device_bytes_unproject', 0)
                                           + stats.get('device_bytes_ao', 0))
-        return AOResult(visibility, frame.camera, stats, frame.normals)
+        return AOResult(visibility, frame.camera, stats)
 
 
 #: Work counters an AO run reports; an empty view reports them as 0.
 EMPTY_VIEW_ZERO_STATS = ('voxel_lookups', 'far_terms', 'nodes_skipped_empty', 'nodes_visited',
                          'lookups_per_s')
-
-#: Host bytes one pixel of a frame costs at most (G-buffer, float64 rays and positions,
-#: unprojection and AO lists), and the largest per-pixel device buffer (float4).
-FRAME_HOST_BYTES_PER_PIXEL = 400
-FRAME_DEVICE_BYTES_PER_PIXEL = 16
-
-
-def check_frame_memory(camera, runtime=None):
-    """Refuse (VoxaoError) an image size whose frame cannot fit half the host's memory or the
-    device's largest allocation, before anything is allocated."""
-    from .voxels import HOST_MEMORY_FRACTION, _physical_memory
-    n_pix = int(camera.width) * int(camera.height)
-    size = f'{camera.width}x{camera.height}'
-    gib = 2.0 ** 30
-    phys = _physical_memory()
-    need = FRAME_HOST_BYTES_PER_PIXEL * n_pix
-    if phys and need > HOST_MEMORY_FRACTION * phys:
-        raise VoxaoError(f'a {size} frame needs about {need / gib:.1f} GiB of host memory, more '
-                         f'than half of this machine\'s {phys / gib:.1f} GiB; choose a smaller '
-                         '--size')
-    if runtime is not None:
-        limit = runtime.properties['max_alloc_bytes']
-        if FRAME_DEVICE_BYTES_PER_PIXEL * n_pix > limit:
-            raise VoxaoError(f'a {size} frame needs {FRAME_DEVICE_BYTES_PER_PIXEL * n_pix / gib:.2f}'
-                             f' GiB buffers but {runtime.name} allocates at most '
-                             f'{limit / gib:.2f} GiB at once; choose a smaller --size')
-
 
 def _max_eye_distance(camera, mesh) -> float:
     """The farthest the mesh's bounding box reaches from the eye (world units)."""
