@@ -72,7 +72,8 @@ def test_device_bytes_in_the_stats(runtime):
         held += vol.storage.mem.size
     assert st['device_bytes_scene'] == held
     n_pix, n = 40 * 30, st['pixels_shaded']
-    # G-buffer (40 B/pixel) + unprojection (depth, normal4, pixel list: 24 B/pixel) at least
-    assert st['device_bytes_frame'] >= 64 * n_pix + 32 * n
+    # G-buffer (40 B/pixel, read in place by the unprojection) + pixel list (4 B/pixel) +
+    # the visibility image and its denoised copy (8 B/pixel) at least
+    assert st['device_bytes_frame'] >= 52 * n_pix + 32 * n
     assert st['device_bytes_frame'] == 40 * n_pix + st['device_bytes_unproject'] + \
         st['device_bytes_ao']

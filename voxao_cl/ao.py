@@ -100,6 +100,7 @@ class AOEstimator:
         receivers = frame.receivers()
         occlusion, stats = self.run_receivers(receivers, frame)
         image, event = frame.scatter_device(occlusion, receivers)
+        stats['device_bytes_ao'] += image.nbytes
         return frame.to_host(image, [event] if event else None), \
             {**receivers.stats, **stats}
 

@@ -24,6 +24,7 @@ from .results import AOResult
 
 try:
     import pyopencl as cl
+    import pyopencl.array as cla
 except Exception:  # pragma: no cover - reported by runtime.get_runtime
     cl = None
 
@@ -118,18 +119,16 @@ class _ScreenSpaceAO:
         cam = gbuffer.camera
         w, h = cam.width, cam.height
         pos, nrm, _ = view_space(gbuffer)
-        ctx, queue = self.runtime.context, self.runtime.queue
-        mf = cl.mem_flags
-        b_pos = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pos)
-        b_nrm = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
-        b_out = cl.Buffer(ctx, mf.WRITE_ONLY, 4 * w * h)
-        ev = self.runtime.launch(self.kernel, (w, h), self.local, b_pos, b_nrm, np.int32(w),
-                                 np.int32(h), *projection(cam), np.float32(radius),
-                                 *self.extra_args(radius), b_out)
+        # the view-space inputs are made on the host from the G-buffer's host arrays and
+        # uploaded (counted copies, like every per-frame transfer)
+        rt = self.runtime
+        b_pos, b_nrm = rt.to_device(pos), rt.to_device(nrm)
+        b_out = cla.empty(rt.queue, w * h, np.float32)
+        ev = rt.launch(self.kernel, (w, h), self.local, b_pos.data, b_nrm.data, np.int32(w),
+                       np.int32(h), *projection(cam), np.float32(radius),
+                       *self.extra_args(radius), b_out.data)
         ms = event_ms(ev)
-        vis = np.empty((h, w), np.float32)
-        cl.enqueue_copy(queue, vis, b_out)
-        queue.finish()
+        vis = rt.to_host(b_out).reshape(h, w)
         stats = {'method': self.method, 'ao_ms': ms, 'radius_world': radius,
                  'pixels_shaded': int(np.count_nonzero(gbuffer.mask)),
                  'device': self.runtime.name, 'local_size': list(self.local),

@@ -117,12 +117,9 @@ class GBuffer:
             return self.tri_id >= 0
         return np.isfinite(self.distance)
 
-    def _make_distance(self):
+    def _make_distance(self):  # a traced G-buffer's (one from host arrays holds its own)
         d = self._download(self.depth_dev)
-        if self.depth_kind != 'distance':
-            raise VoxaoError('this G-buffer holds no ray distance')
-        return np.where(self.tri_id >= 0, d, np.inf).astype(np.float32) \
-            if self.tri_dev is not None else d
+        return np.where(self.tri_id >= 0, d, np.inf).astype(np.float32)
 
     def _make_pos_world(self):
         dist64 = np.where(self.mask, self.distance.astype(np.float64), np.nan)

@@ -246,9 +246,11 @@ class HybridEstimator(AOEstimator):
         occlusion, stats = self.run_receivers(receivers, frame)
         stats = {**receivers.stats, **stats}
         image, event = frame.scatter_device(occlusion, receivers)
+        stats['device_bytes_ao'] = stats.get('device_bytes_ao', 0) + image.nbytes
         if stats['pixels_shaded'] and self.settings.denoise_px:
             image, event = denoise_device(self.runtime, image, frame.gbuffer,
                                           self.settings.denoise_px, wait_for=[event])
+            stats['device_bytes_ao'] += image.nbytes
             visibility = frame.to_host(image, [event])
             stats['denoise_ms'] = event_ms(event)
             return visibility, stats

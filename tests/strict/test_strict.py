@@ -203,3 +203,43 @@ def test_hybrid_kernels(strict, reference, far_stride):
     if reference is not None:
         want = Scene(demo_scene(), device=reference, **kw).render(small_camera())
         assert_rays_agree(res.visibility, want.visibility)
+
+
+@pytest.mark.parametrize('radius_px', [1, 2])
+def test_denoise_and_scatter_kernels(strict, radius_px):
+    """cl/denoise.cl: the device denoise against its host reference (voxao_cl/denoise.py)
+    and the visibility scatter."""
+    from voxao_cl.bvh import BVH
+    from voxao_cl.denoise import denoise, denoise_device, pixel_footprint, scatter_device
+    from voxao_cl.gbuffer import render_gbuffer
+    cam = small_camera()
+    gb = render_gbuffer(BVH(demo_scene()), cam, runtime=strict)
+    pixels = np.flatnonzero(gb.mask.ravel()).astype(np.int32)
+    occ = np.random.default_rng(2).random(len(pixels)).astype(np.float32) * 0.6
+    image, ev = scatter_device(strict, strict.to_device(pixels), strict.to_device(occ),
+                               len(pixels), cam.width * cam.height)
+    v = strict.to_host(image, wait_for=[ev]).reshape(gb.shape)
+    want_v = np.full(gb.shape, np.nan, np.float32)
+    want_v.flat[pixels] = 1.0 - occ
+    np.testing.assert_array_equal(v, want_v)
+    out, ev = denoise_device(strict, image, gb, radius_px)
+    got = strict.to_host(out, wait_for=[ev]).reshape(gb.shape)
+    want = denoise(v, gb.pos_world, gb.facing_normals(), pixel_footprint(cam, gb.pos_world),
+                   radius_px)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_seen_air_seed_count(strict):
+    """cl/unproject.cl voxao_count_fill_seeds inside a room: at least the host's count."""
+    from voxao_cl.freespace import SEED_BACKOFF_VOX, seed_points
+    from voxao_cl.gbuffer import render_gbuffer
+    from voxao_cl.scenes import room, room_camera
+    from voxao_cl.unproject import count_fill_seeds
+    mesh, cam = room(), room_camera(12, 9)
+    grid = voxelize(mesh, 16, solid=True, runtime=strict)
+    gb = render_gbuffer(mesh, cam, runtime=strict)
+    seeds = seed_points(cam, gb.pos_world, gb.mask, grid.voxel_size)[1:]
+    host = int(grid.occupied(seeds).sum())
+    occupied = strict.to_device((grid.occupancy != 0).astype(np.uint8).ravel())
+    assert host <= count_fill_seeds(strict, gb, grid, occupied, SEED_BACKOFF_VOX) \
+        <= host + 5
