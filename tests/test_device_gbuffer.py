@@ -154,3 +154,11 @@ def _imports(module):
 def test_stages_below_the_scene_do_not_import_it(module):
     """The G-buffer and the stages a frame runs sit below the scene (no import cycle)."""
     assert 'scene' not in _imports(module)
+
+
+def test_a_result_pickles_with_its_host_copies(demo):
+    import pickle
+    result = demo.render(demo.default_camera(W, H))
+    back = pickle.loads(pickle.dumps(result))
+    np.testing.assert_array_equal(back.normals, result.normals)
+    np.testing.assert_array_equal(back.object_id, result.object_id)

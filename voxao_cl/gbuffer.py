@@ -184,9 +184,11 @@ class GBuffer:
         return self
 
     def device_bytes(self) -> int:
-        """Bytes of the device buffers this G-buffer holds."""
-        return int(sum(a.nbytes for a in (self.depth_dev, self.normal_dev, self.tri_dev)
-                       if a is not None) + self.stats.get('device_bytes_extra', 0))
+        """Bytes of the device buffers this G-buffer allocated (a traced one's include the
+        kernel's hit positions, released after the launch)."""
+        return int(self.stats.get('device_bytes_gbuffer') or
+                   sum(a.nbytes for a in (self.depth_dev, self.normal_dev, self.tri_dev)
+                       if a is not None))
 
     def kernel_ms(self) -> float:
         """Milliseconds of the primary-ray kernel (read from its event; 0 when none)."""
@@ -318,9 +320,8 @@ def render_gbuffer(mesh_or_bvh, camera: Camera, runtime=None, near=None, far=Non
                  face_objects=getattr(bvh.mesh, 'face_objects', None),
                  stats={'rays': camera.width * camera.height,
                         'device_bytes_gbuffer': sum(dev[k].nbytes for k in
-                                                    ('distance', 'tri_id', 'normal', 'pos')),
-                        'device_bytes_extra': dev['pos'].nbytes})
-    gb.events.append(dev['event'])
+                                                    ('distance', 'tri_id', 'normal', 'pos'))})
+    gb.events.append(dev['event'])  # the kernel's hit positions (dev['pos']) are not kept
     return _LazyStats.attach(gb)
 
 

@@ -214,10 +214,16 @@ class AOResult:
     def mask(self) -> np.ndarray:
         return np.isfinite(self.visibility)
 
-    def attach_gbuffer(self, gbuffer, frame) -> None:
-        """Make ``normals`` (the frame's) and ``object_id`` (the G-buffer's) lazy host copies:
-        they come from the device only when read."""
-        self._lazy = {'normals': lambda: frame.normals, 'object_id': lambda: gbuffer.object_id}
+    def attach_gbuffer(self, gbuffer) -> None:
+        """Make ``normals`` (those the frame was shaded with) and ``object_id`` lazy host
+        copies of ``gbuffer``'s: they come from the device only when read (until then the
+        result keeps the G-buffer's device normals and face ids, 20 bytes a pixel)."""
+        self._lazy = {'normals': gbuffer.facing_normals, 'object_id': lambda: gbuffer.object_id}
+
+    def __getstate__(self):  # a pickled result carries host arrays, not the G-buffer
+        for name in list(self.__dict__.get('_lazy', {})):
+            getattr(self, name)
+        return {k: v for k, v in self.__dict__.items() if k != '_lazy'}
 
 
 def _lazy_field(name):

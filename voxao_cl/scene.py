@@ -173,7 +173,7 @@ class Scene:
         result.stats['bytes_to_device'] = int(to_device - moved[0])
         result.stats['bytes_to_host'] = int(to_host - moved[1])
         result.stats['frame_wall_ms'] = 1e3 * (time.perf_counter() - t0)
-        result.attach_gbuffer(gbuffer, frame)
+        result.attach_gbuffer(gbuffer)
         return result
 
     def object_mask(self, result, key) -> np.ndarray:
