@@ -70,6 +70,7 @@ def test_device_bytes_in_the_stats(runtime):
         pyr.oct_pos.nbytes + pyr.count.nbytes + pyr.levels_dev.nbytes
     if vol.storage.mem is not vol.elements_buffer.data:
         held += vol.storage.mem.size
+    held += scene.grid.occupancy.size  # fill 'auto': the seen-air test's uchar voxels
     assert st['device_bytes_scene'] == held
     n_pix, n = 40 * 30, st['pixels_shaded']
     # G-buffer (40 B/pixel, read in place by the unprojection) + pixel list (4 B/pixel) +

@@ -62,7 +62,7 @@ class FrameStats(MutableMapping):
     Device memory (bytes, the measured sizes of the buffers held):
 
     * ``device_bytes_scene`` (int): held by the scene across frames (BVH, gradient volume,
-      storage, pyramid).
+      storage, pyramid, the seen-air test's voxels).
     * ``device_bytes_unproject``, ``device_bytes_ao`` (int): allocated by this frame's
       unprojection and AO; ``device_bytes_frame`` (int): the frame's total (with the
       G-buffer when rendered).

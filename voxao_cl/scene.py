@@ -117,7 +117,8 @@ class Scene:
 
     def device_bytes(self) -> int:
         """Bytes of the device buffers the scene holds across frames (measured sizes of the
-        pyopencl buffers: the BVH, the voxel elements and their storage, the pyramid)."""
+        pyopencl buffers: the BVH, the voxel elements and their storage, the pyramid, and with
+        fill 'auto' the uchar voxels the seen-air test reads)."""
         held = list(self.bvh.to_device(self.runtime))
         vol = self.volume
         held.append(vol.elements_buffer.data)
@@ -126,6 +127,8 @@ class Scene:
         if vol._pyramid is not None:
             pyr = vol._pyramid
             held += [pyr.oct_vec.data, pyr.oct_pos.data, pyr.count.data, pyr.levels_dev.data]
+        if self._seed_grid_dev is not None:  # the voxels seen-air seeds are tested against
+            held.append(self._seed_grid_dev.data)
         return int(sum(m.size for m in held))
 
     def default_camera(self, width=512, height=512) -> Camera:
