@@ -426,7 +426,7 @@ class Runtime:
             tuple(int(l) for l in local), wait_for=wait_for)
 
     # -- counted copies: every per-frame transfer goes through these two ------------------
-    def to_device(self, host) -> 'cla.Array':
+    def to_device(self, host) -> 'pyopencl.array.Array':
         """A pyopencl array holding a copy of ``host`` (counted in bytes_to_device)."""
         import pyopencl.array as cla
         host = np.ascontiguousarray(host)
