@@ -129,7 +129,7 @@ def _print_voxel_summary(head, s):
 # -- another renderer's frame: its depth buffer -----------------------------------------------
 def _user_frame(args):
     """The --depth buffer and what goes with it, or None without --depth."""
-    from .gbuffer import check_depth_foreground, load_depth_file
+    from .depthbuffer import check_depth_foreground, load_depth_file
     if getattr(args, 'depth', None) is None:
         for flag in ('normals', 'near', 'far'):
             if getattr(args, flag, None) is not None:
@@ -167,7 +167,7 @@ def _user_frame(args):
 
 
 def _shade_frame(scene, camera, frame, bounds):
-    from .gbuffer import check_depth_near_mesh, depth_foreground
+    from .depthbuffer import check_depth_near_mesh, depth_foreground
     kind, near, far = frame['kind'], frame['near'], frame['far']
     with np.errstate(invalid='ignore', divide='ignore'):
         pos = camera.unproject(frame['depth'], kind, near, far)

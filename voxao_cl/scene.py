@@ -19,7 +19,7 @@ from .unproject import Unprojector, normals_from_positions
 from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .estimators import EstimatorInputs, Frame, Receivers
-from .gbuffer import depth_foreground, explain_empty_depth
+from .depthbuffer import depth_foreground, explain_empty_depth
 from .mesh import as_mesh
 from .frame_memory import (FRAME_DEVICE_BYTES_PER_PIXEL, FRAME_HOST_BYTES_PER_PIXEL,  # noqa: F401
                            check_frame_memory)
