@@ -134,14 +134,21 @@ def check_depth_foreground(depth, kind: str, near=None, far=None) -> np.ndarray:
     return fg
 
 
+def points_inside(pos_world, mask, lo, hi, grow) -> tuple:
+    """(count, fraction): how many finite ``mask`` points of ``pos_world`` (H, W, 3) there
+    are, and the share of them inside the box [lo - grow, hi + grow] (world units)."""
+    p = np.asarray(pos_world, np.float64)[np.asarray(mask, bool)]
+    p = p[np.isfinite(p).all(-1)]
+    inside = np.all((p >= np.asarray(lo) - grow) & (p <= np.asarray(hi) + grow), axis=-1)
+    return len(p), (float(inside.mean()) if len(p) else 0.0)
+
+
 def check_depth_near_mesh(pos_world, mask, bounds, min_fraction=0.5, what='depth buffer'):
     """VoxaoError when fewer than ``min_fraction`` of the foreground points lie within the
     mesh's box grown by a tenth of its diagonal: wrong near/far, kind or camera."""
     bounds = np.asarray(bounds, np.float64)
     grow = 0.1 * float(np.linalg.norm(bounds[1] - bounds[0]))
-    p = np.asarray(pos_world, np.float64)[np.asarray(mask, bool)]
-    inside = np.all((p >= bounds[0] - grow) & (p <= bounds[1] + grow), axis=-1)
-    frac = float(inside.mean()) if len(p) else 0.0
+    _, frac = points_inside(pos_world, mask, bounds[0], bounds[1], grow)
     if frac < min_fraction:
         raise VoxaoError(f'only {100 * frac:.1f}% of the {what}\'s surface points lie near the '
                          'mesh: check --near/--far (the planes it was rendered with), '

@@ -19,7 +19,7 @@ from .unproject import Unprojector, normals_from_positions
 from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .estimators import EstimatorInputs, Frame, Receivers
-from .depthbuffer import depth_foreground, explain_empty_depth
+from .depthbuffer import depth_foreground, explain_empty_depth, points_inside
 from .mesh import as_mesh
 from .frame_memory import (FRAME_DEVICE_BYTES_PER_PIXEL, FRAME_HOST_BYTES_PER_PIXEL,  # noqa: F401
                            check_frame_memory)
@@ -238,12 +238,11 @@ class Scene:
     def _check_inside_grid(self, pos_world, depth, kind):
         """Refuse a buffer whose every foreground pixel lands outside the grid (grown by the
         radius): then near/far or the camera are not those the buffer was rendered with."""
-        fg = depth_foreground(depth, kind) & np.isfinite(pos_world).all(-1)
         lo, hi = self.grid.bounds_world
-        grow = self.radius
-        inside = np.all((pos_world >= lo - grow) & (pos_world <= hi + grow), axis=-1) & fg
-        if fg.any() and not inside.any():
-            raise VoxaoError(f'none of the {int(fg.sum())} foreground pixels of the depth '
+        count, frac = points_inside(pos_world, depth_foreground(depth, kind), lo, hi,
+                                    self.radius)
+        if count and frac == 0.0:
+            raise VoxaoError(f'none of the {count} foreground pixels of the depth '
                              'buffer lands on the scene: pass the camera and the near/far '
                              'planes the buffer was rendered with (and check the depth kind)')
 
@@ -254,9 +253,7 @@ class Scene:
         ``mask``, world points (H, W, 3) and their (H, W) foreground). Whether any seed lands
         in the fill is decided on the device (one count comes back); only then do the
         positions come to the host. Returns the voxels carved now."""
-        from .freespace import SEED_BACKOFF_VOX, fill_regions_seen, seed_points
-        from .unproject import count_fill_seeds
-        from .voxels import voxelize
+        from .freespace import fill_regions_seen, seed_points
         if self.fill != 'auto':
             return 0
         if mask is not None:
