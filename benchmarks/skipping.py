@@ -229,8 +229,7 @@ def item4(scene, cam, args):
     pos_d, nrm_d = cla.to_device(queue, pos_h), cla.to_device(queue, nrm_h)
     est = scene.with_settings(**FULL)
     # the AO kernel's own -D values, so the bare kernel reads the same storage the same way
-    # (AOEstimator has no public accessor for them yet: the one private call of this script)
-    defines = dict(est._defines(ITEM_LOCAL_SIZE), VOXAO_GROUP_KERNELS=0)
+    defines = est.program_defines(ITEM_LOCAL_SIZE)
     with open(BARE_KERNEL) as fh:
         source = spliced_source(os.path.basename(BARE_KERNEL), source=fh.read())
     prg = rt.build(source, 'bare_rows', **defines)
@@ -256,9 +255,9 @@ def item4(scene, cam, args):
     bare_ms = timed(run_bare, args.repeats, args.max_run_s)
     bare_lookups = int(count.get().astype(np.int64).sum())
     checksum = float(out.get().sum())
-    for label, st in (('AO kernel, full sum (voxao_ao_item)', FULL),
-                      ('AO kernel, skipping exact (voxao_ao_tree_item)', EXACT),
-                      ('AO kernel, far field 2 (voxao_ao_tree_item)', far(2.0))):
+    for label, st in (('AO kernel, full sum (voxao_ao, VOXAO_SKIP 0)', FULL),
+                      ('AO kernel, skipping exact (voxao_ao, VOXAO_SKIP 1)', EXACT),
+                      ('AO kernel, far field 2 (voxao_ao, VOXAO_SKIP 1)', far(2.0))):
         e = scene.with_settings(**st)
         run_ao(e)  # warm-up
         stats = timed(lambda: run_ao(e), args.repeats, args.max_run_s)

@@ -33,8 +33,8 @@
  *     Malley's method). Each bin's summed form factor is capped at the bin's own share
  *     1 / (rings * sectors), so a direction already fully covered is not counted again.
  *
- * Schedules: voxao_ao_item, one work-item per pixel looping over the neighbourhood (many pixels,
- * small neighbourhoods); voxao_ao_group, one work-group per pixel whose items split the rows of
+ * Schedules (ao.cl's voxao_ao, VOXAO_SCHEDULE_GROUP): one work-item per pixel looping over the
+ * neighbourhood (many pixels, small neighbourhoods), or one work-group per pixel whose items split the rows of
  * the neighbourhood and combine their partial sums with a local-memory tree reduction (few pixels
  * or large neighbourhoods). Both use compensated (Kahan) sums, so they agree to ~1e-7.
  * Do not build with -cl-fast-relaxed-math: it reorders and defeats the compensation.

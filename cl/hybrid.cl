@@ -121,7 +121,7 @@ inline uint4 voxao_far_field(VOXAO_H4_VOLUME elements, int4 dims, float radius,
 /* Far field and the combination, one work-item per listed receiver: pos_voxel are true
  * surface points in voxel coordinates, near_hits what voxao_near_rays found. Work counters:
  * voxel lookups, far-field aggregate terms, nodes skipped as empty, nodes visited, as
- * voxao_ao_tree_item. */
+ * ao.cl's voxao_ao. */
 __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const float4 *normal,
                               const int n_list, VOXAO_H4_VOLUME elements, const int4 dims,
                               const float radius, __global float *occlusion,

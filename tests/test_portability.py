@@ -169,10 +169,10 @@ def test_item_build_leaves_the_group_kernels_and_their_local_arrays_out(runtime)
     occ, stats = est.occlusion_voxel(np.array([[12.0, 12.0, 12.0]]), np.array([[0, 1.0, 0]]))
     assert stats['schedule'] == 'item' and np.isfinite(occ).all()
     key = next(k for k in runtime._programs if k[0] == 'ao.cl'
-               and ('VOXAO_BIN_RINGS', 16) in k[1] and ('VOXAO_GROUP_KERNELS', 0) in k[1])
+               and ('VOXAO_BIN_RINGS', 16) in k[1] and ('VOXAO_SCHEDULE_GROUP', 0) in k[1])
     names = {k.function_name for k in runtime._programs[key].all_kernels()}
-    assert 'voxao_ao_tree_item' in names and not any('group' in n for n in names)
-    kern = runtime.kernel('ao.cl', 'voxao_ao_tree_item', **dict(key[1]))
+    assert names == {'voxao_ao'}
+    kern = runtime.kernel('ao.cl', 'voxao_ao', **dict(key[1]))
     import pyopencl as cl
     used = kern.get_work_group_info(cl.kernel_work_group_info.LOCAL_MEM_SIZE, runtime.device)
     assert used < 16 * 1024  # was 256 bins x 64 items x 4 bytes = 64 KiB with the group kernels

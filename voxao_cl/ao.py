@@ -132,6 +132,11 @@ class AOEstimator:
             return 'group'
         return 'item'
 
+    def program_defines(self, local_size=ITEM_LOCAL_SIZE, start_level=0) -> dict:
+        """The ``-D`` options of this estimator's AO build (storage, method, bins, lift, far
+        field, pyramid): a kernel that reads the same volume the same way builds with them."""
+        return self._defines(local_size, start_level)
+
     def _defines(self, local_size, start_level=0):
         s = self.settings
         return dict(VOXAO_STORAGE=self.volume.storage.define, VOXAO_METHOD=METHOD_IDS[s.method],
@@ -171,22 +176,22 @@ class AOEstimator:
         args = [pos_voxel.data, normal_list.data, np.int32(n), storage.mem,
                 np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
                 occlusion.data, work.data]
-        name = 'voxao_ao_item' if schedule == 'item' else 'voxao_ao_group'
         if self.settings.skip:
             pyramid = self.volume.pyramid
             args += [pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
                      pyramid.count.data]
-            name = name.replace('voxao_ao_', 'voxao_ao_tree_')
 
-        def defines_for(local):  # the group kernels are left out of the item build
+        def defines_for(local):  # one entry kernel; schedule and skipping are build options
             start = 0 if not self.settings.skip else \
                 self.volume.pyramid.start_level(self.radius_vox, 1 if schedule == 'item' else local)
-            return dict(self._defines(local, start), VOXAO_GROUP_KERNELS=int(schedule == 'group'))
+            return dict(self._defines(local, start), VOXAO_SCHEDULE_GROUP=int(schedule == 'group'),
+                        VOXAO_SKIP=int(bool(self.settings.skip)))
         if schedule == 'item':
-            kern = rt.kernel('ao.cl', name, **defines_for(ITEM_LOCAL_SIZE))
+            kern = rt.kernel('ao.cl', 'voxao_ao', **defines_for(ITEM_LOCAL_SIZE))
             local = rt.local_size(ITEM_LOCAL_SIZE, kern)
         else:
-            kern, local = rt.fitted_kernel('ao.cl', name, self.group_local_size(), defines_for)
+            kern, local = rt.fitted_kernel('ao.cl', 'voxao_ao', self.group_local_size(),
+                                           defines_for)
             stats['group_size'] = local
         def launch(k0, m):
             sub = [sub_region(buf, k0, m, width) for buf, width in
