@@ -198,8 +198,8 @@ class AOEstimator:
                    ((pos_voxel.data, 16), (normal_list.data, 16), (occlusion.data, 4),
                     (work.data, 16))]
             chunk_args = [sub[0], sub[1], np.int32(m), *args[3:6], sub[2], sub[3], *args[8:]]
-            glob = round_up(m, local) if schedule == 'item' else m * local
-            return event_ms(kern(queue, (glob,), (local,), *chunk_args))
+            items = m if schedule == 'item' else m * local  # a group per receiver
+            return event_ms(rt.launch(kern, items, local, *chunk_args))
         run_in_chunks(rt, n, launch, stats)
         totals = work_totals(rt, work, n)
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
