@@ -109,6 +109,7 @@ inline int voxao_bin(float3 psi, float cos_x, float3 t, float3 b) {
 #endif
 }
 
+
 inline void voxao_kahan_add(float *sum, float *comp, float value) {
     const float y = value - *comp;
     const float t = *sum + y;
@@ -291,6 +292,9 @@ inline float voxao_resolve(const float *bins) {
 #ifndef VOXAO_FAR_KAPPA
 #define VOXAO_FAR_KAPPA 0.0f
 #endif
+#ifndef VOXAO_FAR_KAPPA0
+#define VOXAO_FAR_KAPPA0 VOXAO_FAR_KAPPA
+#endif
 #ifndef VOXAO_BRICK
 #define VOXAO_BRICK 4
 #endif
@@ -314,6 +318,42 @@ inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const f
         if (dot(d, d) > radius * radius || dot(n, d) <= VOXAO_TANGENT_SLAB) continue;
         voxao_add_element(d, v.xyz, n, t, b, lift, sum, comp);
     }
+}
+
+/* As voxao_sum_box over the part [lo, hi] of the level-0 brick `node` whose first voxel is
+ * origin, reading only the voxels its occupancy bits (pyramid.cl, the w lanes of oct_pos)
+ * mark as holding an element; the same terms in the same order, so the same sums. Why: on
+ * a surface brick most voxels are empty or interior (spot: 60% of the voxels the rows
+ * reached), and their reads were a third of the far field's time. Returns the reads. */
+#ifndef VOXAO_PUSH_CHECK
+#define VOXAO_PUSH_CHECK 1
+#endif
+#ifndef VOXAO_OCCUPANCY_BITS
+#define VOXAO_OCCUPANCY_BITS 1
+#endif
+inline uint voxao_sum_brick(VOXAO_H4_VOLUME elements, int4 dims, __global const float4 *oct_pos,
+                            int node, int4 origin, float3 x, float3 n, float3 t, float3 b,
+                            float3 lift, float radius, int4 lo, int4 hi, float *sum,
+                            float *comp) {
+    uint reads = 0;
+    for (int z = lo.z; z <= hi.z; ++z) {
+        const uint slice = (uint)oct_pos[VOXAO_GROUPS * node + (z - origin.z)].w;
+        if (slice == 0u) continue;
+        for (int y = lo.y; y <= hi.y; ++y) {
+            const uint row = (slice >> (4 * (y - origin.y))) & 0xFu;
+            int i0, i1;
+            if (row == 0u || !voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1)) continue;
+            for (int i = i0; i <= i1; ++i) {
+                if (((row >> (i - origin.x)) & 1u) == 0u) continue;
+                const float4 e = voxao_read_h4(elements, (int4)(i, y, z, 0), dims);
+                ++reads;
+                if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
+                const float3 d = voxao_element_position((int4)(i, y, z, 0), e) - x;
+                voxao_add_element(d, e.xyz, n, t, b, lift, sum, comp);
+            }
+        }
+    }
+    return reads;
 }
 
 /* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
@@ -355,13 +395,22 @@ inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const 
             }
             const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
             if (dot(n, mid - x) + dot(fabs(n), half_ext) <= VOXAO_TANGENT_SLAB) continue;
-            if (VOXAO_FAR_KAPPA > 0.0f && d2 > (VOXAO_FAR_KAPPA * size) * (VOXAO_FAR_KAPPA * size)) {
+            const float kappa = level == 0 ? VOXAO_FAR_KAPPA0 : VOXAO_FAR_KAPPA;
+            if (VOXAO_FAR_KAPPA > 0.0f && d2 > (kappa * size) * (kappa * size)) {
                 voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, lift, radius, sum,
                                     comp);
                 work.y++;
                 continue;
             }
             if (level == 0) {
+#if VOXAO_BRICK == 4 && VOXAO_GROUPS >= 4
+                if (VOXAO_OCCUPANCY_BITS) {
+                    work.x += voxao_sum_brick(elements, dims, oct_pos, info.w + idx, box_lo, x,
+                                              n, t, b, lift, radius, max(box_lo, lo),
+                                              min(box_hi, hi), sum, comp);
+                    continue;
+                }
+#endif
                 work.x += voxao_sum_box(elements, dims, x, n, t, b, lift, radius, max(box_lo, lo),
                                         min(box_hi, hi), 0, 1, sum, comp);
                 continue;
@@ -369,8 +418,15 @@ inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const 
             const int4 ci = levels[level - 1];
             for (int k = 7; k >= 0; --k) {
                 const int4 cc = 2 * c + (int4)(k & 1, (k >> 1) & 1, (k >> 2) & 1, 0);
-                if (cc.x < ci.x && cc.y < ci.y && cc.z < ci.z)
-                    stack[sp++] = (cc.x + ci.x * (cc.y + ci.y * cc.z)) * 16 + level - 1;
+                if (!(cc.x < ci.x && cc.y < ci.y && cc.z < ci.z)) continue;
+                const int child = cc.x + ci.x * (cc.y + ci.y * cc.z);
+                /* an empty child is counted as visited and skipped, as if popped */
+                if (VOXAO_PUSH_CHECK && count[ci.w + child] == 0u) {
+                    work.w++;
+                    work.z++;
+                    continue;
+                }
+                stack[sp++] = child * 16 + level - 1;
             }
         }
     }

@@ -217,13 +217,36 @@ inline int voxao_bvh_closest(__global const float4 *nodes, __global const float4
     return slot >= 0 ? voxao_bvh_face(tris, slot) : -1;
 }
 
-/* Any hit with tmin < t < tmax: 1 or 0, leaving at the first hit found. */
-inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tris,
-                         float3 org, float3 dir, float tmin, float tmax) {
+/* The deepest inner node below which lies every triangle that a segment inside the box
+ * [qlo, qhi] can meet: descend while the box overlaps the bounds of one child only (the
+ * other child's triangles lie inside its own bounds, so outside the box). Many short rays
+ * from one point then share one descent: the near rays of a receiver spent about 90% of
+ * their time getting from the root to the receiver's own leaves (bunny: 613 ms for rays of
+ * 4 voxels, 549 ms for rays of a quarter voxel). */
+inline int voxao_bvh_start_node(__global const float4 *nodes, float3 qlo, float3 qhi) {
+    int node = 0;
+    for (int depth = 0; depth < VOXAO_BVH_STACK_SIZE; ++depth) { /* deeper than any path */
+        const float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
+        const float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
+        const int lcnt = VOXAO_BVH_INT(l1.w), rcnt = VOXAO_BVH_INT(r1.w);
+        const int hl = lcnt >= 0 && all(qlo <= l1.xyz) && all(qhi >= l0.xyz);
+        const int hr = rcnt >= 0 && all(qlo <= r1.xyz) && all(qhi >= r0.xyz);
+        if (hl && !hr && lcnt == 0) node = VOXAO_BVH_INT(l0.w);
+        else if (hr && !hl && rcnt == 0) node = VOXAO_BVH_INT(r0.w);
+        else break;
+    }
+    return node;
+}
+
+/* Any hit with tmin < t < tmax below inner node root (0: the whole tree; or
+ * voxao_bvh_start_node of a box holding the ray's segment): 1 or 0, leaving at the first
+ * hit found. */
+inline int voxao_bvh_any_from(__global const float4 *nodes, __global const float4 *tris,
+                              int root, float3 org, float3 dir, float tmin, float tmax) {
     voxao_ray r = voxao_make_ray(org, dir);
     int stack[VOXAO_BVH_STACK_SIZE];
     int sp = 0;
-    int node = 0;
+    int node = root;
     float bu, bv;
     for (;;) {
         float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
@@ -265,6 +288,12 @@ inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tr
         }
     }
     return 0;
+}
+
+/* Any hit with tmin < t < tmax in the whole tree. */
+inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tris,
+                         float3 org, float3 dir, float tmin, float tmax) {
+    return voxao_bvh_any_from(nodes, tris, 0, org, dir, tmin, tmax);
 }
 
 #endif /* VOXAO_BVH_H */

@@ -58,34 +58,50 @@ inline float voxao_hash_unit(uint h) {
  * near_hits[k * bins + q]. A kernel of its own, apart from the far-field sum: PoCL
  * vectorises the short loop of rays well and the long pyramid walk badly, and together they
  * ran several times slower than apart. */
+#ifndef VOXAO_NEAR_START_NODE
+#define VOXAO_NEAR_START_NODE 1
+#endif
 __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const float4 *normal,
                               const int n_list, __global const float4 *nodes,
                               __global const float4 *tris, __global const int *pixel_list,
                               const float4 grid_local, const float near_world,
                               const float eps_world, const uint seed,
                               __global uchar *near_hits) {
-    const int k = get_global_id(0), q = get_global_id(1);
+    const int k = get_global_id(0);
     if (k >= n_list) return;
+    /* launched (n, bins): this item's bin; launched (n, 1): every bin of receiver k, so its
+     * rays share one descent of the BVH (voxao_bvh_start_node) */
+    const int all_bins = get_global_size(1) == 1;
+    const int q0 = all_bins ? 0 : (int)get_global_id(1), q1 = all_bins ? VOXAO_BINS : q0 + 1;
     const float3 p = pos_voxel[k].xyz, n = normal[k].xyz;
-    int hits = 0;
-    if (all(isfinite(p)) && all(isfinite(n))) {
-        float3 t, b;
-        voxao_tangent_frame(n, &t, &b);
-        const float3 org = grid_local.xyz + grid_local.w * p + eps_world * n;
-        const uint h = voxao_hash((uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u));
-        const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
+    if (!(all(isfinite(p)) && all(isfinite(n)))) {
+        for (int q = q0; q < q1; ++q) near_hits[(size_t)k * VOXAO_BINS + q] = 0;
+        return;
+    }
+    float3 t, b;
+    voxao_tangent_frame(n, &t, &b);
+    const float3 org = grid_local.xyz + grid_local.w * p + eps_world * n;
+    /* every ray's segment lies within near_world of org (unit directions), padded for the
+     * rounding of the directions and the triangle test */
+    const float3 reach = (float3)(1.001f * near_world) + 1e-6f * fabs(org);
+    const int root = VOXAO_NEAR_START_NODE ? voxao_bvh_start_node(nodes, org - reach,
+                                                                   org + reach) : 0;
+    const uint h = voxao_hash((uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u));
+    const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
+    for (int q = q0; q < q1; ++q) {
         const float rot = (float)q * VOXAO_GOLDEN; /* decorrelates the bins of one pixel */
+        int hits = 0;
         for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
             /* a rank-1 lattice in the bin's cell, rotated per pixel */
             float u = ((float)j + 0.5f) / VOXAO_NEAR_RAYS_PER_BIN + ru + rot;
             float v = (float)j * VOXAO_GOLDEN + rv + rot * VOXAO_GOLDEN;
             u -= floor(u);
             v -= floor(v);
-            hits += voxao_bvh_any(nodes, tris, org, voxao_bin_direction(q, u, v, n, t, b), 0.0f,
-                                  near_world);
+            hits += voxao_bvh_any_from(nodes, tris, root, org,
+                                       voxao_bin_direction(q, u, v, n, t, b), 0.0f, near_world);
         }
+        near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)hits;
     }
-    near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)hits;
 }
 
 /* The bins combined: the far field fills only what the near field left open. */

@@ -11,6 +11,9 @@
  * (nx, ny, nz, off)); node i's group o lives at [VOXAO_GROUPS i + o] in oct_vec (xyz: sum of e, w: sum
  * of |e|) and oct_pos (xyz: centroid in voxel coordinates, w: 0); count[i] is its element
  * count. Positions are continuous voxel coordinates (voxel centres at i + 0.5).
+ * Level 0 with 4^3 bricks: the w lanes of oct_pos groups 0..3 hold which voxels of the brick
+ * hold an element, one z slice of the brick each (bit 4 dy + dx, as a float: exact below
+ * 2^24), so the AO traversal reads only those (cl/ao.h voxao_sum_brick); 0 elsewhere.
  */
 #include "common.h"
 
@@ -51,6 +54,7 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
     float4 vec[VOXAO_GROUPS], pos[VOXAO_GROUPS];
     for (int o = 0; o < VOXAO_GROUPS; ++o) vec[o] = pos[o] = (float4)(0.0f);
     uint n = 0;
+    uint slice[4] = {0u, 0u, 0u, 0u};
     const int4 lo = b * VOXAO_BRICK;
     const int4 hi = min(lo + VOXAO_BRICK, dims);
     for (int z = lo.z; z < hi.z; ++z)
@@ -65,12 +69,16 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
                 vec[o] += (float4)(e, w);
                 pos[o].xyz += w * voxao_element_position(v, e4);
                 ++n;
+#if VOXAO_BRICK == 4
+                slice[z - lo.z] |= 1u << (4 * (y - lo.y) + (x - lo.x));
+#endif
             }
     const int node = level0.w + b.x + level0.x * (b.y + level0.y * b.z);
     for (int o = 0; o < VOXAO_GROUPS; ++o) {
         oct_vec[VOXAO_GROUPS * node + o] = vec[o];
+        const float occupied = (VOXAO_BRICK == 4 && o < 4) ? (float)slice[o & 3] : 0.0f;
         oct_pos[VOXAO_GROUPS * node + o] =
-            (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
+            (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), occupied);
     }
     count[node] = n;
 }

@@ -163,6 +163,28 @@ def test_pyramid_matches_numpy_and_sums_up(runtime):
     assert pyr.stats['bricks_empty'] == int((cnt == 0).sum()) > 0
 
 
+def test_pyramid_marks_the_voxels_holding_elements(runtime):
+    """Level 0's occupancy bits (oct_pos w of groups 0..3, one z slice of the 4^3 brick each,
+    bit 4 dy + dx) are exactly the voxels holding an element: the AO traversal reads only
+    those."""
+    grid = blob_grid((30, 27, 35))
+    volume = GradientVolume(runtime, grid, 'buffer')
+    pyr = volume.pyramid
+    assert pyr.BRICK == 4
+    bits = pyr.oct_pos.get().reshape(-1, pyr.GROUPS, 4)[:pyr.bricks, :4, 3]
+    assert np.array_equal(bits, np.floor(bits)) and bits.max() <= 0xFFFF
+    bits = bits.astype(np.int64)
+    e = volume.elements_host[..., :3].astype(np.float64)
+    filled = np.abs(e).sum(-1) >= 1e-4
+    nz, ny, nx = filled.shape
+    bx, by = -(-nx // 4), -(-ny // 4)
+    z, y, x = np.indices(filled.shape).reshape(3, -1)
+    node = x // 4 + bx * (y // 4 + by * (z // 4))
+    marked = (bits[node, z % 4] >> (4 * (y % 4) + x % 4)) & 1
+    assert filled.any() and not filled.all()
+    assert np.array_equal(marked.astype(bool), filled.ravel())
+
+
 def test_far_field_keeps_the_error_of_the_exact_sum(runtime):
     """The Barnes-Hut far field may differ from the exact sum, but against the ray-traced
     reference its RMSE may be at most 0.005 worse (the accuracy target of the skipping)."""

@@ -126,3 +126,67 @@ def test_fill_modes(runtime):
     assert auto.render(cam).stats['air_carved_voxels'] == 0  # carved once, kept
     with pytest.raises(VoxaoError):
         Scene(mesh, resolution=48, device=runtime, fill='hollow')
+
+
+NEAR_START_KERNEL = r'''
+#include "bvh.h"
+__kernel void any_both(__global const float4 *nodes, __global const float4 *tris,
+                       __global const float4 *org, __global const float4 *dir,
+                       const float reach, __global int *out) {
+    const int i = get_global_id(0);
+    const float3 o = org[i].xyz, d = dir[i].xyz;
+    const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
+    const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
+    out[3 * i] = voxao_bvh_any(nodes, tris, o, d, 0.0f, reach);
+    out[3 * i + 1] = voxao_bvh_any_from(nodes, tris, root, o, d, 0.0f, reach);
+    out[3 * i + 2] = root;
+}
+'''
+
+
+def test_near_rays_below_their_shared_start_node_hit_as_from_the_root(runtime):
+    """The near rays of one receiver start below voxao_bvh_start_node of the box they stay
+    in (cl/bvh.h): short rays from surface points of the demo scene hit exactly what the
+    same rays hit from the root, and the start nodes do lie below the root. Two spheres 0.05
+    apart, rays of 0.1 diagonals from points around the gap: hits and misses both. (On the
+    demo scene every start node is the root: its floor's two big triangles widen every box
+    on their path, so the near rays there gain nothing.)"""
+    import pyopencl.array as cla
+    from voxao_cl.bvh import BVH
+    from voxao_cl.mesh import Mesh
+    from voxao_cl.runtime import spliced_source
+    a, b = sphere(0.5, centre=(0.0, 0.0, 0.0)), sphere(0.5, centre=(1.05, 0.0, 0.0))
+    mesh = Mesh(np.vstack([a.vertices, b.vertices]),
+                np.vstack([a.faces, b.faces + len(a.vertices)]))
+    bvh = BVH(mesh)
+    import pyopencl as cl
+    any_both = cl.Kernel(runtime.build(spliced_source('near_start_test.cl',
+                                                      source=NEAR_START_KERNEL),
+                                       'near_start_test.cl', **bvh.program_defines()),
+                         'any_both')
+    nodes, tris = bvh.to_device(runtime)
+    q = runtime.queue
+    rng = np.random.default_rng(7)
+    centroids = mesh.triangles.mean(axis=1)
+    gap = np.linalg.norm(centroids - (0.525, 0.0, 0.0), axis=1)
+
+    def rays(faces, reach):  # (any hit from the root, from the start node, start node)
+        w = rng.dirichlet(np.ones(3), len(faces))
+        normal = mesh.face_normals()[faces]
+        pos = (mesh.triangles[faces] * w[:, :, None]).sum(1) + 1e-5 * bvh.diagonal * normal
+        d = rng.normal(size=(len(faces), 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d *= np.sign((d * normal).sum(1))[:, None]  # into the open hemisphere
+        org4, dir4 = np.zeros((2, len(faces), 4), np.float32)
+        org4[:, :3], dir4[:, :3] = bvh.to_local(pos), d
+        out = cla.empty(q, 3 * len(faces), np.int32)
+        any_both(q, (len(faces),), None, nodes, tris, cla.to_device(q, org4).data,
+                     cla.to_device(q, dir4).data, np.float32(reach * bvh.diagonal), out.data)
+        return out.get().reshape(-1, 3)
+
+    at_gap = rays(rng.choice(np.flatnonzero(gap < 0.25), 4000), 0.1)
+    assert 0.05 < at_gap[:, 0].mean() < 0.95  # hits and misses both
+    assert np.array_equal(at_gap[:, 0], at_gap[:, 1])
+    anywhere = rays(rng.integers(0, len(mesh.faces), 4000), 0.02)
+    assert np.array_equal(anywhere[:, 0], anywhere[:, 1])
+    assert (anywhere[:, 2] > 0).mean() > 0.5  # the descent is shared, not a no-op
