@@ -12,6 +12,12 @@ worst scene.
         [--meshes NAME ...] [--out DIR]  # DIR/levers.json, DIR/levers.md
     python benchmarks/levers.py --from-json DIR/levers.json  # the tables again
 
+benchmarks/results/levers.* (the kernels before and after the exact speed-ups) came from
+
+    python benchmarks/levers.py --size 512 --out benchmarks/results --configs \
+        before:D_VOXAO_OCCUPANCY_BITS=0,D_VOXAO_PUSH_CHECK=0,D_VOXAO_NEAR_START_NODE=0,xnear=0 \
+        after:xnear=1
+
 Configurations are as benchmarks/accuracy.py's (a CONFIGS name or NAME:key=value,...); a key
 D_NAME sets the kernel define NAME (variants with no setting), xlocal the hybrid's local size,
 xnear (0/1) voxao_cl.hybrid.NEAR_BINS_PER_ITEM.
@@ -161,9 +167,10 @@ def summary(rows, configs):
              'mean RMSE |', '|---|---|---|---|---|---|---|---|']
     for c, _ in configs:
         rs = [r for r in rows if r['config'] == c]
-        ratios = [r['frame_ms'] / by[(r['scene'], base)]['frame_ms'] for r in rs]
-        far = [r['far_ms'] / by[(r['scene'], base)]['far_ms'] for r in rs]
-        near = [r['near_ms'] / by[(r['scene'], base)]['near_ms'] for r in rs]
+        def ratio(key):  # NaN where the first configuration has no such part (binned)
+            return [r[key] / by[(r['scene'], base)][key] if by[(r['scene'], base)][key] > 0
+                    else float('nan') for r in rs]
+        ratios, far, near = ratio('frame_ms'), ratio('far_ms'), ratio('near_ms')
         rises = [r['rmse'] / by[(r['scene'], base)]['rmse'] - 1 for r in rs]
         w = max(rs, key=lambda r: r['rmse'])
         lines.append(f"| {c} | {np.median(ratios):.3f} | {np.median(near):.3f} | "

@@ -49,6 +49,21 @@ EMBREE_INTRO = (
     '(`stats[\'device_bytes_scene\']`) and a frame allocates (`device_bytes_frame`).\n\n')
 
 
+LEVERS_INTRO = (
+    '## The hybrid\'s frame, side by side\n\n'
+    'From `python benchmarks/levers.py --out benchmarks/results --configs before:... after` '
+    '(its own run; `benchmarks/results/levers.json`): the default estimator before and after '
+    'the exact speed-ups of its kernels (occupancy bits per brick, no empty child pushed, one '
+    'BVH descent per receiver), alternating in one process, on all nine scenes. '
+    '[accuracy.md](accuracy.md) ("Cost") lists every lever tried, kept or not.\n\n')
+
+
+def levers_section(results) -> str:
+    """The levers.py tables, when its results exist."""
+    md = results / 'levers.md'
+    return '\n' + LEVERS_INTRO + md.read_text() if md.exists() else ''
+
+
 def embree_section(results) -> str:
     """The vs_embree.py tables, when its results exist."""
     md = results / 'vs_embree.md'
@@ -102,7 +117,7 @@ def main(argv=None):
     bench.plot_pareto(summary, str(images / 'bench_pareto.png'))
     bench.plot_scaling(rows, str(images / 'bench_scaling.png'))
     page = render_page(rows, summary, meta)
-    page += embree_section(results)
+    page += embree_section(results) + levers_section(results)
     (ROOT / 'docs' / 'benchmarks.md').write_text(page)
     print(f'wrote {ROOT / "docs" / "benchmarks.md"}, {images}/bench_*.png, {results}/results.*')
     return 0

@@ -292,6 +292,9 @@ inline float voxao_resolve(const float *bins) {
 #ifndef VOXAO_FAR_KAPPA
 #define VOXAO_FAR_KAPPA 0.0f
 #endif
+/* The opening parameter of the level-0 bricks alone (default: kappa). 1.75 with kappa 2 cut
+ * the hybrid's frame by about 10% more but broke the resting-sphere contact bound
+ * (docs/accuracy.md, "Cost"), so it is only a knob for measurements. */
 #ifndef VOXAO_FAR_KAPPA0
 #define VOXAO_FAR_KAPPA0 VOXAO_FAR_KAPPA
 #endif
@@ -320,17 +323,20 @@ inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const f
     }
 }
 
-/* As voxao_sum_box over the part [lo, hi] of the level-0 brick `node` whose first voxel is
- * origin, reading only the voxels its occupancy bits (pyramid.cl, the w lanes of oct_pos)
- * mark as holding an element; the same terms in the same order, so the same sums. Why: on
- * a surface brick most voxels are empty or interior (spot: 60% of the voxels the rows
- * reached), and their reads were a third of the far field's time. Returns the reads. */
+/* Exact speed-ups, switchable only so benchmarks/levers.py can time them against the
+ * kernels without them: the occupancy bits below, and no empty child pushed (sum_tree). */
 #ifndef VOXAO_PUSH_CHECK
 #define VOXAO_PUSH_CHECK 1
 #endif
 #ifndef VOXAO_OCCUPANCY_BITS
 #define VOXAO_OCCUPANCY_BITS 1
 #endif
+
+/* As voxao_sum_box over the part [lo, hi] of the level-0 brick `node` whose first voxel is
+ * origin, reading only the voxels its occupancy bits (pyramid.cl, the w lanes of oct_pos)
+ * mark as holding an element; the same terms in the same order, so the same sums. Why: on
+ * a surface brick most voxels are empty or interior (spot: 59% of the voxels the rows
+ * reached), and reading them was about 40% of the far field's time. Returns the reads. */
 inline uint voxao_sum_brick(VOXAO_H4_VOLUME elements, int4 dims, __global const float4 *oct_pos,
                             int node, int4 origin, float3 x, float3 n, float3 t, float3 b,
                             float3 lift, float radius, int4 lo, int4 hi, float *sum,

@@ -52,7 +52,8 @@ inline float voxao_hash_unit(uint h) {
     return (float)(h >> 8) * (1.0f / 16777216.0f);
 }
 
-/* Near field, one work-item per (receiver k, bin q): VOXAO_NEAR_RAYS_PER_BIN rays of length
+/* Near field, one work-item per receiver k (launched (n, 1): every bin, the default) or per
+ * (receiver k, bin q) (launched (n, bins)): VOXAO_NEAR_RAYS_PER_BIN rays of length
  * near_world from the true surface point (BVH local frame: grid_local.xyz + grid_local.w *
  * pos_voxel, offset eps_world along n), stratified in the bin; writes the hits to
  * near_hits[k * bins + q]. A kernel of its own, apart from the far-field sum: PoCL
