@@ -23,8 +23,9 @@ except Exception:  # pragma: no cover - reported by runtime.get_runtime
     cla = None
 
 HYBRID_LOCAL_SIZE = 64  # wanted; Runtime.local_size clips it
-#: one near-ray work-item per receiver tracing all its bins (they share one BVH descent,
-#: cl/hybrid.cl), rather than one per receiver and bin
+#: on CPU devices, one near-ray work-item per receiver tracing all its bins (they share one
+#: BVH descent, cl/hybrid.cl: near rays 0.80x, measured), rather than one per receiver and
+#: bin; GPUs keep the 32x wider launch (not measured there)
 NEAR_BINS_PER_ITEM = True
 #: ray origin offset along the normal, times the scene diagonal (as the reference's default)
 NEAR_OFFSET = 1e-5
@@ -141,7 +142,8 @@ class HybridEstimator(AOEstimator):
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
                  (near_hits.data, bins)))
-            e = near(queue, (round_up(m, near_local), 1 if NEAR_BINS_PER_ITEM else bins),
+            per_item = NEAR_BINS_PER_ITEM and rt.is_cpu
+            e = near(queue, (round_up(m, near_local), 1 if per_item else bins),
                      (near_local, 1), pos, nrm,
                      np.int32(m), nodes, tris, pix, self.grid_local,
                      np.float32(self.near_world), eps, seed, hits)
