@@ -85,8 +85,9 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     /* every ray's segment lies within near_world of org (unit directions), padded for the
      * rounding of the directions and the triangle test */
     const float3 reach = (float3)(1.001f * near_world) + 1e-6f * fabs(org);
-    const int root = VOXAO_NEAR_START_NODE ? voxao_bvh_start_node(nodes, org - reach,
-                                                                   org + reach) : 0;
+    /* one item per bin: each ray would repeat the descent (measured slower on PoCL) */
+    const int root = VOXAO_NEAR_START_NODE && all_bins ?
+                     voxao_bvh_start_node(nodes, org - reach, org + reach) : 0;
     const uint h = voxao_hash((uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u));
     const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
     for (int q = q0; q < q1; ++q) {
