@@ -45,6 +45,13 @@ COMMAND = 'python benchmarks/run_all.py'
 DOC = ROOT / 'docs' / 'benchmarks.md'
 
 
+def levers_section(results):
+    """The levers.py tables (the hybrid's frame before and after its exact speed-ups), when
+    its results exist (else the block is kept as it is)."""
+    md = results / 'levers.md'
+    return {'levers': md.read_text()} if md.exists() else {}
+
+
 def embree_section(results):
     """The vs_embree.py tables, when its results exist (else the block is kept as it is)."""
     md = results / 'vs_embree.md'
@@ -178,7 +185,7 @@ def render_page(rows, summary, meta, results, template):
     return fill_sections(template, {
         'regenerate': regenerate_section(meta), 'setup': setup_section(rows, meta),
         'result': result_section(rows, summary), 'tables': markdown(rows, summary),
-        **embree_section(results)})
+        **embree_section(results), **levers_section(results)})
 
 
 if __name__ == '__main__':
