@@ -18,8 +18,16 @@
  * full area h^2 facing away from the sheet, so it occludes completely from both sides.
  *
  * Output per voxel (half4): xyz = outward normal times area (area in units of h^2), w =
- * occupancy. Written to a buffer; the host copies it into the chosen storage (writing to 3D
- * images is an extension some drivers lack).
+ * occupancy. Written to a buffer; the device copies it into the chosen storage (writing to 3D
+ * images is an extension some drivers lack). Every kernel also adds the number of elements it
+ * wrote (|e.x| + |e.y| + |e.z| >= VOXAO_MIN_AREA, the test of cl/pyramid.cl) to *count, so the
+ * host never reads the volume to count them.
+ *
+ * The Sobel stencil is separable: the difference at v + b*across_a + c*across_b, smoothed by
+ * [1 2 1] along both across axes. voxao_gradient_steps writes each voxel's three weighted
+ * steps (twice the central difference, an integer in [-2, 2]) once; voxao_gradient_sobel sums
+ * 3 x 3 of them per axis. Every value is a multiple of 1/32 below 2 in magnitude, exact in
+ * float32 and in half, so this gives the direct stencil's elements bit for bit.
  */
 #include "common.h"
 
@@ -60,15 +68,81 @@ inline float voxao_axis_gradient(VOXAO_U8_VOLUME occ, int4 v, int4 axis, int4 ac
 #endif
 }
 
+/* Adds this work-group's elements to *count: one local tally, one global atomic per group
+ * (every item of the group must call it; out-of-grid items pass is_element 0). */
+inline void voxao_count_elements(int is_element, __local uint *tally, __global uint *count) {
+    const size_t item = get_local_id(0) + get_local_size(0) *
+        (get_local_id(1) + get_local_size(1) * get_local_id(2));
+    if (item == 0) *tally = 0u;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (is_element) atomic_inc(tally);
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (item == 0 && *tally != 0u) atomic_add(count, *tally);
+}
+
+/* Stores one element (outward normal times area, occupancy); returns whether it counts. */
+inline int voxao_store_element(float3 g, float occupied, size_t index, __global half *elements) {
+    /* phi rises inwards, so the outward normal is -g; |g| is the area in h^2. */
+    vstore_half4((float4)(-g, occupied), index, elements);
+    return fabs(g.x) + fabs(g.y) + fabs(g.z) >= VOXAO_MIN_AREA;
+}
+
+/* The direct stencil (central differences, or the Sobel stencil read voxel by voxel). */
 __kernel void voxao_gradient_volume(VOXAO_U8_VOLUME occ, const int4 dims,
-                                    __global half *elements) {
+                                    __global half *elements, __global uint *count) {
+    __local uint tally;
+    const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    int is_element = 0;
+    if (voxao_inside(v, dims)) {
+        const int4 ex = (int4)(1, 0, 0, 0), ey = (int4)(0, 1, 0, 0), ez = (int4)(0, 0, 1, 0);
+        const float3 g = (float3)(voxao_axis_gradient(occ, v, ex, ey, ez, dims),
+                                  voxao_axis_gradient(occ, v, ey, ex, ez, dims),
+                                  voxao_axis_gradient(occ, v, ez, ex, ey, dims));
+        const float occupied = (float)voxao_read_u8(occ, v, dims);
+        is_element = voxao_store_element(g, occupied, voxao_linear(v, dims), elements);
+    }
+    voxao_count_elements(is_element, &tally, count);
+}
+
+/* Separable Sobel, pass 1: per voxel, twice its central difference along x, y and z (the
+ * weighted steps of voxao_diff, integers in [-2, 2]) and its occupancy. */
+__kernel void voxao_gradient_steps(VOXAO_U8_VOLUME occ, const int4 dims,
+                                   __global char4 *steps) {
     const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (!voxao_inside(v, dims)) return;
     const int4 ex = (int4)(1, 0, 0, 0), ey = (int4)(0, 1, 0, 0), ez = (int4)(0, 0, 1, 0);
-    const float3 g = (float3)(voxao_axis_gradient(occ, v, ex, ey, ez, dims),
-                              voxao_axis_gradient(occ, v, ey, ex, ez, dims),
-                              voxao_axis_gradient(occ, v, ez, ex, ey, dims));
-    const float occupied = (float)voxao_read_u8(occ, v, dims);
-    /* phi rises inwards, so the outward normal is -g; |g| is the area in h^2. */
-    vstore_half4((float4)(-g, occupied), voxao_linear(v, dims), elements);
+    const uint occ_v = voxao_read_u8(occ, v, dims);
+    const float3 d = (float3)(
+        voxao_step(occ, v, ex, 1, dims, occ_v) - voxao_step(occ, v, ex, -1, dims, occ_v),
+        voxao_step(occ, v, ey, 1, dims, occ_v) - voxao_step(occ, v, ey, -1, dims, occ_v),
+        voxao_step(occ, v, ez, 1, dims, occ_v) - voxao_step(occ, v, ez, -1, dims, occ_v));
+    steps[voxao_linear(v, dims)] = (char4)(convert_char3(d), (char)occ_v);
+}
+
+/* The steps of voxel v, zero outside the grid (a difference there reads only empty voxels). */
+inline int4 voxao_steps_at(__global const char4 *steps, int4 v, int4 dims) {
+    return voxao_inside(v, dims) ? convert_int4(steps[voxao_linear(v, dims)]) : (int4)(0);
+}
+
+/* Separable Sobel, pass 2: each axis's steps summed over the 3 x 3 voxels across it with
+ * weights [1 2 1] x [1 2 1]; the sum over 32 is the direct stencil's difference. */
+__kernel void voxao_gradient_sobel(__global const char4 *steps, const int4 dims,
+                                   __global half *elements, __global uint *count) {
+    __local uint tally;
+    const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    int is_element = 0;
+    if (voxao_inside(v, dims)) {
+        int sx = 0, sy = 0, sz = 0;
+        for (int b = -1; b <= 1; ++b)
+            for (int a = -1; a <= 1; ++a) {
+                const int w = (2 - abs(a)) * (2 - abs(b));
+                sx += w * voxao_steps_at(steps, v + (int4)(0, a, b, 0), dims).x;
+                sy += w * voxao_steps_at(steps, v + (int4)(a, 0, b, 0), dims).y;
+                sz += w * voxao_steps_at(steps, v + (int4)(a, b, 0, 0), dims).z;
+            }
+        const float3 g = convert_float3((int3)(sx, sy, sz)) * (1.0f / 32.0f);
+        const float occupied = (float)steps[voxao_linear(v, dims)].w;
+        is_element = voxao_store_element(g, occupied, voxao_linear(v, dims), elements);
+    }
+    voxao_count_elements(is_element, &tally, count);
 }

@@ -1,16 +1,19 @@
 """The gradient volume: oriented surface elements of a voxel grid, on the device.
 
-:class:`GradientVolume` runs cl/normals.cl (central differences or a Sobel stencil) and keeps
-the elements in the chosen storage (image3d, image2d_array or buffer); its
-:attr:`~GradientVolume.pyramid` (:mod:`voxao_cl.pyramid`) lets the AO sums skip empty space.
+:class:`GradientVolume` runs cl/normals.cl (central differences, or the Sobel stencil as two
+separable passes) and keeps the elements in the chosen storage (image3d, image2d_array or
+buffer); its :attr:`~GradientVolume.pyramid` (:mod:`voxao_cl.pyramid`) lets the AO sums skip
+empty space. The elements stay on the device: they are counted there, copied into an image
+there, and read back to the host only when :attr:`~GradientVolume.elements_host` is asked for.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
-from .constants import MIN_ELEMENT_AREA
 from .pyramid import ElementPyramid
-from .runtime import event_ms, round_up
+from .runtime import event_ms
 from .settings import STENCILS
 
 try:
@@ -23,14 +26,20 @@ except Exception:  # pragma: no cover - reported by runtime.get_runtime
 class GradientVolume:
     """Surface elements of a voxel grid on the device (see cl/normals.cl).
 
-    ``elements_host`` (nz, ny, nx, 4) float16: outward normal times area in h^2, occupancy.
-    ``storage``: the :class:`voxao_cl.voxels.VolumeStorage` the AO kernels read.
+    ``elements_buffer`` (nz*ny*nx*4,) float16 device array: outward normal times area in h^2,
+    occupancy; ``elements_host`` the same as a (nz, ny, nx, 4) host array (read back on first
+    use). ``storage``: the :class:`voxao_cl.storage.VolumeStorage` the AO kernels read.
+    ``element_count``: voxels whose |e| sum reaches MIN_ELEMENT_AREA (counted on the device).
+    ``separable``: the Sobel stencil in two passes (steps, then 3x3 sums; the same elements bit
+    for bit) rather than one direct pass; False is kept for the tests that compare them.
     """
 
     LOCAL = (8, 4, 2)
 
-    def __init__(self, runtime, grid, storage='auto', stencil='central'):
-        from .voxels import VolumeStorage, check_memory
+    def __init__(self, runtime, grid, storage='auto', stencil='central', separable=True):
+        from .grid import check_memory
+        from .storage import VolumeStorage
+        t0 = time.perf_counter()
         self.runtime = runtime
         self.grid = grid
         check_memory(grid.dims, False, 0, runtime, elements=True)  # before allocating
@@ -39,26 +48,56 @@ class GradientVolume:
         out = cla.empty(runtime.queue, nx * ny * nz * 4, np.float16)
         if runtime.is_simulator:  # Oclgrind may carry a released buffer's "uninitialised"
             runtime.fill_zero(out.data, out.nbytes)  # state into this one (docs/portability.md)
-        kern = runtime.kernel('normals.cl', 'voxao_gradient_volume',
-                              VOXAO_STORAGE=occupancy.define,
-                              VOXAO_NORMAL_STENCIL=STENCILS.index(stencil))
-        local = runtime.local_shape(self.LOCAL, kern)
-        global_size = tuple(round_up(n, l) for n, l in zip((nx, ny, nz), local))
-        evt = kern(runtime.queue, global_size, local, occupancy.mem,
-                   np.asarray(occupancy.dims4, np.int32), out.data)
-        self.normals_ms = event_ms(evt)
+        count = cla.zeros(runtime.queue, 1, np.uint32)
+        events = self._run(occupancy, out, count, STENCILS.index(stencil), separable)
         self.elements_buffer = out  # the pyramid is built from this copy
-        self.elements_host = out.get().reshape(nz, ny, nx, 4)
-        kind, reason = VolumeStorage.choose_kind(runtime, storage, (nx, ny, nz), 4, out.nbytes)
-        if kind == 'buffer':  # the kernel's output is already that buffer: no second copy
-            self.storage = VolumeStorage('buffer', out.data, occupancy.dims4, out.nbytes, 4,
-                                         reason)
-        else:
-            self.storage = VolumeStorage.upload(runtime, self.elements_host, kind)
-        self.element_count = sum(  # slice by slice: no (nz, ny, nx, 3) float32 temporary
-            int((np.abs(z[..., :3].astype(np.float32)).sum(axis=-1) >= MIN_ELEMENT_AREA).sum())
-            for z in self.elements_host)
+        self.storage = self._storage_for(occupancy, out, storage)
+        self.element_count = int(count.get()[0])
+        self.normals_ms = sum(event_ms(e) for e in events)
+        occupancy.release()
+        self._elements_host = None
         self._pyramid = None
+        self.wall_ms = 1e3 * (time.perf_counter() - t0)
+
+    def _run(self, occupancy, out, count, stencil_id, separable):
+        """Enqueue the gradient kernel(s) from the occupancy storage into ``out`` (float16)
+        and ``count``; returns their events."""
+        rt, nx, ny, nz = self.runtime, *self.grid.dims
+        dims4 = np.asarray(occupancy.dims4, np.int32)
+        if stencil_id == 1 and separable:
+            steps = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, size=4 * nx * ny * nz)
+            k_steps = rt.kernel('normals.cl', 'voxao_gradient_steps',
+                                VOXAO_STORAGE=occupancy.define)
+            k_sobel = rt.kernel('normals.cl', 'voxao_gradient_sobel')
+            ev1 = rt.launch(k_steps, (nx, ny, nz), rt.local_shape(self.LOCAL, k_steps),
+                            occupancy.mem, dims4, steps)
+            ev2 = rt.launch(k_sobel, (nx, ny, nz), rt.local_shape(self.LOCAL, k_sobel),
+                            steps, dims4, out.data, count.data, wait_for=[ev1])
+            ev2.wait()
+            steps.release()
+            return [ev1, ev2]
+        kern = rt.kernel('normals.cl', 'voxao_gradient_volume', VOXAO_STORAGE=occupancy.define,
+                         VOXAO_NORMAL_STENCIL=stencil_id)
+        return [rt.launch(kern, (nx, ny, nz), rt.local_shape(self.LOCAL, kern),
+                          occupancy.mem, dims4, out.data, count.data)]
+
+    def _storage_for(self, occupancy, out, storage):
+        """The storage the AO kernels read: the kernel's output buffer itself, or an image
+        filled from it on the device (no host round trip)."""
+        from .storage import VolumeStorage
+        kind, reason = VolumeStorage.choose_kind(self.runtime, storage, self.grid.dims, 4,
+                                                 out.nbytes)
+        if kind == 'buffer':  # the kernel's output is already that buffer: no second copy
+            return VolumeStorage('buffer', out.data, occupancy.dims4, out.nbytes, 4, reason)
+        return VolumeStorage.from_buffer(self.runtime, out.data, self.grid.dims, kind, reason)
+
+    @property
+    def elements_host(self) -> np.ndarray:
+        """(nz, ny, nx, 4) float16 host copy of the elements, read back once on first use."""
+        if self._elements_host is None:
+            nx, ny, nz = self.grid.dims
+            self._elements_host = self.elements_buffer.get().reshape(nz, ny, nx, 4)
+        return self._elements_host
 
     @property
     def pyramid(self) -> 'ElementPyramid':

@@ -3,10 +3,12 @@ their per-group aggregates, level by level (cl/pyramid.cl), so the AO sums skip 
 and sum far nodes as aggregates."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from . import constants
-from .runtime import event_ms, round_up
+from .runtime import event_ms
 
 try:
     import pyopencl as cl
@@ -30,41 +32,42 @@ class ElementPyramid:
     LOCAL = (4, 4, 4)
 
     def __init__(self, runtime, volume):
+        t0 = time.perf_counter()
         self.runtime = runtime
         queue = runtime.queue
-        nx, ny, nz = volume.grid.dims
-        dims = np.array([nx, ny, nz])
+        dims = np.array(volume.grid.dims)
         level_dims = [-(-dims // self.BRICK)]
         while level_dims[-1].max() > 4 and len(level_dims) < self.MAX_LEVELS:
             level_dims.append(-(-level_dims[-1] // 2))
         offsets = np.cumsum([0] + [int(np.prod(d)) for d in level_dims])
         self.levels = np.array([[*d, off] for d, off in zip(level_dims, offsets)], np.int32)
         n_nodes = int(offsets[-1])
-        self.oct_vec = cla.zeros(queue, n_nodes * self.GROUPS * 4, np.float32)
-        self.oct_pos = cla.zeros(queue, n_nodes * self.GROUPS * 4, np.float32)
-        self.count = cla.zeros(queue, n_nodes, np.uint32)
+        # every node is written by the kernels below; zeros only where a simulator would
+        # flag the untouched padding of a float4 as uninitialised
+        alloc = cla.zeros if runtime.is_simulator else cla.empty
+        self.oct_vec = alloc(queue, n_nodes * self.GROUPS * 4, np.float32)
+        self.oct_pos = alloc(queue, n_nodes * self.GROUPS * 4, np.float32)
+        self.count = alloc(queue, n_nodes, np.uint32)
         self.levels_dev = cla.to_device(queue, self.levels)
-        defines = dict(VOXAO_BRICK=self.BRICK, VOXAO_GROUPING=self.GROUPING,
-                       VOXAO_GROUPS=self.GROUPS)
-        bricks = runtime.kernel('pyramid.cl', 'voxao_pyramid_bricks', **defines)
-        parents = runtime.kernel('pyramid.cl', 'voxao_pyramid_parents', **defines)
-        self.local = (runtime.local_shape(self.LOCAL, bricks), runtime.local_shape(self.LOCAL, parents))
-        events = [bricks(queue, self._global(level_dims[0], self.local[0]), self.local[0],
-                         volume.elements_buffer.data, np.array([nx, ny, nz, 0], np.int32),
-                         self.levels[0], self.oct_vec.data, self.oct_pos.data,
-                         self.count.data)]
-        for child, parent in zip(self.levels[:-1], self.levels[1:]):
-            events.append(parents(queue, self._global(parent[:3], self.local[1]), self.local[1],
-                                  child, parent,
-                                  self.oct_vec.data, self.oct_pos.data, self.count.data))
-        self.build_ms = sum(event_ms(e) for e in events)
-        counts = self.count.get()
+        self.build_ms = sum(event_ms(e) for e in self._build(volume))
         self.bricks = int(np.prod(level_dims[0]))
-        self.empty_bricks = int((counts[:self.bricks] == 0).sum())
+        self.empty_bricks = int((self.count[:self.bricks].get() == 0).sum())
+        self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
-    @staticmethod
-    def _global(shape, local):
-        return tuple(round_up(int(n), l) for n, l in zip(shape, local))
+    def _build(self, volume):
+        """Enqueue the brick sums and then each coarser level; returns the events."""
+        rt = self.runtime
+        bricks = rt.kernel('pyramid.cl', 'voxao_pyramid_bricks')
+        parents = rt.kernel('pyramid.cl', 'voxao_pyramid_parents')
+        self.local = (rt.local_shape(self.LOCAL, bricks), rt.local_shape(self.LOCAL, parents))
+        bufs = (self.oct_vec.data, self.oct_pos.data, self.count.data)
+        events = [rt.launch(bricks, self.levels[0][:3], self.local[0],
+                            volume.elements_buffer.data, np.array([*volume.grid.dims, 0], np.int32),
+                            self.levels[0], *bufs)]
+        for child, parent in zip(self.levels[:-1], self.levels[1:]):
+            events.append(rt.launch(parents, parent[:3], self.local[1], child, parent, *bufs,
+                                    wait_for=events[-1:]))
+        return events
 
     def start_level(self, radius_vox: float, items: int) -> int:
         """The level whose nodes spread one pixel's neighbourhood over ``items`` work-items:
@@ -80,6 +83,7 @@ class ElementPyramid:
 
     @property
     def stats(self) -> dict:
-        return {'pyramid_ms': self.build_ms, 'pyramid_levels': len(self.levels),
+        return {'pyramid_ms': self.build_ms, 'pyramid_wall_ms': self.wall_ms,
+                'pyramid_levels': len(self.levels),
                 'bricks': self.bricks, 'bricks_empty': self.empty_bricks,
                 'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes)}

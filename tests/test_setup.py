@@ -1,0 +1,99 @@
+"""Scene setup on the device: the separable Sobel against the direct stencil (bit for bit),
+the element count kept on the device, images filled from the element buffer without a host
+round trip, and the voxelizer's duplicate-face bookkeeping against its first form."""
+import numpy as np
+import pytest
+
+from conftest import shared_mesh
+from test_ao import STORAGES, blob_grid
+from voxao_cl.constants import MIN_ELEMENT_AREA
+from voxao_cl.gradient import GradientVolume
+from voxao_cl.mesh import load_mesh
+from voxao_cl.voxels import VoxelGrid, face_order, grid_for_bounds, triangles_voxel, voxelize
+
+
+def host_count(elements):
+    """Elements counted on the host as before the count moved to the device."""
+    e = np.abs(elements[..., :3].astype(np.float32))
+    return int(((e[..., 0] + e[..., 1]) + e[..., 2] >= MIN_ELEMENT_AREA).sum())
+
+
+def sheets_grid(seed=7):
+    """Random occupancy touching every border, with one-voxel sheets along each axis, so the
+    sheet rule and the grid edges both enter the stencil."""
+    rng = np.random.default_rng(seed)
+    occ = (rng.random((9, 11, 13)) < 0.4).astype(np.uint8)
+    occ[4] = 1
+    occ[:, 5, :] = 1
+    occ[:, :, 6] = 0
+    occ[1:8, 2:9, 6] = 1
+    return VoxelGrid(occ, np.zeros(3), 1.0)
+
+
+@pytest.mark.parametrize('make_grid', [blob_grid, sheets_grid])
+@pytest.mark.parametrize('storage', STORAGES)
+def test_separable_sobel_is_the_direct_stencil(runtime, make_grid, storage):
+    grid = make_grid()
+    direct = GradientVolume(runtime, grid, storage, 'sobel', separable=False)
+    passes = GradientVolume(runtime, grid, storage, 'sobel', separable=True)
+    a, b = direct.elements_host, passes.elements_host
+    assert np.array_equal(a.view(np.uint16), b.view(np.uint16))  # bit for bit, signs of 0 too
+    assert np.abs(a[..., :3].astype(np.float32)).max() > 0.5  # the test has elements to check
+    assert passes.element_count == direct.element_count == host_count(a) > 0
+
+
+def test_separable_sobel_on_the_bunny(runtime):
+    grid = voxelize(load_mesh(shared_mesh('stanford-bunny.obj')), 40, runtime=runtime)
+    direct = GradientVolume(runtime, grid, 'buffer', 'sobel', separable=False)
+    passes = GradientVolume(runtime, grid, 'buffer', 'sobel')
+    assert np.array_equal(direct.elements_host.view(np.uint16),
+                          passes.elements_host.view(np.uint16))
+    assert passes.element_count == host_count(passes.elements_host) > 1000
+
+
+@pytest.mark.parametrize('stencil', ['central', 'sobel'])
+@pytest.mark.parametrize('storage', ('image3d', 'image2d_array'))
+def test_image_storage_is_filled_on_the_device(runtime, stencil, storage):
+    volume = GradientVolume(runtime, blob_grid(), storage, stencil)
+    if volume.storage.kind != storage:
+        pytest.skip(f'{storage}: {volume.storage.fallback_reason}')
+    got = volume.storage.read_back(runtime)
+    assert np.array_equal(got, volume.elements_host.astype(np.float32))
+
+
+def test_element_count_of_an_empty_grid(runtime):
+    volume = GradientVolume(runtime, VoxelGrid(np.zeros((5, 6, 7), np.uint8), np.zeros(3), 1.0),
+                            'buffer', 'sobel')
+    assert volume.element_count == 0
+    assert not volume.elements_host[..., :3].any()
+
+
+def old_face_order(tri):
+    """The duplicate bookkeeping as voxelize first wrote it (unique over (F, 3) rows)."""
+    corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)
+    _, first, group = np.unique(np.sort(corners, axis=1), axis=0, return_index=True,
+                                return_inverse=True)
+    perm = np.argsort(corners, axis=1, kind='stable')
+    even = ((perm[:, 1] - perm[:, 0]) % 3 == 1) & ((perm[:, 2] - perm[:, 1]) % 3 == 1)
+    unique = np.zeros(len(tri), bool)
+    unique[first] = True
+    same_way = even == even[first[group.ravel()]]
+    return unique, same_way & ~unique, same_way
+
+
+def test_face_order_matches_its_first_form():
+    mesh = load_mesh(shared_mesh('stanford-bunny.obj'))
+    origin, h, _ = grid_for_bounds(mesh.bounds, 64)
+    tri = triangles_voxel(mesh, origin, h)
+    rng = np.random.default_rng(1)
+    pick = rng.choice(len(tri), 500, replace=False)
+    dup = tri[pick].copy()
+    dup[::2] = dup[::2, ::-1]  # half of the copies face the other way
+    dup[1::4] = np.roll(dup[1::4], 1, axis=1)  # some rotated, same way
+    degenerate = tri[:50].copy()
+    degenerate[:, 2] = degenerate[:, 0]  # repeated corners
+    faces = np.concatenate([tri, dup, degenerate, degenerate[::-1, ::-1]])
+    new, old = face_order(faces), old_face_order(faces)
+    for a, b in zip(new, old):
+        assert np.array_equal(a, b)
+    assert (~new[0]).sum() >= 500 and new[1].sum() > 0 and (~new[2]).sum() > 0
