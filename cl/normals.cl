@@ -105,44 +105,65 @@ __kernel void voxao_gradient_volume(VOXAO_U8_VOLUME occ, const int4 dims,
 }
 
 /* Separable Sobel, pass 1: per voxel, twice its central difference along x, y and z (the
- * weighted steps of voxao_diff, integers in [-2, 2]) and its occupancy. */
-__kernel void voxao_gradient_steps(VOXAO_U8_VOLUME occ, const int4 dims,
+ * weighted steps of voxao_diff, integers in [-2, 2]) and its occupancy, into a volume padded
+ * by one voxel on every side (padded dims pdims = dims + 2), over the padded volume too: pass 2
+ * then reads its 3 x 3 neighbours without a bounds check. A padding voxel's step along an axis
+ * that leaves the grid is 0 (it reads only outside voxels), which is what the direct stencil
+ * reads there; its step along the other axes is never read (pass 2 offsets a component only
+ * across its own axis). */
+__kernel void voxao_gradient_steps(VOXAO_U8_VOLUME occ, const int4 dims, const int4 pdims,
                                    __global char4 *steps) {
-    const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
-    if (!voxao_inside(v, dims)) return;
+    const int4 p = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (!voxao_inside(p, pdims)) return;
+    const int4 v = p - (int4)(1, 1, 1, 0);
     const int4 ex = (int4)(1, 0, 0, 0), ey = (int4)(0, 1, 0, 0), ez = (int4)(0, 0, 1, 0);
     const uint occ_v = voxao_read_u8(occ, v, dims);
     const float3 d = (float3)(
         voxao_step(occ, v, ex, 1, dims, occ_v) - voxao_step(occ, v, ex, -1, dims, occ_v),
         voxao_step(occ, v, ey, 1, dims, occ_v) - voxao_step(occ, v, ey, -1, dims, occ_v),
         voxao_step(occ, v, ez, 1, dims, occ_v) - voxao_step(occ, v, ez, -1, dims, occ_v));
-    steps[voxao_linear(v, dims)] = (char4)(convert_char3(d), (char)occ_v);
+    steps[voxao_linear(p, pdims)] = (char4)(convert_char3(d), (char)occ_v);
 }
 
-/* The steps of voxel v, zero outside the grid (a difference there reads only empty voxels). */
-inline int4 voxao_steps_at(__global const char4 *steps, int4 v, int4 dims) {
-    return voxao_inside(v, dims) ? convert_int4(steps[voxao_linear(v, dims)]) : (int4)(0);
+/* The char4 at padded index i, zero outside the padded volume of n voxels. */
+inline int4 voxao_step_at(__global const char4 *steps, int i, int n) {
+    return i >= 0 && i < n ? convert_int4(steps[i]) : (int4)(0);
 }
 
-/* Separable Sobel, pass 2: each axis's steps summed over the 3 x 3 voxels across it with
- * weights [1 2 1] x [1 2 1]; the sum over 32 is the direct stencil's difference. */
-__kernel void voxao_gradient_sobel(__global const char4 *steps, const int4 dims,
-                                   __global half *elements, __global uint *count) {
+/* Separable Sobel, pass 2, over the padded volume: [1 2 1] along y of the x steps, along x
+ * of the y and z steps (w: the occupancy, passed on). Outside the padded volume every step
+ * is 0, as in the direct stencil. */
+__kernel void voxao_gradient_smooth1(__global const char4 *steps, const int4 pdims,
+                                     __global char4 *smooth) {
+    const int4 p = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (!voxao_inside(p, pdims)) return;
+    const int n = pdims.x * pdims.y * pdims.z, i = (int)voxao_linear(p, pdims), dy = pdims.x;
+    const int4 c = convert_int4(steps[i]);
+    const int4 xm = voxao_step_at(steps, i - 1, n), xp = voxao_step_at(steps, i + 1, n);
+    const int4 ym = voxao_step_at(steps, i - dy, n), yp = voxao_step_at(steps, i + dy, n);
+    const int4 s = (int4)(ym.x + 2 * c.x + yp.x, xm.y + 2 * c.y + xp.y, xm.z + 2 * c.z + xp.z,
+                          c.w);
+    smooth[i] = convert_char4(s);
+}
+
+/* Separable Sobel, pass 3, over the grid: [1 2 1] along z of pass 2's x and y sums, along y
+ * of its z sums; each sum over 32 is the direct stencil's difference. */
+__kernel void voxao_gradient_sobel(__global const char4 *smooth, const int4 dims,
+                                   const int4 pdims, __global half *elements,
+                                   __global uint *count) {
     __local uint tally;
     const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     int is_element = 0;
     if (voxao_inside(v, dims)) {
-        int sx = 0, sy = 0, sz = 0;
-        for (int b = -1; b <= 1; ++b)
-            for (int a = -1; a <= 1; ++a) {
-                const int w = (2 - abs(a)) * (2 - abs(b));
-                sx += w * voxao_steps_at(steps, v + (int4)(0, a, b, 0), dims).x;
-                sy += w * voxao_steps_at(steps, v + (int4)(a, 0, b, 0), dims).y;
-                sz += w * voxao_steps_at(steps, v + (int4)(a, b, 0, 0), dims).z;
-            }
-        const float3 g = convert_float3((int3)(sx, sy, sz)) * (1.0f / 32.0f);
-        const float occupied = (float)steps[voxao_linear(v, dims)].w;
-        is_element = voxao_store_element(g, occupied, voxao_linear(v, dims), elements);
+        const int i = (int)voxao_linear(v + (int4)(1, 1, 1, 0), pdims);
+        const int dy = pdims.x, dz = pdims.x * pdims.y;
+        const int4 c = convert_int4(smooth[i]);
+        const int4 ym = convert_int4(smooth[i - dy]), yp = convert_int4(smooth[i + dy]);
+        const int4 zm = convert_int4(smooth[i - dz]), zp = convert_int4(smooth[i + dz]);
+        const int3 s = (int3)(zm.x + 2 * c.x + zp.x, zm.y + 2 * c.y + zp.y,
+                              ym.z + 2 * c.z + yp.z);
+        const float3 g = convert_float3(s) * (1.0f / 32.0f);
+        is_element = voxao_store_element(g, (float)c.w, voxao_linear(v, dims), elements);
     }
     voxao_count_elements(is_element, &tally, count);
 }

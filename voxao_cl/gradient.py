@@ -65,17 +65,23 @@ class GradientVolume:
         rt, nx, ny, nz = self.runtime, *self.grid.dims
         dims4 = np.asarray(occupancy.dims4, np.int32)
         if stencil_id == 1 and separable:
-            steps = cl.Buffer(rt.context, cl.mem_flags.READ_WRITE, size=4 * nx * ny * nz)
+            pdims = dims4 + np.array([2, 2, 2, 0], np.int32)  # one voxel of padding a side
+            steps, smooth = (cl.Buffer(rt.context, cl.mem_flags.READ_WRITE,
+                                       size=4 * int(np.prod(pdims[:3]))) for _ in range(2))
             k_steps = rt.kernel('normals.cl', 'voxao_gradient_steps',
                                 VOXAO_STORAGE=occupancy.define)
+            k_smooth = rt.kernel('normals.cl', 'voxao_gradient_smooth1')
             k_sobel = rt.kernel('normals.cl', 'voxao_gradient_sobel')
-            ev1 = rt.launch(k_steps, (nx, ny, nz), rt.local_shape(self.LOCAL, k_steps),
-                            occupancy.mem, dims4, steps)
-            ev2 = rt.launch(k_sobel, (nx, ny, nz), rt.local_shape(self.LOCAL, k_sobel),
-                            steps, dims4, out.data, count.data, wait_for=[ev1])
-            ev2.wait()
-            steps.release()
-            return [ev1, ev2]
+            events = [rt.launch(k_steps, pdims[:3], rt.local_shape(self.LOCAL, k_steps),
+                                occupancy.mem, dims4, pdims, steps)]
+            events.append(rt.launch(k_smooth, pdims[:3], rt.local_shape(self.LOCAL, k_smooth),
+                                    steps, pdims, smooth, wait_for=events[-1:]))
+            events.append(rt.launch(k_sobel, (nx, ny, nz), rt.local_shape(self.LOCAL, k_sobel),
+                                    smooth, dims4, pdims, out.data, count.data,
+                                    wait_for=events[-1:]))
+            for buf in (steps, smooth):
+                buf.release()
+            return events
         kern = rt.kernel('normals.cl', 'voxao_gradient_volume', VOXAO_STORAGE=occupancy.define,
                          VOXAO_NORMAL_STENCIL=stencil_id)
         return [rt.launch(kern, (nx, ny, nz), rt.local_shape(self.LOCAL, kern),

@@ -4,6 +4,22 @@
 device works in grid-relative voxel units: the host subtracts the origin and divides by the
 voxel size in float64, then converts to float32, so meshes far from the world origin keep
 full precision. :func:`voxelize_surface_numpy` is the slow numpy twin of the surface pass.
+
+Surface: a voxel is set when a triangle overlaps its closed box (Akenine-Moller 13-axis
+separating-axis test, box dilated by 2^-10 voxel). Degenerate triangles are tested as the
+segment or point they are.
+Solid: signed crossings along x, y and z through the voxel centres, with a watertight
+edge rule so each crossing of a closed mesh counts once, each crossing adding the sign of
+its triangle's normal along the axis. ``fill_rule`` 'winding' (nonzero winding): a centre
+is inside where the winding number is nonzero, so overlapping closed parts fill as their
+union; a column whose signed crossings do not sum to zero (it went through a hole) is
+ignored for that axis. 'parity' (even-odd): inside where the crossing count before the
+centre is odd, a column with an odd count is ignored; overlapping closed parts cancel, so
+they fill as their XOR, but the orientation of the faces does not matter. 'auto' takes
+'winding' when the faces are consistently oriented (:func:`orientation_defects` is 0) and
+'parity' otherwise. A voxel is solid if it is a surface voxel or if a strict majority of
+its valid axes say its centre is inside (ties, e.g. one of two valid axes, and voxels with
+no valid axis count as outside).
 """
 from __future__ import annotations
 
@@ -213,6 +229,19 @@ def _choose_rule(m, origin, h, faces, same_way, solid, fill_rule):
     return rule, defects, 1e3 * (time.perf_counter() - t0)
 
 
+def _crop(origin, h, dims, tri, region):
+    """(origin, dims, index offset, corners) of the part of the grid covering ``region`` (the
+    whole grid, offset 0, when it is None): a crop of the same lattice, the corners shifted
+    by whole voxels (exact)."""
+    if region is None:
+        return origin, dims, np.zeros(3, int), tri
+    offset, crop = crop_to_region(origin, h, dims, region)
+    if crop.min() < 1:
+        raise VoxaoError('the view region does not overlap the mesh; nothing to voxelize')
+    return (origin + offset * h, tuple(int(d) for d in crop), offset,
+            tri - offset.astype(np.float32))
+
+
 def _surface_pass(rt, tri, ntri, dims):
     """Upload the corners (float4-padded) and enqueue the surface pass into a fresh
     occupancy buffer. Returns (d_tri, d_occ, upload event, clear and surface events)."""
@@ -243,21 +272,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     voxels along the longest bbox side (1..2048); margin_world: padding in world units (see
     :func:`grid_for_bounds`). solid=False keeps only the surface shell.
 
-    Surface: a voxel is set when a triangle overlaps its closed box (Akenine-Moller 13-axis
-    separating-axis test, box dilated by 2^-10 voxel). Degenerate triangles are tested as the
-    segment or point they are.
-    Solid: signed crossings along x, y and z through the voxel centres, with a watertight
-    edge rule so each crossing of a closed mesh counts once, each crossing adding the sign of
-    its triangle's normal along the axis. ``fill_rule`` 'winding' (nonzero winding): a centre
-    is inside where the winding number is nonzero, so overlapping closed parts fill as their
-    union; a column whose signed crossings do not sum to zero (it went through a hole) is
-    ignored for that axis. 'parity' (even-odd): inside where the crossing count before the
-    centre is odd, a column with an odd count is ignored; overlapping closed parts cancel, so
-    they fill as their XOR, but the orientation of the faces does not matter. 'auto' takes
-    'winding' when the faces are consistently oriented (:func:`orientation_defects` is 0) and
-    'parity' otherwise. A voxel is solid if it is a surface voxel or if a strict majority of
-    its valid axes say its centre is inside (ties, e.g. one of two valid axes, and voxels with
-    no valid axis count as outside).
+    The surface pass and the fill rules: see the module docstring.
 
     Returns a :class:`VoxelGrid` whose ``stats`` holds ``surface_ms``, ``fill_ms``,
     ``upload_ms``, ``download_ms`` (OpenCL profiling, ms), ``triangles``, ``voxels_set``,
@@ -281,13 +296,7 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     ntri, duplicates = int(unique.sum()), len(tri) - int(unique.sum())
     tri = np.concatenate([tri[unique], tri[extra]])  # the unique faces first
     full_voxels = int(np.prod(dims))
-    offset = np.zeros(3, int)
-    if region is not None:  # view-limited: a crop of the same lattice
-        offset, crop = crop_to_region(origin, h, dims, region)
-        if crop.min() < 1:
-            raise VoxaoError('the view region does not overlap the mesh; nothing to voxelize')
-        origin, dims = origin + offset * h, tuple(int(d) for d in crop)
-        tri = tri - offset.astype(np.float32)  # exact: shifts by whole voxels
+    origin, dims, offset, tri = _crop(origin, h, dims, tri, region)
     check_memory(dims, solid, len(tri), rt)
     d_tri, d_occ, ev_up, surface_events = _surface_pass(rt, tri, ntri, dims)
     stats = {'triangles': ntri + duplicates, 'duplicate_triangles': duplicates,
