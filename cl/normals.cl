@@ -26,8 +26,10 @@
  * The Sobel stencil is separable: the difference at v + b*across_a + c*across_b, smoothed by
  * [1 2 1] along both across axes. voxao_gradient_steps writes each voxel's three weighted
  * steps (twice the central difference, an integer in [-2, 2]) once; voxao_gradient_sobel sums
- * 3 x 3 of them per axis. Every value is a multiple of 1/32 below 2 in magnitude, exact in
- * float32 and in half, so this gives the direct stencil's elements bit for bit.
+ * [1 2 1] along one axis across each component (voxao_gradient_smooth1), then along the other
+ * (voxao_gradient_sobel), in integers. Every value is a multiple of 1/32 at most 1 in
+ * magnitude, exact in float32 and in half, so this gives the direct stencil's elements bit
+ * for bit.
  */
 #include "common.h"
 
@@ -80,11 +82,16 @@ inline void voxao_count_elements(int is_element, __local uint *tally, __global u
     if (item == 0 && *tally != 0u) atomic_add(count, *tally);
 }
 
+/* Does a difference g make an element (the test of cl/pyramid.cl)? */
+inline int voxao_is_element(float3 g) {
+    return fabs(g.x) + fabs(g.y) + fabs(g.z) >= VOXAO_MIN_AREA;
+}
+
 /* Stores one element (outward normal times area, occupancy); returns whether it counts. */
 inline int voxao_store_element(float3 g, float occupied, size_t index, __global half *elements) {
     /* phi rises inwards, so the outward normal is -g; |g| is the area in h^2. */
     vstore_half4((float4)(-g, occupied), index, elements);
-    return fabs(g.x) + fabs(g.y) + fabs(g.z) >= VOXAO_MIN_AREA;
+    return voxao_is_element(g);
 }
 
 /* The direct stencil (central differences, or the Sobel stencil read voxel by voxel). */
@@ -104,25 +111,34 @@ __kernel void voxao_gradient_volume(VOXAO_U8_VOLUME occ, const int4 dims,
     voxao_count_elements(is_element, &tally, count);
 }
 
+/* Weighted step towards the neighbour at offset +-o of index i of the padded occupancy (the
+ * voxao_step rule, read without bounds checks): 0 when it is empty, 2 when it is a sheet. */
+inline int voxao_padded_step(__global const uchar *occ, int i, int o, int empty) {
+    return occ[i + o] ? 1 + (empty && !occ[i + 2 * o]) : 0;
+}
+
 /* Separable Sobel, pass 1: per voxel, twice its central difference along x, y and z (the
  * weighted steps of voxao_diff, integers in [-2, 2]) and its occupancy, into a volume padded
- * by one voxel on every side (padded dims pdims = dims + 2), over the padded volume too: pass 2
- * then reads its 3 x 3 neighbours without a bounds check. A padding voxel's step along an axis
- * that leaves the grid is 0 (it reads only outside voxels), which is what the direct stencil
- * reads there; its step along the other axes is never read (pass 2 offsets a component only
- * across its own axis). */
-__kernel void voxao_gradient_steps(VOXAO_U8_VOLUME occ, const int4 dims, const int4 pdims,
-                                   __global char4 *steps) {
+ * by one voxel on every side (dims pdims = dims + 2), over that padded volume too. The
+ * occupancy is a buffer padded by three empty voxels a side (dims odims = dims + 6), so the
+ * reads need no bounds checks. A padding voxel's step along an axis that leaves the grid is
+ * 0 (it reads only outside voxels), which is what the direct stencil reads there; its steps
+ * along the other axes are never read (the later passes smooth a component only across its
+ * own axis). */
+__kernel void voxao_gradient_steps(__global const uchar *occ, const int4 odims,
+                                   const int4 pdims, __global char4 *steps) {
     const int4 p = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (!voxao_inside(p, pdims)) return;
-    const int4 v = p - (int4)(1, 1, 1, 0);
-    const int4 ex = (int4)(1, 0, 0, 0), ey = (int4)(0, 1, 0, 0), ez = (int4)(0, 0, 1, 0);
-    const uint occ_v = voxao_read_u8(occ, v, dims);
-    const float3 d = (float3)(
-        voxao_step(occ, v, ex, 1, dims, occ_v) - voxao_step(occ, v, ex, -1, dims, occ_v),
-        voxao_step(occ, v, ey, 1, dims, occ_v) - voxao_step(occ, v, ey, -1, dims, occ_v),
-        voxao_step(occ, v, ez, 1, dims, occ_v) - voxao_step(occ, v, ez, -1, dims, occ_v));
-    steps[voxao_linear(p, pdims)] = (char4)(convert_char3(d), (char)occ_v);
+    const int4 shift = (odims - pdims) / 2;  /* the occupancy's extra padding: 2 a side */
+    const int i = (int)voxao_linear(p + shift, odims);
+    const int dy = odims.x, dz = odims.x * odims.y;
+    const int empty = occ[i] == 0;
+    const char4 d = (char4)(
+        voxao_padded_step(occ, i, 1, empty) - voxao_padded_step(occ, i, -1, empty),
+        voxao_padded_step(occ, i, dy, empty) - voxao_padded_step(occ, i, -dy, empty),
+        voxao_padded_step(occ, i, dz, empty) - voxao_padded_step(occ, i, -dz, empty),
+        !empty);
+    steps[voxao_linear(p, pdims)] = d;
 }
 
 /* The char4 at padded index i, zero outside the padded volume of n voxels. */
@@ -132,7 +148,9 @@ inline int4 voxao_step_at(__global const char4 *steps, int i, int n) {
 
 /* Separable Sobel, pass 2, over the padded volume: [1 2 1] along y of the x steps, along x
  * of the y and z steps (w: the occupancy, passed on). Outside the padded volume every step
- * is 0, as in the direct stencil. */
+ * is 0, as in the direct stencil. A read past the end of a padded row lands on the next row,
+ * but only in sums at the padded border that pass 3 never reads (it reads x sums from y and z
+ * neighbours of grid voxels, and y and z sums likewise). */
 __kernel void voxao_gradient_smooth1(__global const char4 *steps, const int4 pdims,
                                      __global char4 *smooth) {
     const int4 p = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
@@ -146,10 +164,20 @@ __kernel void voxao_gradient_smooth1(__global const char4 *steps, const int4 pdi
     smooth[i] = convert_char4(s);
 }
 
+/* The half-float bits of -s/32 for an integer |s| <= 32 (exact; s = 0 gives -0.0, as -g
+ * does in the direct kernel), built with integer operations: vstore_half's float rounding
+ * is the slowest part of this pass on CPU drivers, and these values never need rounding. */
+inline ushort voxao_half_bits(int s) {
+    const uint a = abs(s);
+    if (a == 0u) return (ushort)0x8000u;
+    const uint e = 31u - clz(a);  /* a = 1.f x 2^e, and s/32 = 1.f x 2^(e - 5) */
+    return (ushort)((s > 0 ? 0x8000u : 0u) | ((e + 10u) << 10) | ((a << (10u - e)) & 0x3FFu));
+}
+
 /* Separable Sobel, pass 3, over the grid: [1 2 1] along z of pass 2's x and y sums, along y
  * of its z sums; each sum over 32 is the direct stencil's difference. */
 __kernel void voxao_gradient_sobel(__global const char4 *smooth, const int4 dims,
-                                   const int4 pdims, __global half *elements,
+                                   const int4 pdims, __global ushort4 *elements,
                                    __global uint *count) {
     __local uint tally;
     const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
@@ -162,8 +190,10 @@ __kernel void voxao_gradient_sobel(__global const char4 *smooth, const int4 dims
         const int4 zm = convert_int4(smooth[i - dz]), zp = convert_int4(smooth[i + dz]);
         const int3 s = (int3)(zm.x + 2 * c.x + zp.x, zm.y + 2 * c.y + zp.y,
                               ym.z + 2 * c.z + yp.z);
-        const float3 g = convert_float3(s) * (1.0f / 32.0f);
-        is_element = voxao_store_element(g, (float)c.w, voxao_linear(v, dims), elements);
+        elements[voxao_linear(v, dims)] = (ushort4)(
+            voxao_half_bits(s.x), voxao_half_bits(s.y), voxao_half_bits(s.z),
+            c.w ? (ushort)0x3C00u : (ushort)0u);  /* occupancy 1.0 or 0.0 */
+        is_element = voxao_is_element(convert_float3(s) * (1.0f / 32.0f));
     }
     voxao_count_elements(is_element, &tally, count);
 }

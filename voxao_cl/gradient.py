@@ -30,71 +30,88 @@ class GradientVolume:
     occupancy; ``elements_host`` the same as a (nz, ny, nx, 4) host array (read back on first
     use). ``storage``: the :class:`voxao_cl.storage.VolumeStorage` the AO kernels read.
     ``element_count``: voxels whose |e| sum reaches MIN_ELEMENT_AREA (counted on the device).
-    ``separable``: the Sobel stencil in two passes (steps, then 3x3 sums; the same elements bit
-    for bit) rather than one direct pass; False is kept for the tests that compare them.
+    ``separable``: the Sobel stencil in three passes (steps, then [1 2 1] along one axis across
+    each component, then along the other; the same elements bit for bit) rather than one
+    direct pass; False is kept for the tests that compare them.
     """
 
     LOCAL = (8, 4, 2)
 
     def __init__(self, runtime, grid, storage='auto', stencil='central', separable=True):
         from .grid import check_memory
-        from .storage import VolumeStorage
         t0 = time.perf_counter()
         self.runtime = runtime
         self.grid = grid
         check_memory(grid.dims, False, 0, runtime, elements=True)  # before allocating
-        occupancy = VolumeStorage.upload(runtime, grid.occupancy, storage)
         nx, ny, nz = grid.dims
         out = cla.empty(runtime.queue, nx * ny * nz * 4, np.float16)
         if runtime.is_simulator:  # Oclgrind may carry a released buffer's "uninitialised"
             runtime.fill_zero(out.data, out.nbytes)  # state into this one (docs/portability.md)
         count = cla.zeros(runtime.queue, 1, np.uint32)
-        events = self._run(occupancy, out, count, STENCILS.index(stencil), separable)
+        events = self._run(storage, out, count, STENCILS.index(stencil), separable)
         self.elements_buffer = out  # the pyramid is built from this copy
-        self.storage = self._storage_for(occupancy, out, storage)
+        self.storage = self._storage_for(out, storage)
         self.element_count = int(count.get()[0])
         self.normals_ms = sum(event_ms(e) for e in events)
-        occupancy.release()
         self._elements_host = None
         self._pyramid = None
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
-    def _run(self, occupancy, out, count, stencil_id, separable):
-        """Enqueue the gradient kernel(s) from the occupancy storage into ``out`` (float16)
-        and ``count``; returns their events."""
-        rt, nx, ny, nz = self.runtime, *self.grid.dims
-        dims4 = np.asarray(occupancy.dims4, np.int32)
+    def _run(self, storage, out, count, stencil_id, separable):
+        """Enqueue the gradient kernel(s) into ``out`` (float16) and ``count``; returns
+        the kernels' events."""
+        rt, (nx, ny, nz) = self.runtime, self.grid.dims
+        dims4 = np.array([nx, ny, nz, 0], np.int32)
         if stencil_id == 1 and separable:
-            pdims = dims4 + np.array([2, 2, 2, 0], np.int32)  # one voxel of padding a side
-            steps, smooth = (cl.Buffer(rt.context, cl.mem_flags.READ_WRITE,
-                                       size=4 * int(np.prod(pdims[:3]))) for _ in range(2))
-            k_steps = rt.kernel('normals.cl', 'voxao_gradient_steps',
-                                VOXAO_STORAGE=occupancy.define)
-            k_smooth = rt.kernel('normals.cl', 'voxao_gradient_smooth1')
-            k_sobel = rt.kernel('normals.cl', 'voxao_gradient_sobel')
-            events = [rt.launch(k_steps, pdims[:3], rt.local_shape(self.LOCAL, k_steps),
-                                occupancy.mem, dims4, pdims, steps)]
-            events.append(rt.launch(k_smooth, pdims[:3], rt.local_shape(self.LOCAL, k_smooth),
-                                    steps, pdims, smooth, wait_for=events[-1:]))
-            events.append(rt.launch(k_sobel, (nx, ny, nz), rt.local_shape(self.LOCAL, k_sobel),
-                                    smooth, dims4, pdims, out.data, count.data,
-                                    wait_for=events[-1:]))
-            for buf in (steps, smooth):
-                buf.release()
-            return events
+            return self._run_separable(dims4, out, count)
+        from .storage import VolumeStorage
+        occupancy = VolumeStorage.upload(rt, self.grid.occupancy, storage)
         kern = rt.kernel('normals.cl', 'voxao_gradient_volume', VOXAO_STORAGE=occupancy.define,
                          VOXAO_NORMAL_STENCIL=stencil_id)
-        return [rt.launch(kern, (nx, ny, nz), rt.local_shape(self.LOCAL, kern),
-                          occupancy.mem, dims4, out.data, count.data)]
+        events = [rt.launch(kern, (nx, ny, nz), rt.local_shape(self.LOCAL, kern),
+                            occupancy.mem, dims4, out.data, count.data)]
+        occupancy.release()
+        return events
 
-    def _storage_for(self, occupancy, out, storage):
+    def _run_separable(self, dims4, out, count):
+        """The separable Sobel (cl/normals.cl): the occupancy written into a buffer padded by
+        3 empty voxels a side (a rectangular copy, no host temporary), then steps, smoothing
+        along one axis and along the other, in one-voxel padded char4 volumes."""
+        rt, occ, mf = self.runtime, self.grid.occupancy, cl.mem_flags
+        odims, pdims = (dims4 + np.array([p, p, p, 0], np.int32) for p in (6, 2))
+        padded = cl.Buffer(rt.context, mf.READ_ONLY, size=int(np.prod(odims[:3])))
+        ev_zero = rt.fill_zero(padded, int(np.prod(odims[:3])))
+        ev_copy = cl.enqueue_copy(
+            rt.queue, padded, occ, buffer_origin=(3, 3, 3), host_origin=(0, 0, 0),
+            region=tuple(int(d) for d in dims4[:3]),
+            buffer_pitches=(int(odims[0]), int(odims[0] * odims[1])),
+            host_pitches=(int(dims4[0]), int(dims4[0] * dims4[1])), wait_for=[ev_zero],
+            is_blocking=False)
+        events = [ev_copy]  # the kernels' events follow; normals_ms counts only those
+        steps, smooth = (cl.Buffer(rt.context, mf.READ_WRITE, size=4 * int(np.prod(pdims[:3])))
+                         for _ in range(2))
+        k_steps, k_smooth, k_sobel = (rt.kernel('normals.cl', name) for name in (
+            'voxao_gradient_steps', 'voxao_gradient_smooth1', 'voxao_gradient_sobel'))
+        events.append(rt.launch(k_steps, pdims[:3], rt.local_shape(self.LOCAL, k_steps),
+                                padded, odims, pdims, steps, wait_for=events[-1:]))
+        events.append(rt.launch(k_smooth, pdims[:3], rt.local_shape(self.LOCAL, k_smooth),
+                                steps, pdims, smooth, wait_for=events[-1:]))
+        events.append(rt.launch(k_sobel, dims4[:3], rt.local_shape(self.LOCAL, k_sobel),
+                                smooth, dims4, pdims, out.data, count.data,
+                                wait_for=events[-1:]))
+        for buf in (padded, steps, smooth):
+            buf.release()
+        return events[1:]
+
+    def _storage_for(self, out, storage):
         """The storage the AO kernels read: the kernel's output buffer itself, or an image
         filled from it on the device (no host round trip)."""
         from .storage import VolumeStorage
         kind, reason = VolumeStorage.choose_kind(self.runtime, storage, self.grid.dims, 4,
                                                  out.nbytes)
         if kind == 'buffer':  # the kernel's output is already that buffer: no second copy
-            return VolumeStorage('buffer', out.data, occupancy.dims4, out.nbytes, 4, reason)
+            return VolumeStorage('buffer', out.data, np.array([*self.grid.dims, 0], np.int32),
+                                 out.nbytes, 4, reason)
         return VolumeStorage.from_buffer(self.runtime, out.data, self.grid.dims, kind, reason)
 
     @property
