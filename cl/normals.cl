@@ -117,6 +117,16 @@ inline int voxao_padded_step(__global const uchar *occ, int i, int o, int empty)
     return occ[i + o] ? 1 + (empty && !occ[i + 2 * o]) : 0;
 }
 
+/* The half-float bits of -s/32 for an integer |s| <= 32 (exact; s = 0 gives -0.0, as -g
+ * does in the direct kernel), built with integer operations: vstore_half's float rounding
+ * is the slowest part of this pass on CPU drivers, and these values never need rounding. */
+inline ushort voxao_half_bits(int s) {
+    const uint a = abs(s);
+    if (a == 0u) return (ushort)0x8000u;
+    const uint e = 31u - clz(a);  /* a = 1.f x 2^e, and s/32 = 1.f x 2^(e - 5) */
+    return (ushort)((s > 0 ? 0x8000u : 0u) | ((e + 10u) << 10) | ((a << (10u - e)) & 0x3FFu));
+}
+
 /* Separable Sobel, pass 1: per voxel, twice its central difference along x, y and z (the
  * weighted steps of voxao_diff, integers in [-2, 2]) and its occupancy, into a volume padded
  * by one voxel on every side (dims pdims = dims + 2), over that padded volume too. The
@@ -141,6 +151,31 @@ __kernel void voxao_gradient_steps(__global const uchar *occ, const int4 odims,
     steps[voxao_linear(p, pdims)] = d;
 }
 
+/* Central differences from the padded occupancy of voxao_gradient_steps, written as exact
+ * half bits (-d/2 = -16 d/32): the direct kernel's elements with central differences, bit for
+ * bit, without its bounds checks. */
+__kernel void voxao_gradient_central(__global const uchar *occ, const int4 odims,
+                                     const int4 dims, __global ushort4 *elements,
+                                     __global uint *count) {
+    __local uint tally;
+    const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    int is_element = 0;
+    if (voxao_inside(v, dims)) {
+        const int4 shift = (odims - dims) / 2;
+        const int i = (int)voxao_linear(v + shift, odims);
+        const int dy = odims.x, dz = odims.x * odims.y, empty = occ[i] == 0;
+        const int3 s = 16 * (int3)(
+            voxao_padded_step(occ, i, 1, empty) - voxao_padded_step(occ, i, -1, empty),
+            voxao_padded_step(occ, i, dy, empty) - voxao_padded_step(occ, i, -dy, empty),
+            voxao_padded_step(occ, i, dz, empty) - voxao_padded_step(occ, i, -dz, empty));
+        elements[voxao_linear(v, dims)] = (ushort4)(
+            voxao_half_bits(s.x), voxao_half_bits(s.y), voxao_half_bits(s.z),
+            empty ? (ushort)0u : (ushort)0x3C00u);
+        is_element = voxao_is_element(convert_float3(s) * (1.0f / 32.0f));
+    }
+    voxao_count_elements(is_element, &tally, count);
+}
+
 /* The char4 at padded index i, zero outside the padded volume of n voxels. */
 inline int4 voxao_step_at(__global const char4 *steps, int i, int n) {
     return i >= 0 && i < n ? convert_int4(steps[i]) : (int4)(0);
@@ -162,16 +197,6 @@ __kernel void voxao_gradient_smooth1(__global const char4 *steps, const int4 pdi
     const int4 s = (int4)(ym.x + 2 * c.x + yp.x, xm.y + 2 * c.y + xp.y, xm.z + 2 * c.z + xp.z,
                           c.w);
     smooth[i] = convert_char4(s);
-}
-
-/* The half-float bits of -s/32 for an integer |s| <= 32 (exact; s = 0 gives -0.0, as -g
- * does in the direct kernel), built with integer operations: vstore_half's float rounding
- * is the slowest part of this pass on CPU drivers, and these values never need rounding. */
-inline ushort voxao_half_bits(int s) {
-    const uint a = abs(s);
-    if (a == 0u) return (ushort)0x8000u;
-    const uint e = 31u - clz(a);  /* a = 1.f x 2^e, and s/32 = 1.f x 2^(e - 5) */
-    return (ushort)((s > 0 ? 0x8000u : 0u) | ((e + 10u) << 10) | ((a << (10u - e)) & 0x3FFu));
 }
 
 /* Separable Sobel, pass 3, over the grid: [1 2 1] along z of pass 2's x and y sums, along y

@@ -32,7 +32,9 @@ inline int voxao_octant(float3 e) {
 #endif
 }
 
-/* Level 0: one work-item per brick, summing its voxels' elements. */
+/* Level 0: one work-item per brick, summing its voxels' elements. A voxel whose three
+ * halves are +-0 (most of the volume: empty space and interior) is passed over on its bits,
+ * without converting them: its |e| sum is 0, below VOXAO_MIN_AREA either way. */
 __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dims,
                                    const int4 level0, __global float4 *oct_vec,
                                    __global float4 *oct_pos, __global uint *count) {
@@ -47,6 +49,8 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
         for (int y = lo.y; y < hi.y; ++y)
             for (int x = lo.x; x < hi.x; ++x) {
                 const int4 v = (int4)(x, y, z, 0);
+                const ushort4 bits = ((__global const ushort4 *)elements)[voxao_linear(v, dims)];
+                if (((bits.x | bits.y | bits.z) & 0x7FFFu) == 0u) continue;
                 const float4 e4 = vload_half4(voxao_linear(v, dims), elements);
                 const float3 e = e4.xyz;
                 if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;

@@ -1,6 +1,7 @@
-"""Scene setup on the device: the separable Sobel against the direct stencil (bit for bit),
-the element count kept on the device, images filled from the element buffer without a host
-round trip, and the voxelizer's duplicate-face bookkeeping against its first form."""
+"""Scene setup on the device: the separable Sobel and the padded central differences against
+the direct stencil (bit for bit), the element count kept on the device, images filled from the
+element buffer without a host round trip, and the voxelizer's duplicate-face bookkeeping
+against its first form."""
 import numpy as np
 import pytest
 
@@ -32,22 +33,26 @@ def sheets_grid(seed=7):
 
 @pytest.mark.parametrize('make_grid', [blob_grid, sheets_grid])
 @pytest.mark.parametrize('storage', STORAGES)
-def test_separable_sobel_is_the_direct_stencil(runtime, make_grid, storage):
+@pytest.mark.parametrize('stencil', ['central', 'sobel'])
+def test_padded_passes_are_the_direct_stencil(runtime, make_grid, storage, stencil):
+    """The padded passes (the separable Sobel, central differences) against the direct
+    one-pass kernel, which test_ao checks against numpy_ref."""
     grid = make_grid()
-    direct = GradientVolume(runtime, grid, storage, 'sobel', separable=False)
-    passes = GradientVolume(runtime, grid, storage, 'sobel', separable=True)
+    direct = GradientVolume(runtime, grid, storage, stencil, direct=True)
+    passes = GradientVolume(runtime, grid, storage, stencil)
     a, b = direct.elements_host, passes.elements_host
     assert np.array_equal(a.view(np.uint16), b.view(np.uint16))  # bit for bit, signs of 0 too
-    assert np.abs(a[..., :3].astype(np.float32)).max() > 0.5  # the test has elements to check
+    assert np.abs(a[..., :3].astype(np.float32)).max() >= 0.5  # the test has elements to check
     assert passes.element_count == direct.element_count == host_count(a) > 0
 
 
 def test_separable_sobel_on_the_bunny(runtime):
     grid = voxelize(load_mesh(shared_mesh('stanford-bunny.obj')), 40, runtime=runtime)
-    direct = GradientVolume(runtime, grid, 'buffer', 'sobel', separable=False)
+    direct = GradientVolume(runtime, grid, 'buffer', 'sobel', direct=True)
     passes = GradientVolume(runtime, grid, 'buffer', 'sobel')
     assert np.array_equal(direct.elements_host.view(np.uint16),
                           passes.elements_host.view(np.uint16))
+    assert direct.element_count == host_count(direct.elements_host)
     assert passes.element_count == host_count(passes.elements_host) > 1000
 
 

@@ -30,14 +30,16 @@ class GradientVolume:
     occupancy; ``elements_host`` the same as a (nz, ny, nx, 4) host array (read back on first
     use). ``storage``: the :class:`voxao_cl.storage.VolumeStorage` the AO kernels read.
     ``element_count``: voxels whose |e| sum reaches MIN_ELEMENT_AREA (counted on the device).
-    ``separable``: the Sobel stencil in three passes (steps, then [1 2 1] along one axis across
-    each component, then along the other; the same elements bit for bit) rather than one
-    direct pass; False is kept for the tests that compare them.
+    ``direct``: the one-pass kernel that reads the occupancy storage voxel by voxel with bounds
+    checks (the Sobel stencil as 27 differences), kept for the tests that compare it with the
+    default: the occupancy in a padded buffer, central differences in one pass and the Sobel
+    stencil in three separable passes (steps, [1 2 1] along one axis across each component,
+    then along the other), the same elements bit for bit.
     """
 
     LOCAL = (8, 4, 2)
 
-    def __init__(self, runtime, grid, storage='auto', stencil='central', separable=True):
+    def __init__(self, runtime, grid, storage='auto', stencil='central', direct=False):
         from .grid import check_memory
         t0 = time.perf_counter()
         self.runtime = runtime
@@ -48,7 +50,7 @@ class GradientVolume:
         if runtime.is_simulator:  # Oclgrind may carry a released buffer's "uninitialised"
             runtime.fill_zero(out.data, out.nbytes)  # state into this one (docs/portability.md)
         count = cla.zeros(runtime.queue, 1, np.uint32)
-        events = self._run(storage, out, count, STENCILS.index(stencil), separable)
+        events = self._run(storage, out, count, STENCILS.index(stencil), direct)
         self.elements_buffer = out  # the pyramid is built from this copy
         self.storage = self._storage_for(out, storage)
         self.element_count = int(count.get()[0])
@@ -57,13 +59,13 @@ class GradientVolume:
         self._pyramid = None
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
-    def _run(self, storage, out, count, stencil_id, separable):
+    def _run(self, storage, out, count, stencil_id, direct):
         """Enqueue the gradient kernel(s) into ``out`` (float16) and ``count``; returns
         the kernels' events."""
         rt, (nx, ny, nz) = self.runtime, self.grid.dims
         dims4 = np.array([nx, ny, nz, 0], np.int32)
-        if stencil_id == 1 and separable:
-            return self._run_separable(dims4, out, count)
+        if not direct:
+            return self._run_padded(dims4, out, count, stencil_id)
         from .storage import VolumeStorage
         occupancy = VolumeStorage.upload(rt, self.grid.occupancy, storage)
         kern = rt.kernel('normals.cl', 'voxao_gradient_volume', VOXAO_STORAGE=occupancy.define,
@@ -73,10 +75,11 @@ class GradientVolume:
         occupancy.release()
         return events
 
-    def _run_separable(self, dims4, out, count):
-        """The separable Sobel (cl/normals.cl): the occupancy written into a buffer padded by
-        3 empty voxels a side (a rectangular copy, no host temporary), then steps, smoothing
-        along one axis and along the other, in one-voxel padded char4 volumes."""
+    def _run_padded(self, dims4, out, count, stencil_id):
+        """The occupancy written into a buffer padded by 3 empty voxels a side (a rectangular
+        copy, no host temporary), then central differences in one pass, or the separable
+        Sobel (cl/normals.cl): steps, smoothing along one axis and along the other, in
+        one-voxel padded char4 volumes. Returns the kernels' events."""
         rt, occ, mf = self.runtime, self.grid.occupancy, cl.mem_flags
         odims, pdims = (dims4 + np.array([p, p, p, 0], np.int32) for p in (6, 2))
         padded = cl.Buffer(rt.context, mf.READ_ONLY, size=int(np.prod(odims[:3])))
@@ -87,6 +90,12 @@ class GradientVolume:
             buffer_pitches=(int(odims[0]), int(odims[0] * odims[1])),
             host_pitches=(int(dims4[0]), int(dims4[0] * dims4[1])), wait_for=[ev_zero],
             is_blocking=False)
+        if stencil_id == 0:
+            kern = rt.kernel('normals.cl', 'voxao_gradient_central')
+            events = [rt.launch(kern, dims4[:3], rt.local_shape(self.LOCAL, kern), padded,
+                                odims, dims4, out.data, count.data, wait_for=[ev_copy])]
+            padded.release()
+            return events
         events = [ev_copy]  # the kernels' events follow; normals_ms counts only those
         steps, smooth = (cl.Buffer(rt.context, mf.READ_WRITE, size=4 * int(np.prod(pdims[:3])))
                          for _ in range(2))
