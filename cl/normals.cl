@@ -127,6 +127,24 @@ inline ushort voxao_half_bits(int s) {
     return (ushort)((s > 0 ? 0x8000u : 0u) | ((e + 10u) << 10) | ((a << (10u - e)) & 0x3FFu));
 }
 
+/* Twice the central difference along x, y and z at index i of the padded occupancy (odims):
+ * integers in [-2, 2], the weighted steps of voxao_diff. */
+inline int3 voxao_padded_steps(__global const uchar *occ, int i, int4 odims) {
+    const int dy = odims.x, dz = odims.x * odims.y, empty = occ[i] == 0;
+    return (int3)(
+        voxao_padded_step(occ, i, 1, empty) - voxao_padded_step(occ, i, -1, empty),
+        voxao_padded_step(occ, i, dy, empty) - voxao_padded_step(occ, i, -dy, empty),
+        voxao_padded_step(occ, i, dz, empty) - voxao_padded_step(occ, i, -dz, empty));
+}
+
+/* Writes the element -s/32 (s: integer sums, |s| <= 32) and the occupancy at ``index`` as
+ * exact half bits; returns whether it counts as an element. */
+inline int voxao_store_sums(int3 s, int occupied, size_t index, __global ushort4 *elements) {
+    elements[index] = (ushort4)(voxao_half_bits(s.x), voxao_half_bits(s.y),
+                                voxao_half_bits(s.z), occupied ? 0x3C00u : 0u);  /* 1.0, 0.0 */
+    return voxao_is_element(convert_float3(s) * (1.0f / 32.0f));
+}
+
 /* Separable Sobel, pass 1: per voxel, twice its central difference along x, y and z (the
  * weighted steps of voxao_diff, integers in [-2, 2]) and its occupancy, into a volume padded
  * by one voxel on every side (dims pdims = dims + 2), over that padded volume too. The
@@ -141,39 +159,8 @@ __kernel void voxao_gradient_steps(__global const uchar *occ, const int4 odims,
     if (!voxao_inside(p, pdims)) return;
     const int4 shift = (odims - pdims) / 2;  /* the occupancy's extra padding: 2 a side */
     const int i = (int)voxao_linear(p + shift, odims);
-    const int dy = odims.x, dz = odims.x * odims.y;
-    const int empty = occ[i] == 0;
-    const char4 d = (char4)(
-        voxao_padded_step(occ, i, 1, empty) - voxao_padded_step(occ, i, -1, empty),
-        voxao_padded_step(occ, i, dy, empty) - voxao_padded_step(occ, i, -dy, empty),
-        voxao_padded_step(occ, i, dz, empty) - voxao_padded_step(occ, i, -dz, empty),
-        !empty);
-    steps[voxao_linear(p, pdims)] = d;
-}
-
-/* Central differences from the padded occupancy of voxao_gradient_steps, written as exact
- * half bits (-d/2 = -16 d/32): the direct kernel's elements with central differences, bit for
- * bit, without its bounds checks. */
-__kernel void voxao_gradient_central(__global const uchar *occ, const int4 odims,
-                                     const int4 dims, __global ushort4 *elements,
-                                     __global uint *count) {
-    __local uint tally;
-    const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
-    int is_element = 0;
-    if (voxao_inside(v, dims)) {
-        const int4 shift = (odims - dims) / 2;
-        const int i = (int)voxao_linear(v + shift, odims);
-        const int dy = odims.x, dz = odims.x * odims.y, empty = occ[i] == 0;
-        const int3 s = 16 * (int3)(
-            voxao_padded_step(occ, i, 1, empty) - voxao_padded_step(occ, i, -1, empty),
-            voxao_padded_step(occ, i, dy, empty) - voxao_padded_step(occ, i, -dy, empty),
-            voxao_padded_step(occ, i, dz, empty) - voxao_padded_step(occ, i, -dz, empty));
-        elements[voxao_linear(v, dims)] = (ushort4)(
-            voxao_half_bits(s.x), voxao_half_bits(s.y), voxao_half_bits(s.z),
-            empty ? (ushort)0u : (ushort)0x3C00u);
-        is_element = voxao_is_element(convert_float3(s) * (1.0f / 32.0f));
-    }
-    voxao_count_elements(is_element, &tally, count);
+    steps[voxao_linear(p, pdims)] =
+        (char4)(convert_char3(voxao_padded_steps(occ, i, odims)), occ[i] != 0);
 }
 
 /* The char4 at padded index i, zero outside the padded volume of n voxels. */
@@ -199,26 +186,40 @@ __kernel void voxao_gradient_smooth1(__global const char4 *steps, const int4 pdi
     smooth[i] = convert_char4(s);
 }
 
-/* Separable Sobel, pass 3, over the grid: [1 2 1] along z of pass 2's x and y sums, along y
- * of its z sums; each sum over 32 is the direct stencil's difference. */
-__kernel void voxao_gradient_sobel(__global const char4 *smooth, const int4 dims,
-                                   const int4 pdims, __global ushort4 *elements,
-                                   __global uint *count) {
+/* The last pass of both padded paths, per grid voxel v: the integer sums s (x, y, z: 32 times
+ * the difference) and the occupancy (w). VOXAO_NORMAL_STENCIL 0: central differences read
+ * from the padded occupancy (sdims = dims + 6), s = 16 d. 1: pass 3 of the separable Sobel,
+ * [1 2 1] along z of pass 2's x and y sums and along y of its z sums (sdims = dims + 2). */
+#if VOXAO_NORMAL_STENCIL == 1
+#define VOXAO_SOURCE char4
+#else
+#define VOXAO_SOURCE uchar
+#endif
+
+inline int4 voxao_element_sums(__global const VOXAO_SOURCE *src, int4 v, int4 sdims,
+                               int4 dims) {
+    const int i = (int)voxao_linear(v + (sdims - dims) / 2, sdims);
+#if VOXAO_NORMAL_STENCIL == 1
+    const int dy = sdims.x, dz = sdims.x * sdims.y;
+    const int4 c = convert_int4(src[i]);
+    const int4 ym = convert_int4(src[i - dy]), yp = convert_int4(src[i + dy]);
+    const int4 zm = convert_int4(src[i - dz]), zp = convert_int4(src[i + dz]);
+    return (int4)(zm.x + 2 * c.x + zp.x, zm.y + 2 * c.y + zp.y, ym.z + 2 * c.z + yp.z, c.w);
+#else
+    return (int4)(16 * voxao_padded_steps(src, i, sdims), src[i] != 0);
+#endif
+}
+
+/* The elements of the padded paths, as exact half bits, counted per work-group. */
+__kernel void voxao_gradient_elements(__global const VOXAO_SOURCE *src, const int4 sdims,
+                                      const int4 dims, __global ushort4 *elements,
+                                      __global uint *count) {
     __local uint tally;
     const int4 v = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     int is_element = 0;
     if (voxao_inside(v, dims)) {
-        const int i = (int)voxao_linear(v + (int4)(1, 1, 1, 0), pdims);
-        const int dy = pdims.x, dz = pdims.x * pdims.y;
-        const int4 c = convert_int4(smooth[i]);
-        const int4 ym = convert_int4(smooth[i - dy]), yp = convert_int4(smooth[i + dy]);
-        const int4 zm = convert_int4(smooth[i - dz]), zp = convert_int4(smooth[i + dz]);
-        const int3 s = (int3)(zm.x + 2 * c.x + zp.x, zm.y + 2 * c.y + zp.y,
-                              ym.z + 2 * c.z + yp.z);
-        elements[voxao_linear(v, dims)] = (ushort4)(
-            voxao_half_bits(s.x), voxao_half_bits(s.y), voxao_half_bits(s.z),
-            c.w ? (ushort)0x3C00u : (ushort)0u);  /* occupancy 1.0 or 0.0 */
-        is_element = voxao_is_element(convert_float3(s) * (1.0f / 32.0f));
+        const int4 s = voxao_element_sums(src, v, sdims, dims);
+        is_element = voxao_store_sums(s.xyz, s.w, voxao_linear(v, dims), elements);
     }
     voxao_count_elements(is_element, &tally, count);
 }

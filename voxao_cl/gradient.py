@@ -90,23 +90,24 @@ class GradientVolume:
             buffer_pitches=(int(odims[0]), int(odims[0] * odims[1])),
             host_pitches=(int(dims4[0]), int(dims4[0] * dims4[1])), wait_for=[ev_zero],
             is_blocking=False)
+        k_out = rt.kernel('normals.cl', 'voxao_gradient_elements',
+                          VOXAO_NORMAL_STENCIL=stencil_id)
         if stencil_id == 0:
-            kern = rt.kernel('normals.cl', 'voxao_gradient_central')
-            events = [rt.launch(kern, dims4[:3], rt.local_shape(self.LOCAL, kern), padded,
+            events = [rt.launch(k_out, dims4[:3], rt.local_shape(self.LOCAL, k_out), padded,
                                 odims, dims4, out.data, count.data, wait_for=[ev_copy])]
             padded.release()
             return events
         events = [ev_copy]  # the kernels' events follow; normals_ms counts only those
         steps, smooth = (cl.Buffer(rt.context, mf.READ_WRITE, size=4 * int(np.prod(pdims[:3])))
                          for _ in range(2))
-        k_steps, k_smooth, k_sobel = (rt.kernel('normals.cl', name) for name in (
-            'voxao_gradient_steps', 'voxao_gradient_smooth1', 'voxao_gradient_sobel'))
+        k_steps, k_smooth = (rt.kernel('normals.cl', name) for name in (
+            'voxao_gradient_steps', 'voxao_gradient_smooth1'))
         events.append(rt.launch(k_steps, pdims[:3], rt.local_shape(self.LOCAL, k_steps),
                                 padded, odims, pdims, steps, wait_for=events[-1:]))
         events.append(rt.launch(k_smooth, pdims[:3], rt.local_shape(self.LOCAL, k_smooth),
                                 steps, pdims, smooth, wait_for=events[-1:]))
-        events.append(rt.launch(k_sobel, dims4[:3], rt.local_shape(self.LOCAL, k_sobel),
-                                smooth, dims4, pdims, out.data, count.data,
+        events.append(rt.launch(k_out, dims4[:3], rt.local_shape(self.LOCAL, k_out),
+                                smooth, pdims, dims4, out.data, count.data,
                                 wait_for=events[-1:]))
         for buf in (padded, steps, smooth):
             buf.release()

@@ -87,6 +87,18 @@ def test_gradient_volume_and_pyramid(strict, storage, stencil):
 
 
 @pytest.mark.parametrize('storage', STORAGES)
+@pytest.mark.parametrize('stencil', ['central', 'sobel'])
+def test_direct_gradient_kernel(strict, storage, stencil):
+    """The one-pass kernel reading the occupancy storage gives the padded passes' elements."""
+    grid = blob_grid()
+    direct = GradientVolume(strict, grid, storage, stencil, direct=True)
+    passes = GradientVolume(strict, grid, 'buffer', stencil)
+    assert np.array_equal(direct.elements_host.view(np.uint16),
+                          passes.elements_host.view(np.uint16))
+    assert direct.element_count == passes.element_count > 0
+
+
+@pytest.mark.parametrize('storage', STORAGES)
 @pytest.mark.parametrize('schedule', ['item', 'group'])
 @pytest.mark.parametrize('mode', ['plain', 'tree', 'far'])
 def test_ao_kernels(strict, reference, storage, schedule, mode):
