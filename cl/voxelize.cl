@@ -8,7 +8,7 @@
  *
  * Triangles arrive as float4 tris[3*t + corner] (xyz used, w ignored).
  *
- * The surface test must agree bit for bit with the numpy reference in voxao_cl/voxels.py
+ * The surface test must agree bit for bit with the numpy reference in voxao_cl/voxelizer.py
  * (voxelize_surface_numpy), so: no contraction into fma, no division, and every expression
  * is written in the same operation order as the reference. Do not "simplify" them.
  */

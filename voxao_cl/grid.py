@@ -95,11 +95,11 @@ def _physical_memory():
         return None
 
 
-#: Bytes per voxel of the AO stage's gradient volume (voxao_cl.ao.GradientVolume): a float16x4
+#: Bytes per voxel of the AO stage's gradient volume (voxao_cl.gradient.GradientVolume): a float16x4
 #: element per voxel, kept twice on the device (the pyramid's source buffer and the storage
 #: the AO kernels read) and once on the host.
 ELEMENT_BYTES = 8
-#: Bytes per voxel of the element pyramid (voxao_cl.ao.ElementPyramid): one node per 4^3
+#: Bytes per voxel of the element pyramid (voxao_cl.pyramid.ElementPyramid): one node per 4^3
 #: brick, 1/7 more for the coarser levels, each node 6 groups x 2 float4 and a uint32 count.
 PYRAMID_BYTES_PER_VOXEL = (6 * 2 * 16 + 4) * 8.0 / 7.0 / 64.0
 #: Host bytes per pixel of one frame (G-buffer, float64 rays and positions, unprojection and
