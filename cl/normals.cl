@@ -23,13 +23,18 @@
  * wrote (|e.x| + |e.y| + |e.z| >= VOXAO_MIN_AREA, the test of cl/pyramid.cl) to *count, so the
  * host never reads the volume to count them.
  *
- * The Sobel stencil is separable: the difference at v + b*across_a + c*across_b, smoothed by
- * [1 2 1] along both across axes. voxao_gradient_steps writes each voxel's three weighted
- * steps (twice the central difference, an integer in [-2, 2]) once; voxao_gradient_sobel sums
- * [1 2 1] along one axis across each component (voxao_gradient_smooth1), then along the other
- * (voxao_gradient_sobel), in integers. Every value is a multiple of 1/32 at most 1 in
- * magnitude, exact in float32 and in half, so this gives the direct stencil's elements bit
- * for bit.
+ * Two ways to the same elements. voxao_gradient_volume, the direct kernel, reads the occupancy
+ * storage voxel by voxel with bounds checks (the Sobel stencil as 9 differences per axis); the
+ * host keeps it for the tests. The default path reads the occupancy from a buffer padded by 3
+ * empty voxels a side, with no bounds checks, and writes exact half bits:
+ * - central differences: voxao_gradient_elements (VOXAO_NORMAL_STENCIL 0), one pass;
+ * - the Sobel stencil, which is separable (the difference at v + b*across_a + c*across_b,
+ *   smoothed by [1 2 1] along both across axes), in three passes over integers:
+ *   voxao_gradient_steps writes each voxel's three weighted steps (twice the central
+ *   difference, in [-2, 2]) once, voxao_gradient_smooth1 smooths each component along one
+ *   axis across it, voxao_gradient_elements (VOXAO_NORMAL_STENCIL 1) along the other.
+ * Every value is a multiple of 1/32 at most 1 in magnitude, exact in float32 and in half, so
+ * both ways give the same elements bit for bit (tests/test_setup.py).
  */
 #include "common.h"
 
