@@ -291,16 +291,14 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     if fill_rule not in FILL_RULES:
         raise VoxaoError(f'unknown fill rule {fill_rule!r}; use one of {", ".join(FILL_RULES)}')
     unique, extra, same_way = face_order(tri)
+    rule, defects, orientation_ms = _choose_rule(m, origin, h, faces, same_way, solid,
+                                                 fill_rule)
     ntri, duplicates = int(unique.sum()), len(tri) - int(unique.sum())
     tri = np.concatenate([tri[unique], tri[extra]])  # the unique faces first
     full_voxels = int(np.prod(dims))
-    grid_origin, dims, offset, tri = _crop(origin, h, dims, tri, region)
+    origin, dims, offset, tri = _crop(origin, h, dims, tri, region)
     check_memory(dims, solid, len(tri), rt)
     d_tri, d_occ, ev_up, surface_events = _surface_pass(rt, tri, ntri, dims)
-    # the orientation check runs on the host while the device runs the surface pass
-    rule, defects, orientation_ms = _choose_rule(m, origin, h, faces, same_way, solid,
-                                                 fill_rule)
-    origin = grid_origin
     stats = {'triangles': ntri + duplicates, 'duplicate_triangles': duplicates,
              'dims': dims, 'resolution': int(resolution),
              'voxel_size': h, 'grid_bytes': int(np.prod(dims)), 'region_offset': offset.tolist(),
