@@ -13,7 +13,7 @@ import numpy as np
 
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import denoise_device
-from .runtime import event_ms, round_up
+from .runtime import event_ms
 
 try:
     import pyopencl.array as cla
@@ -206,11 +206,10 @@ class HybridEstimator(AOEstimator):
             lst, fb, wrk = (sub_region(buf, i0, m, width_b) for buf, width_b in
                             ((far_list_dev.data, 4), (far_bins.data, 4 * bins),
                              (work.data, 16)))
-            e = far(queue, (round_up(m, far_local),), (far_local,), pos_voxel.data,
-                    normal_list.data, lst, np.int32(m), storage.mem,
-                    np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox), fb, wrk,
-                    pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
-                    pyramid.count.data)
+            e = rt.launch(far, m, far_local, pos_voxel.data, normal_list.data, lst,
+                          np.int32(m), storage.mem, np.asarray(storage.dims4, np.int32),
+                          np.float32(self.radius_vox), fb, wrk, pyramid.levels_dev.data,
+                          pyramid.oct_vec.data, pyramid.oct_pos.data, pyramid.count.data)
             stats['far_ms'] += event_ms(e)
             return event_ms(e)
         run_in_chunks(rt, n, launch_near, stats)
@@ -218,8 +217,8 @@ class HybridEstimator(AOEstimator):
         run_in_chunks(rt, m_far, launch_far_chunk, stats)
         resolve = rt.kernel('hybrid.cl', 'voxao_resolve_bins', **defines)
         r_local = rt.local_size(HYBRID_LOCAL_SIZE, resolve)
-        e = resolve(queue, (round_up(n, r_local),), (r_local,), np.int32(n), far_src_dev.data,
-                    far_bins.data, near_hits.data, occlusion.data)
+        e = rt.launch(resolve, n, r_local, np.int32(n), far_src_dev.data, far_bins.data,
+                      near_hits.data, occlusion.data)
         stats['resolve_ms'] = event_ms(e)
         stats['ao_ms'] += stats['resolve_ms']
         stats['ao_launches'] += launches + 1
