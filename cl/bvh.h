@@ -129,6 +129,51 @@ inline int voxao_tri_hit(const voxao_ray *r, float4 v0, float4 v1, float4 v2,
     return 1;
 }
 
+/* The two children of inner node `node`: for each, its first reference (child node or
+ * triangle slot), its triangle count (0: an inner node, -1: no child) and whether the ray
+ * meets its box within (tmin, tmax), at entry distance tl / tr. */
+typedef struct {
+    int lref, lcnt, rref, rcnt, hl, hr;
+    float tl, tr;
+} voxao_children;
+
+inline voxao_children voxao_bvh_children(__global const float4 *nodes, int node,
+                                         const voxao_ray *r, float tmin, float tmax) {
+    voxao_children c;
+    c.tl = c.tr = INFINITY;
+    const float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
+    const float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
+    c.lref = VOXAO_BVH_INT(l0.w);
+    c.lcnt = VOXAO_BVH_INT(l1.w);
+    c.rref = VOXAO_BVH_INT(r0.w);
+    c.rcnt = VOXAO_BVH_INT(r1.w);
+    c.hl = c.lcnt >= 0 && voxao_box_hit(r, l0.xyz, l1.xyz, tmin, tmax, &c.tl);
+    c.hr = c.rcnt >= 0 && voxao_box_hit(r, r0.xyz, r1.xyz, tmin, tmax, &c.tr);
+    return c;
+}
+
+/* Closest hit among the leaf's triangle slots [first, first + count): lowers *t and the
+ * barycentrics on each nearer hit; returns the last slot hit, else `hit`. */
+inline int voxao_leaf_closest(__global const float4 *tris, const voxao_ray *r, int first,
+                              int count, float tmin, float *t, float *bu, float *bv, int hit) {
+    for (int k = first; k < first + count; ++k)
+        if (voxao_tri_hit(r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin, t, bu, bv))
+            hit = k;
+    return hit;
+}
+
+/* Does the ray meet any of the leaf's triangles within (tmin, tmax)? */
+inline int voxao_leaf_any(__global const float4 *tris, const voxao_ray *r, int first,
+                          int count, float tmin, float tmax) {
+    float bu, bv;
+    for (int k = first; k < first + count; ++k) {
+        float tt = tmax;
+        if (voxao_tri_hit(r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin, &tt, &bu, &bv))
+            return 1;
+    }
+    return 0;
+}
+
 /* Closest hit with tmin < t < *t_inout. Returns the STORED triangle slot (or -1; see
  * voxao_bvh_closest for the original face index) and on a hit lowers *t_inout to the hit
  * distance; bary (may be 0) receives (u, v), the weights of v1 and v2 (v0's is 1 - u - v). */
@@ -144,27 +189,16 @@ inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const f
     int hit = -1;
     float bu = 0.0f, bv = 0.0f;
     for (;;) {
-        float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
-        float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
-        int lref = VOXAO_BVH_INT(l0.w), lcnt = VOXAO_BVH_INT(l1.w);
-        int rref = VOXAO_BVH_INT(r0.w), rcnt = VOXAO_BVH_INT(r1.w);
-        float tl, tr;
-        int hl = lcnt >= 0 && voxao_box_hit(&r, l0.xyz, l1.xyz, tmin, t, &tl);
-        int hr = rcnt >= 0 && voxao_box_hit(&r, r0.xyz, r1.xyz, tmin, t, &tr);
+        const voxao_children c = voxao_bvh_children(nodes, node, &r, tmin, t);
+        const int lref = c.lref, lcnt = c.lcnt, rref = c.rref, rcnt = c.rcnt;
+        const float tl = c.tl, tr = c.tr;
+        int hl = c.hl, hr = c.hr;
         if (hl && lcnt > 0) {
-            for (int k = lref; k < lref + lcnt; ++k) {
-                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
-                                  &t, &bu, &bv))
-                    hit = k;
-            }
+            hit = voxao_leaf_closest(tris, &r, lref, lcnt, tmin, &t, &bu, &bv, hit);
             hl = 0;
         }
         if (hr && rcnt > 0 && tr <= t) {
-            for (int k = rref; k < rref + rcnt; ++k) {
-                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
-                                  &t, &bu, &bv))
-                    hit = k;
-            }
+            hit = voxao_leaf_closest(tris, &r, rref, rcnt, tmin, &t, &bu, &bv, hit);
             hr = 0;
         }
         /* inner children still worth visiting (t may have shrunk on a leaf) */
@@ -245,31 +279,17 @@ inline int voxao_bvh_any_from(__global const float4 *nodes, __global const float
     int stack[VOXAO_BVH_STACK_SIZE];
     int sp = 0;
     int node = root;
-    float bu, bv;
     for (;;) {
-        float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
-        float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
-        int lref = VOXAO_BVH_INT(l0.w), lcnt = VOXAO_BVH_INT(l1.w);
-        int rref = VOXAO_BVH_INT(r0.w), rcnt = VOXAO_BVH_INT(r1.w);
-        float tl, tr;
-        int hl = lcnt >= 0 && voxao_box_hit(&r, l0.xyz, l1.xyz, tmin, tmax, &tl);
-        int hr = rcnt >= 0 && voxao_box_hit(&r, r0.xyz, r1.xyz, tmin, tmax, &tr);
+        const voxao_children c = voxao_bvh_children(nodes, node, &r, tmin, tmax);
+        const int lref = c.lref, lcnt = c.lcnt, rref = c.rref, rcnt = c.rcnt;
+        const float tl = c.tl, tr = c.tr;
+        int hl = c.hl, hr = c.hr;
         if (hl && lcnt > 0) {
-            for (int k = lref; k < lref + lcnt; ++k) {
-                float tt = tmax;
-                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
-                                  &tt, &bu, &bv))
-                    return 1;
-            }
+            if (voxao_leaf_any(tris, &r, lref, lcnt, tmin, tmax)) return 1;
             hl = 0;
         }
         if (hr && rcnt > 0) {
-            for (int k = rref; k < rref + rcnt; ++k) {
-                float tt = tmax;
-                if (voxao_tri_hit(&r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin,
-                                  &tt, &bu, &bv))
-                    return 1;
-            }
+            if (voxao_leaf_any(tris, &r, rref, rcnt, tmin, tmax)) return 1;
             hr = 0;
         }
         if (hl && hr) {
