@@ -27,7 +27,7 @@ from voxao_cl.refcache import cached_reference, mesh_hash
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
 from voxao_cl.report import save_figure, subplots, table, write_json, write_text
-from voxao_cl.scenes import demo_scene
+from voxao_cl.shapes import demo_scene
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 MESH_DIR = os.path.join(HERE, '..', '..', 'shared', 'meshes')

@@ -22,7 +22,7 @@ from voxao_cl import load_mesh
 from voxao_cl.report import table, write_json, write_text
 from voxao_cl.runtime import Runtime, choose_device, device_properties
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import demo_scene
+from voxao_cl.shapes import demo_scene
 
 
 def parse_sizes(text):

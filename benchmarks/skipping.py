@@ -333,7 +333,7 @@ def item6(mesh, runtime, args):
                         next_ao_ms=med([x['ao_ms'] for x in nxt]), frames=len(nxt))
     out['reuse']['ratio'] = out['reuse']['first_frame_ms'] / out['reuse']['next_frame_ms']
     log('item6 reuse', out['reuse'])
-    from voxao_cl.scenes import field_camera, field_scene
+    from voxao_cl.shapes import field_camera, field_scene
     fmesh = field_scene(count=args.field_count)
     fcam = field_camera(count=args.field_count, width=args.field_size, height=args.field_size)
     rows = {}

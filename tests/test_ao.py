@@ -7,7 +7,7 @@ from voxao_cl import numpy_ref
 from voxao_cl.ao import AOEstimator, AOSettings, GradientVolume, Unprojector
 from voxao_cl.camera import Camera, depth_from_view_z
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import plane, sphere, sphere_over_plane, sphere_over_plane_visibility
+from voxao_cl.shapes import plane, sphere, sphere_over_plane, sphere_over_plane_visibility
 from voxao_cl.voxels import VoxelGrid
 
 STORAGES = ('image3d', 'image2d_array', 'buffer')
@@ -190,7 +190,7 @@ def test_far_field_keeps_the_error_of_the_exact_sum(runtime):
     reference its RMSE may be at most 0.005 worse (the accuracy target of the skipping)."""
     from voxao_cl.metrics import rmse
     from voxao_cl.reference import reference_ao
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     scene = Scene(demo_scene(), resolution=96, radius=0.8, device=runtime)  # 31 voxels
     cam = scene.default_camera(64, 64)
     ref = reference_ao(scene.bvh, cam, radius=0.8, samples=512, runtime=runtime,
@@ -310,7 +310,7 @@ def test_user_depth_buffer_gives_the_same_ao(runtime):
     """A depth buffer from another renderer (window depth, reverse-Z, linear) shades like the
     built-in G-buffer; without normals they come from depth derivatives."""
     from voxao_cl.gbuffer import render_gbuffer
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     scene = Scene(demo_scene(), resolution=48, device=runtime)
     cam = scene.default_camera(64, 64)
     ref = scene.render(cam)
@@ -341,7 +341,7 @@ def test_user_depth_buffer_gives_the_same_ao(runtime):
 def test_view_limited_voxelization_matches_the_full_grid(runtime):
     """Voxelizing only what the camera can reach gives the same AO (exact sum: identical;
     far field: within its tolerance) from far fewer voxels."""
-    from voxao_cl.scenes import field_camera, field_scene
+    from voxao_cl.shapes import field_camera, field_scene
     mesh, cam = field_scene(count=6), field_camera(count=6, width=64, height=64)
     full = Scene(mesh, resolution=160, radius=0.5, device=runtime)
     limited = Scene(mesh, resolution=160, radius=0.5, device=runtime, view=cam)

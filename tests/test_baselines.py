@@ -12,7 +12,7 @@ from voxao_cl.baselines import GTAO, SSAO, gtao, ssao, view_space
 from voxao_cl.camera import Camera
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.mesh import Mesh
-from voxao_cl.scenes import plane, sphere, sphere_over_plane, sphere_over_plane_visibility
+from voxao_cl.shapes import plane, sphere, sphere_over_plane, sphere_over_plane_visibility
 
 SIZE = 96
 SOP = dict(a=0.3, h=0.6)   # sphere_over_plane defaults

@@ -100,7 +100,7 @@ def test_shipped_demo_scene_matches_its_generator():
     path = pathlib.Path(__file__).resolve().parents[1] / 'data' / 'demo_scene.obj'
     if not path.exists():
         pytest.skip('data/ not in this checkout')
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     shipped, generated = load_mesh(path), demo_scene()
     assert len(shipped.faces) == len(generated.faces)
     assert np.allclose(shipped.bounds, generated.bounds, atol=1e-6)

@@ -187,7 +187,7 @@ def test_orthographic_camera_pixels_and_matrices():
 
 def test_gbuffer_save_load_keeps_the_mapping(tmp_path, runtime):
     from voxao_cl.gbuffer import GBuffer, render_gbuffer
-    from voxao_cl.scenes import sphere
+    from voxao_cl.shapes import sphere
     for cam in (Camera((0, 0, 3.0), (0, 0, 0), width=16, height=12,
                        intrinsics=(20.0, 15.0, 7.0, 5.5)),
                 Camera.orthographic_view((0, 0, 3.0), (0, 0, 0), view_height=2.5, width=16,

@@ -7,7 +7,7 @@ from voxao_cl import Camera, Scene
 from voxao_cl.denoise import denoise, denoise_device, pixel_footprint
 from voxao_cl.freespace import SEED_BACKOFF_VOX, seed_points
 from voxao_cl.gbuffer import gbuffer_from_depth, render_gbuffer
-from voxao_cl.scenes import demo_scene, room, room_camera
+from voxao_cl.shapes import demo_scene, room, room_camera
 from voxao_cl.unproject import count_fill_seeds
 
 W, H = 48, 40
@@ -55,7 +55,7 @@ def test_shade_depth_uploads_only_the_depth_and_normals(demo, with_normals):
 
 def test_render_gbuffer_copies_nothing_until_asked(runtime):
     cam = Camera((0.3, 0.4, 3.0), (0, 0, 0), width=W, height=H)
-    from voxao_cl.scenes import sphere
+    from voxao_cl.shapes import sphere
     before = runtime.transfers()
     gb = render_gbuffer(sphere(0.8, 3), cam, runtime=runtime)
     assert runtime.transfers()[1] == before[1]

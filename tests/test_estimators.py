@@ -11,7 +11,7 @@ from voxao_cl.baselines import GTAO, SSAO
 from voxao_cl.cli import main
 from voxao_cl.gbuffer import gbuffer_from_depth, render_gbuffer
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import demo_scene
+from voxao_cl.shapes import demo_scene
 
 SIZE = 64
 DIRECT = {'gtao': GTAO, 'ssao': SSAO}

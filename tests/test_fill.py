@@ -8,7 +8,7 @@ from conftest import shared_mesh
 from voxao_cl import Scene, VoxaoError, load_mesh
 from voxao_cl.mesh import Mesh
 from voxao_cl.numpy_ref import solid_fill
-from voxao_cl.scenes import demo_scene
+from voxao_cl.shapes import demo_scene
 from voxao_cl.voxels import (estimate_bytes, grid_for_bounds, orientation_defects,
                              triangles_voxel, voxelize, voxelize_surface_numpy)
 

@@ -6,7 +6,7 @@ from voxao_cl.camera import Camera
 from voxao_cl.metrics import rmse
 from voxao_cl.reference import reference_ao
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import (plane, room, room_camera, sphere, sphere_over_plane,
+from voxao_cl.shapes import (plane, room, room_camera, sphere, sphere_over_plane,
                              sphere_over_plane_visibility, v_groove)
 
 

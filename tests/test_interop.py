@@ -8,7 +8,7 @@ from voxao_cl.camera import Camera, depth_from_view_z
 from voxao_cl.cli import main
 from voxao_cl.gbuffer import explain_empty_depth, load_depth_file, render_gbuffer
 from voxao_cl.mesh import as_mesh
-from voxao_cl.scenes import demo_scene, sphere_over_plane
+from voxao_cl.shapes import demo_scene, sphere_over_plane
 
 
 # -- mesh adapters -----------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import pytest
 def test_chunked_ao_equals_one_launch(runtime, monkeypatch, skip, schedule):
     import voxao_cl as vx
     from voxao_cl import ao
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     scene = vx.Scene(demo_scene(), resolution=32, device=runtime, skip=skip,
                      far_field=2.0 if skip else 0.0, schedule=schedule)
     cam = scene.default_camera(64, 48)
@@ -58,3 +58,27 @@ def test_unwritable_cache_folder_falls_back_and_says_so(runtime, tmp_path, where
                                     '--out', 'a.png'], **env)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / 'a.png').exists()
+
+
+HALF_BUILT = """
+import sys
+from voxao_cl import cli
+class HalfBuilt:
+    def __del__(self):
+        raise AttributeError("'HalfBuilt' object has no attribute 'mutex'")
+def interrupted(args):
+    obj = HalfBuilt()  # freed with this frame, after the interrupt
+    raise KeyboardInterrupt
+cli.COMMANDS['devices'] = interrupted
+sys.exit(cli.main(['devices']))
+"""
+
+
+def test_an_interrupt_prints_one_line_even_when_a_half_built_object_fails_in_del(tmp_path):
+    """Ctrl-C inside a constructor (pytools' cache, as a fault-injection run caught) leaves an
+    object whose __del__ raises; the user still sees only 'voxao: interrupted'. In a fresh
+    interpreter: pytest's own hook would swallow the report."""
+    proc = subprocess.run([sys.executable, '-c', HALF_BUILT], capture_output=True, text=True,
+                          cwd=tmp_path, timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr == 'voxao: interrupted\n', proc.stderr

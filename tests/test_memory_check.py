@@ -39,7 +39,7 @@ def _too_big(mesh, resolution, runtime, **kw):
 
 def test_render_2048_refuses_at_once_with_its_estimate(runtime, capsys, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     if not _too_big(demo_scene(), 2048, runtime, frame_pixels=512 * 512):
         pytest.skip('this machine holds a 2048 grid')
     _forbid_work(monkeypatch)
@@ -50,7 +50,7 @@ def test_render_2048_refuses_at_once_with_its_estimate(runtime, capsys, monkeypa
 
 def test_scene_api_refuses_before_voxelizing(runtime, monkeypatch):
     import voxao_cl as vx
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     if not _too_big(demo_scene(), 2048, runtime):
         pytest.skip('this machine holds a 2048 grid')
     _forbid_work(monkeypatch)

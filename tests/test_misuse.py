@@ -14,7 +14,7 @@ import trimesh
 import voxao_cl as vx
 from voxao_cl import VoxaoError
 from voxao_cl.cli import main
-from voxao_cl.scenes import demo_scene
+from voxao_cl.shapes import demo_scene
 
 from clirun import cli_error_ok, run_cli
 from conftest import shared_mesh

@@ -9,7 +9,7 @@ from voxao_cl.camera import Camera
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.mesh import load_mesh
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import sphere_over_plane_visibility
+from voxao_cl.shapes import sphere_over_plane_visibility
 
 A, H = 0.3, 0.6        # ball radius and centre height above the floor's top (y = 0)
 

@@ -6,7 +6,7 @@ import pytest
 
 import voxao_cl as vx
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import plane, sphere_over_plane, sphere_over_plane_visibility, v_groove
+from voxao_cl.shapes import plane, sphere_over_plane, sphere_over_plane_visibility, v_groove
 
 
 def test_points_under_a_sphere_match_the_closed_form(runtime):

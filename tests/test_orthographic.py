@@ -10,7 +10,7 @@ from voxao_cl.camera import Camera
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.reference import reference_ao
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import plane, sphere_over_plane, sphere_over_plane_visibility
+from voxao_cl.shapes import plane, sphere_over_plane, sphere_over_plane_visibility
 
 from test_reference import se_ratio
 

@@ -57,7 +57,7 @@ def test_orbit_whose_first_view_is_empty(tmp_path, capsys):
 def test_empty_view_api_and_view_limited(runtime):
     import voxao_cl as vx
     from voxao_cl.camera import Camera
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     cam = Camera((0, 0, 5), (0, 0, 10), width=16, height=12)
     scene = vx.Scene(demo_scene(), resolution=16, device=runtime, view=cam)
     res = scene.render(cam)
@@ -120,7 +120,7 @@ def _forbid_work(monkeypatch):
     """Make loading a mesh or building a scene fail loudly: a refusal must come first."""
     def no_work(*args, **kwargs):
         raise AssertionError('work started before the outputs were checked')
-    monkeypatch.setattr('voxao_cl.scenes.demo_scene', no_work)
+    monkeypatch.setattr('voxao_cl.shapes.demo_scene', no_work)
     monkeypatch.setattr('voxao_cl.reference.reference_ao', no_work)
     monkeypatch.setattr('voxao_cl.mesh.load_mesh', no_work)
 

@@ -97,7 +97,7 @@ def test_a_small_work_group_limit_gives_the_same_images(runtime, capped):
     from voxao_cl.camera import Camera
     from voxao_cl.reference import reference_ao
     from voxao_cl.scene import Scene
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     cam = Camera.default_for_bounds(demo_scene().bounds, width=40, height=30)
     small_cam = Camera.default_for_bounds(demo_scene().bounds, width=8, height=6)
     out = {}
@@ -140,7 +140,7 @@ def test_compile_time_local_sizes_follow_the_built_kernels_limit(runtime, monkey
     from voxao_cl.camera import Camera
     from voxao_cl.gbuffer import render_gbuffer
     from voxao_cl.runtime import Runtime
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     rt = Runtime(context=runtime.context)
     monkeypatch.setattr(rt, 'kernel_work_group_size', lambda kernel: 16)
     kern, local = rt.fitted_kernel('unproject.cl', 'voxao_compact_pixels', 64,
@@ -161,7 +161,7 @@ def test_compile_time_local_sizes_follow_the_built_kernels_limit(runtime, monkey
 def test_item_build_leaves_the_group_kernels_and_their_local_arrays_out(runtime):
     from voxao_cl.ao import AOEstimator, AOSettings, GradientVolume
     from voxao_cl.voxels import voxelize
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     grid = voxelize(demo_scene(), 24, runtime=runtime)
     volume = GradientVolume(runtime, grid, 'buffer')
     est = AOEstimator(runtime, volume, AOSettings(radius_world=0.5, rings=16, sectors=16,
@@ -226,7 +226,7 @@ def test_a_gpu_spec_does_not_fall_back_to_a_simulator(monkeypatch):
 def test_render_names_the_device_and_its_platform(runtime):
     from voxao_cl.camera import Camera
     from voxao_cl.scene import Scene
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     res = Scene(demo_scene(), resolution=24, device=runtime).render(
         Camera.default_for_bounds(demo_scene().bounds, width=8, height=8))
     assert res.stats['device'] == runtime.name

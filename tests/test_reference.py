@@ -12,7 +12,7 @@ import pytest
 
 from conftest import shared_mesh
 from voxao_cl import Camera, VoxaoError, metrics
-from voxao_cl import scenes
+from voxao_cl import shapes
 from voxao_cl.bvh import BVH, Tracer
 from voxao_cl.cli import main
 from voxao_cl.mesh import Mesh, load_mesh
@@ -95,7 +95,7 @@ def test_sampler_is_cosine_weighted(runtime):
 # -- closed forms ----------------------------------------------------------------------------
 def test_sphere_over_plane_closed_form(runtime):
     a, h = 0.3, 0.6
-    mesh = scenes.sphere_over_plane(a=a, h=h, half_size=3.0, subdivisions=5)
+    mesh = shapes.sphere_over_plane(a=a, h=h, half_size=3.0, subdivisions=5)
     bvh = BVH(mesh)
     cam = Camera(eye=(0.9, 2.4, 1.6), target=(0.2, 0.0, 0.1), fov_deg=50, width=40, height=40)
     res = reference_ao(bvh, cam, radius=20.0, samples=256, runtime=runtime, progress=False)
@@ -105,7 +105,7 @@ def test_sphere_over_plane_closed_form(runtime):
     plane = gb.mask & (np.abs(pos[..., 1]) < 1e-5) & (gb.normal_world[..., 1] > 0.999)
     assert plane.sum() > 500
     d = np.hypot(pos[..., 0], pos[..., 2])[plane]
-    exact = scenes.sphere_over_plane_visibility(d, a=a, h=h)
+    exact = shapes.sphere_over_plane_visibility(d, a=a, h=h)
     ratio, zero_err = se_ratio(res.visibility[plane], exact, res.std_error[plane])
     assert ratio < 3.0, ratio
     assert zero_err < 0.02
@@ -116,12 +116,12 @@ def test_sphere_over_plane_closed_form(runtime):
 
 
 def test_sphere_over_plane_points_many_samples(runtime):
-    bvh = BVH(scenes.sphere_over_plane())
+    bvh = BVH(shapes.sphere_over_plane())
     d = np.linspace(0.0, 1.2, 7)
     pts = np.stack([d * 0.6, np.zeros_like(d), d * 0.8], 1)
     res = reference_points(bvh, pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)), radius=20.0,
                            samples=4096, runtime=runtime)
-    exact = scenes.sphere_over_plane_visibility(d)
+    exact = shapes.sphere_over_plane_visibility(d)
     ratio, _ = se_ratio(res.visibility, exact, res.std_error)
     assert ratio < 3.0
     assert np.all(np.abs(res.visibility - exact) < 4 * res.std_error + 1e-3)
@@ -129,7 +129,7 @@ def test_sphere_over_plane_points_many_samples(runtime):
 
 @pytest.mark.parametrize('scene', ['plane', 'sphere'])
 def test_unoccluded_scenes_are_white(runtime, scene):
-    mesh = scenes.plane(1.0) if scene == 'plane' else scenes.sphere(1.0, subdivisions=3)
+    mesh = shapes.plane(1.0) if scene == 'plane' else shapes.sphere(1.0, subdivisions=3)
     cam = Camera.default_for_bounds(mesh.bounds, 32, 32)
     res = reference_ao(mesh, cam, samples=64, runtime=runtime, progress=False)
     fg = np.isfinite(res.visibility)
@@ -173,7 +173,7 @@ def test_thin_sheets_both_sides(runtime):
 def test_single_sheet_seen_from_both_sides(runtime):
     """The normal flips to face the camera: from below, a ball above the sheet is hidden."""
     sheet = rectangle((-2, 0, -2), (4, 0, 0), (0, 0, 4))
-    ball = scenes.sphere(0.3, subdivisions=3, centre=(0.0, 0.5, 0.0))
+    ball = shapes.sphere(0.3, subdivisions=3, centre=(0.0, 0.5, 0.0))
     mesh = merge([sheet, (ball.vertices, ball.faces)], 'sheet_ball')
     above = Camera(eye=(0.0, 3.0, 0.01), target=(0, 0, 0), fov_deg=30, width=24, height=24)
     below = Camera(eye=(0.0, -3.0, 0.01), target=(0, 0, 0), fov_deg=30, width=24, height=24)
@@ -186,7 +186,7 @@ def test_single_sheet_seen_from_both_sides(runtime):
 
 # -- determinism and progressive runs ----------------------------------------------------------
 def test_deterministic_and_batch_independent(runtime):
-    bvh = BVH(scenes.sphere_over_plane(subdivisions=3))
+    bvh = BVH(shapes.sphere_over_plane(subdivisions=3))
     cam = Camera(eye=(0.9, 2.4, 1.6), target=(0.2, 0.0, 0.1), fov_deg=50, width=24, height=24)
     a = reference_ao(bvh, cam, radius=1.0, samples=100, seed=5, runtime=runtime)
     b = reference_ao(bvh, cam, radius=1.0, samples=100, seed=5, runtime=runtime,
@@ -199,7 +199,7 @@ def test_deterministic_and_batch_independent(runtime):
 
 
 def test_progressive_target_se_stops_early(runtime):
-    bvh = BVH(scenes.sphere_over_plane(subdivisions=3))
+    bvh = BVH(shapes.sphere_over_plane(subdivisions=3))
     cam = Camera(eye=(0.9, 2.4, 1.6), target=(0.2, 0.0, 0.1), fov_deg=50, width=24, height=24)
     res = reference_ao(bvh, cam, radius=1.0, samples=8192, target_se=0.01, runtime=runtime)
     assert res.stats['stopped'] == 'target'
@@ -215,7 +215,7 @@ def test_progressive_target_se_stops_early(runtime):
 
 
 def test_bad_arguments(runtime):
-    mesh = scenes.plane()
+    mesh = shapes.plane()
     with pytest.raises(VoxaoError):
         reference_points(mesh, [[0, 0, 0]], [[0, 1, 0], [0, 1, 0]], radius=1.0)
     with pytest.raises(VoxaoError):
@@ -308,7 +308,7 @@ def test_metrics_module_does_not_import_pyopencl():
 @pytest.fixture(scope='module')
 def scene_obj(tmp_path_factory):
     import trimesh
-    mesh = scenes.sphere_over_plane(subdivisions=3)
+    mesh = shapes.sphere_over_plane(subdivisions=3)
     path = tmp_path_factory.mktemp('scene') / 'sop.obj'
     trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(path)
     return str(path)

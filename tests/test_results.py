@@ -10,7 +10,7 @@ import pytest
 from voxao_cl import AOResult, FrameStats
 from voxao_cl.cli import main
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import demo_scene
+from voxao_cl.shapes import demo_scene
 
 
 def test_every_field_is_documented():

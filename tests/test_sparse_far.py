@@ -3,7 +3,7 @@ import numpy as np
 
 from voxao_cl.hybrid import far_sources
 from voxao_cl.scene import Scene
-from voxao_cl.scenes import sphere_over_plane
+from voxao_cl.shapes import sphere_over_plane
 
 
 def _plane_receivers(width, height):

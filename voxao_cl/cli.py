@@ -296,6 +296,7 @@ def main(argv=None):
     except KeyboardInterrupt as exc:
         for sig in previous:  # a second signal must not cut the cleanup short
             signal.signal(sig, signal.SIG_IGN)
+        _quiet_teardown()
         remove_temporaries()
         if isinstance(exc, Terminated):
             print(f'voxao: terminated by {signal.Signals(exc.signum).name}', file=sys.stderr)
@@ -312,6 +313,13 @@ def main(argv=None):
         remove_temporaries()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _quiet_teardown():
+    """After an interrupt, drop what objects cut short by the signal raise while they are
+    freed: a pytools cache interrupted inside its constructor fails in ``__del__``, and Python
+    would print that as a traceback under our one line (seen at 1 in ~50 random moments)."""
+    sys.unraisablehook = lambda unraisable: None
 
 
 def _describe(exc):

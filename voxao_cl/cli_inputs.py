@@ -13,7 +13,7 @@ from .files import OutputSet
 
 def _load_mesh_arg(path):
     from .mesh import load_mesh
-    from .scenes import demo_scene
+    from .shapes import demo_scene
     return demo_scene() if path is None else load_mesh(path)
 
 

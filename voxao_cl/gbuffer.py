@@ -375,6 +375,31 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
     """
     if not isinstance(camera, Camera):
         raise VoxaoError(f'gbuffer_from_depth needs a Camera, got {type(camera).__name__}')
+    d = _checked_depth(camera, depth, kind)
+    given_near, given_far = near, far
+    if kind in ('window', 'reverse'):
+        if near is None or (far is None and kind == 'window'):
+            raise VoxaoError(f'{kind} depth needs the near and far planes it was rendered with')
+        if far is None:
+            far = np.inf
+        check_near_far(near, far if np.isfinite(far) else near * 2)
+    dirs = camera.ray_directions()
+    fg, dist = _ray_distance(camera, d, kind, near, far, dirs)
+    near, far = _planes_from_data(dist * (dirs @ camera.basis()[2]), fg, near, far)
+    nrm = None if normals is None else _facing_normals(normals, dirs, fg)
+    return GBuffer(camera, near, far,
+                   stats={'source': f'depth:{kind}', 'foreground': int(fg.sum())},
+                   depth_kind=kind, depth_host=np.asarray(d, np.float32),
+                   depth_near=1.0 if given_near is None else given_near,
+                   depth_far=2.0 if given_far is None else given_far,
+                   mask=fg, distance=dist.astype(np.float32), normal_world=nrm, tri_id=None,
+                   object_id=None,
+                   # positions from the float64 distance (not the float32 copy kept)
+                   pos_world=camera.ray_origins() + np.where(fg, dist, np.nan)[..., None] * dirs)
+
+
+def _checked_depth(camera, depth, kind) -> np.ndarray:
+    """The depth as (H, W) float64, or a VoxaoError naming what is wrong with it."""
     if kind not in DEPTH_KINDS:
         raise VoxaoError(f'unknown depth kind {kind!r}; use one of {", ".join(DEPTH_KINDS)}')
     try:
@@ -385,32 +410,30 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
     if d.shape != shape:
         raise VoxaoError(f'depth shape {d.shape} does not match the camera\'s (height, width) '
                          f'{shape}')
-    given_near, given_far = near, far
-    if kind in ('window', 'reverse'):
-        if near is None or (far is None and kind == 'window'):
-            raise VoxaoError(f'{kind} depth needs the near and far planes it was rendered with')
-        if far is None:
-            far = np.inf
-        check_near_far(near, far if np.isfinite(far) else near * 2)
+    return d
+
+
+def _ray_distance(camera, d, kind, near, far, dirs):
+    """(foreground (H, W) bool, distance along each unit pixel ray (H, W) float64, inf on
+    background) of depth ``d`` of ``kind``. Background: non-finite depths, window depth >= 1,
+    other kinds <= 0, and anything that lands behind the eye."""
     finite = np.isfinite(d)
-    with np.errstate(invalid='ignore'):
-        if kind == 'window':
-            fg = finite & (d < 1.0)
-        else:
-            fg = finite & (d > 0.0)
-    dirs = camera.ray_directions()
-    _, _, f = camera.basis()
-    cos = dirs @ f
+    cos = dirs @ camera.basis()[2]
     with np.errstate(invalid='ignore', divide='ignore'):
+        fg = finite & ((d < 1.0) if kind == 'window' else (d > 0.0))
         if kind == 'distance':
             dist = d
         else:
-            z = view_z_from_depth(d, kind, near, far, camera.orthographic)
-            dist = z / cos
-    fg &= np.isfinite(dist) & (dist > 0)
-    dist = np.where(fg, dist, np.inf)
+            dist = view_z_from_depth(d, kind, near, far, camera.orthographic) / cos
+        fg &= np.isfinite(dist) & (dist > 0)
+    return fg, np.where(fg, dist, np.inf)
+
+
+def _planes_from_data(view_z, fg, near, far) -> tuple:
+    """Near and far planes: as given, else from the foreground's eye-space z (an infinite far
+    plane too), always far > near."""
     if fg.any():
-        z_fg = (dist * cos)[fg]
+        z_fg = view_z[fg]
         if near is None:
             near = float(z_fg.min()) * 0.99
         if far is None or not np.isfinite(far):
@@ -420,24 +443,18 @@ def gbuffer_from_depth(camera: Camera, depth, kind: str = 'window', near=None, f
         far = (near * 2.0) if (far is None or not np.isfinite(far)) else far
     if not (far > near):
         far = near * (1.0 + 1e-6) + 1e-12
-    nrm = None
-    if normals is not None:
-        nrm = np.asarray(normals, np.float64)
-        if nrm.shape != shape + (3,):
-            raise VoxaoError(f'normals shape {nrm.shape} does not match the camera\'s '
-                             f'{shape + (3,)}')
-        length = np.linalg.norm(nrm, axis=-1, keepdims=True)
-        with np.errstate(invalid='ignore', divide='ignore'):
-            nrm = nrm / length
-        nrm = np.where((nrm * dirs).sum(-1, keepdims=True) > 0, -nrm, nrm)
-        nrm = np.where(fg[..., None] & np.isfinite(nrm).all(-1, keepdims=True), nrm, np.nan)
-        nrm = nrm.astype(np.float32)
-    gb = GBuffer(camera, near, far, stats={'source': f'depth:{kind}', 'foreground': int(fg.sum())},
-                 depth_kind=kind, depth_host=np.asarray(d, np.float32),
-                 depth_near=1.0 if given_near is None else given_near,
-                 depth_far=2.0 if given_far is None else given_far,
-                 mask=fg, distance=dist.astype(np.float32), normal_world=nrm, tri_id=None,
-                 object_id=None,
-                 # positions from the float64 distance (not the float32 copy kept)
-                 pos_world=camera.ray_origins() + np.where(fg, dist, np.nan)[..., None] * dirs)
-    return gb
+    return near, far
+
+
+def _facing_normals(normals, dirs, fg) -> np.ndarray:
+    """User normals (H, W, 3) as float32 unit vectors facing the camera; NaN on background
+    and where a normal is unusable."""
+    nrm = np.asarray(normals, np.float64)
+    if nrm.shape != fg.shape + (3,):
+        raise VoxaoError(f'normals shape {nrm.shape} does not match the camera\'s '
+                         f'{fg.shape + (3,)}')
+    with np.errstate(invalid='ignore', divide='ignore'):
+        nrm = nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
+    nrm = np.where((nrm * dirs).sum(-1, keepdims=True) > 0, -nrm, nrm)
+    nrm = np.where(fg[..., None] & np.isfinite(nrm).all(-1, keepdims=True), nrm, np.nan)
+    return nrm.astype(np.float32)

@@ -120,13 +120,38 @@ class HybridEstimator(AOEstimator):
         own_pixel_list = pixel_list is None
         if own_pixel_list:
             pixel_list = cla.arange(queue, 0, max(n, 1), 1, dtype=np.int32)
-        storage, pyramid = self.volume.storage, self.volume.pyramid
-        nodes, tris = self.bvh.to_device(rt)
         bins = self.settings.rings * self.settings.sectors
         near_hits = cla.empty(queue, max(n, 1) * bins, np.uint8)
         stats['device_bytes_ao'] = occlusion.nbytes + work.nbytes + near_hits.nbytes + (
             pixel_list.nbytes if own_pixel_list else 0)
-        defines = self._defines(HYBRID_LOCAL_SIZE, pyramid.start_level(self.radius_vox, 1))
+        defines = self._defines(HYBRID_LOCAL_SIZE,
+                                self.volume.pyramid.start_level(self.radius_vox, 1))
+        launch_near, launch = self._launchers(
+            (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
+            eye_distance_world, stats)
+        stride = int(self.settings.far_stride)
+        if stride > 1 and image_width and not own_pixel_list:
+            self._run_sparse(pos_voxel, normal_list, n, pixel_list, int(image_width), stride,
+                             occlusion, work, stats, launch_near, near_hits, defines)
+        else:
+            run_in_chunks(rt, n, launch, stats)
+        totals = work_totals(rt, work, n)
+        stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
+                     nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
+                     near_rays=n * bins * int(self.settings.near_rays))
+        stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
+        return occlusion, stats
+
+    def _launchers(self, buffers, defines, eye_distance_world, stats):
+        """``(launch_near, launch)`` over receivers [k0, k0 + m) of the device ``buffers``
+        (positions, normals, pixel list, near hits, occlusion, work counters): the near rays
+        alone, or the near rays then the far field and combination, chained. Each waits for
+        its chunk, adds its kernel times to ``stats`` and returns milliseconds."""
+        rt = self.runtime
+        pos_voxel, normal_list, pixel_list, near_hits, occlusion, work = buffers
+        storage, pyramid = self.volume.storage, self.volume.pyramid
+        nodes, tris = self.bvh.to_device(rt)
+        bins = self.settings.rings * self.settings.sectors
         near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
         far = rt.kernel('hybrid.cl', 'voxao_ao_hybrid', **defines)
         near_local = rt.local_size(HYBRID_LOCAL_SIZE, near)  # clipped to the device and kernel
@@ -165,18 +190,7 @@ class HybridEstimator(AOEstimator):
             stats['near_ms'] += ms_near
             stats['far_ms'] += ms_far
             return ms_near + ms_far
-        stride = int(self.settings.far_stride)
-        if stride > 1 and image_width and not own_pixel_list:
-            self._run_sparse(pos_voxel, normal_list, n, pixel_list, int(image_width), stride,
-                             occlusion, work, stats, launch_near, near_hits, defines)
-        else:
-            run_in_chunks(rt, n, launch, stats)
-        totals = work_totals(rt, work, n)
-        stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
-                     nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
-                     near_rays=n * bins * int(self.settings.near_rays))
-        stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
-        return occlusion, stats
+        return launch_near, launch
 
     def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, width, stride, occlusion,
                     work, stats, launch_near, near_hits, defines):

@@ -98,6 +98,16 @@ def timed(fn, repeats, max_s=MAX_CONFIG_S):
     return out
 
 
+def timed_calls(call, repeats, max_s=MAX_CONFIG_S, key='wall_ms'):
+    """:func:`timed` over ``call()``, each result's ``stats[key]`` set to its wall time (ms)."""
+    def one():
+        t0 = time.perf_counter()
+        res = call()
+        res.stats[key] = 1e3 * (time.perf_counter() - t0)
+        return res
+    return timed(one, repeats, max_s)
+
+
 def _median(values):
     values = [v for v in values if v is not None and np.isfinite(v)]
     return float(statistics.median(values)) if values else float('nan')
@@ -127,7 +137,7 @@ def _count(plan, views, radii):
 def _load_meshes(meshes):
     """Mesh objects, named after their files; None: the built-in demo scene."""
     from .mesh import as_mesh, load_mesh
-    from .scenes import demo_scene
+    from .shapes import demo_scene
     loaded = []
     for m in (meshes or [None]):
         if m is None:
@@ -373,12 +383,7 @@ def screen_config(name, p, gb, bvh, radius_world, rt, repeats, max_config_s):
     runner, config = entry.resolve()(runtime=rt, **options), entry.sweep_label.format(**options)
     runner.run(gb, radius_world)  # warm-up
 
-    def one():
-        t0 = time.perf_counter()
-        res = runner.run(gb, radius_world)
-        res.stats['wall_ms'] = 1e3 * (time.perf_counter() - t0)
-        return res
-    runs = timed(one, repeats, max_config_s)
+    runs = timed_calls(lambda: runner.run(gb, radius_world), repeats, max_config_s)
     ao = _median([r.stats['ao_ms'] for r in runs])
     gbuf = float(gb.stats.get('gbuffer_ms', float('nan')))
     wall = _median([r.stats['wall_ms'] for r in runs])
@@ -400,13 +405,10 @@ def raytrace_config(name, p, gb, bvh, radius_world, rt, repeats, max_config_s):
                          radius=radius_world, samples=PER_ITEM, runtime=rt)
         rt._bench_rt_warm = True
 
-    def one():
-        t0 = time.perf_counter()
-        res = reference_ao(bvh, gb.camera, radius=radius_world, samples=spp,
-                           seed=RAYTRACE_SEED, runtime=rt, gbuffer=gb, progress=False)
-        res.stats['call_ms'] = 1e3 * (time.perf_counter() - t0)
-        return res
-    runs = timed(one, repeats, max_config_s)
+    runs = timed_calls(lambda: reference_ao(bvh, gb.camera, radius=radius_world, samples=spp,
+                                            seed=RAYTRACE_SEED, runtime=rt, gbuffer=gb,
+                                            progress=False),
+                       repeats, max_config_s, key='call_ms')
     ms = _median([r.stats['ms'] for r in runs])
     gbuf = float(gb.stats.get('gbuffer_ms', float('nan')))
     call = _median([r.stats['call_ms'] for r in runs])

@@ -58,7 +58,7 @@ def face_normals_image(mesh, face):
 
 def main(argv=None):
     from voxao_cl import Scene, load_mesh, save_png
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('mesh', nargs='?', help='mesh file (default: the built-in demo scene)')
     p.add_argument('--size', type=int, default=512)

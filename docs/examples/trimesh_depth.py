@@ -35,7 +35,7 @@ def trimesh_frame(tm_scene):
 def main(argv=None):
     import trimesh
     from voxao_cl import Camera, Scene, load_mesh, save_png
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('mesh', nargs='?', help='mesh file (default: the built-in demo scene)')
     p.add_argument('--size', default='160x120')

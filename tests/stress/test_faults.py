@@ -132,7 +132,7 @@ def test_large_group_with_little_local_memory_is_clipped(runtime, monkeypatch, r
     and give the item schedule's AO."""
     from voxao_cl.runtime import Runtime
     from voxao_cl.scene import Scene
-    from voxao_cl.scenes import demo_scene
+    from voxao_cl.shapes import demo_scene
     from voxao_cl.stress.checks import render_checked
     small = Runtime(context=runtime.context)
     monkeypatch.setattr(small, 'properties', dict(small.properties, local_mem_bytes=48 * 1024))

@@ -11,7 +11,7 @@ import pytest
 from voxao_cl import numpy_ref
 from voxao_cl.ao import AOEstimator, AOSettings, GradientVolume, Unprojector
 from voxao_cl.camera import Camera, depth_from_view_z
-from voxao_cl.scenes import demo_scene, sphere
+from voxao_cl.shapes import demo_scene, sphere
 from voxao_cl.voxels import VolumeStorage, VoxelGrid, triangles_voxel, voxelize, \
     voxelize_surface_numpy
 
@@ -245,7 +245,7 @@ def test_seen_air_seed_count(strict):
     """cl/unproject.cl voxao_count_fill_seeds inside a room: at least the host's count."""
     from voxao_cl.freespace import SEED_BACKOFF_VOX, seed_points
     from voxao_cl.gbuffer import render_gbuffer
-    from voxao_cl.scenes import room, room_camera
+    from voxao_cl.shapes import room, room_camera
     from voxao_cl.unproject import count_fill_seeds
     mesh, cam = room(), room_camera(12, 9)
     grid = voxelize(mesh, 16, solid=True, runtime=strict)

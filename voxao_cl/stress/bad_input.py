@@ -13,7 +13,7 @@ def api_cases(scene, cam, rt):
     from ..camera import Camera
     from ..runtime import Runtime
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     depth = np.full((12, 16), 0.5, np.float32)
     return [
         ('missing kernel file', lambda: Runtime(context=rt.context).program('nope.cl'),
@@ -50,7 +50,7 @@ def api_misuse_cases(scene, cam, rt):
     from ..gbuffer import render_gbuffer
     from ..mesh import Mesh
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
     other = Scene(demo_scene(), resolution=8, device=rt)
     released = Scene(demo_scene(), resolution=8, device=rt)
@@ -97,7 +97,7 @@ def api_misuse_cases(scene, cam, rt):
 def case_bad_input(runtime=None, full=False, mesh_dir=None):
     """Bad input at the Python API: a VoxaoError with one clear line for each misuse."""
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     scene = Scene(demo_scene(), resolution=16, device=rt)
     cam = scene.default_camera(16, 12)

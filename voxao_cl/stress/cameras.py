@@ -12,7 +12,7 @@ def case_camera(runtime=None, full=False, mesh_dir=None):
     degrees: invariants."""
     from ..camera import Camera
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     scene = Scene(demo_scene(), resolution=48 if full else 32, device=rt)
     px = 48 if full else 32

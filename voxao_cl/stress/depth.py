@@ -72,7 +72,7 @@ def case_depth(runtime=None, full=False, mesh_dir=None):
     from .. import numpy_ref
     from ..gbuffer import render_gbuffer
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     res, px = (256, 128) if full else (128, 64)
     scene = Scene(demo_scene(), resolution=res, device=rt)

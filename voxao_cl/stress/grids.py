@@ -129,7 +129,7 @@ def case_grids(runtime=None, full=False, mesh_dir=None):
     """Grids 1, 2 and 3 voxels wide, non-cubic (512x8x512), non-power-of-two, and the
     largest the device allows (one larger: a clear error)."""
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     rng = np.random.default_rng(4)
     rows = [small_grid_row(rt, n, rng) for n in (1, 2, 3)]

@@ -115,7 +115,7 @@ def case_meshes(runtime=None, full=False, mesh_dir=None):
     open surface (the bunny, read from ``mesh_dir``), a single triangle, a million
     triangles."""
     from ..camera import Camera
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     res, px = (64, 48) if full else (40, 32)
     demo = demo_scene()

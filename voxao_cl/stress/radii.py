@@ -12,7 +12,7 @@ def case_radii(runtime=None, full=False, mesh_dir=None):
     """Radius below a voxel and beyond the whole grid: invariants, and the exact variants
     agree (a neighbourhood larger than the grid is clipped, not wrapped)."""
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     mesh = demo_scene()
     res = 48 if full else 32

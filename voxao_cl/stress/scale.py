@@ -67,7 +67,7 @@ def case_scale(runtime=None, full=False, mesh_dir=None):
     """The same scene scaled by 1e-4 and 1e4 and moved 1e5 away: G-buffer, unprojection, AO
     and the ray-traced reference must not depend on the units."""
     from ..camera import Camera
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     res, px = (64, 96) if full else (32, 48)
     base_mesh = demo_scene()

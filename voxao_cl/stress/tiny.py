@@ -80,7 +80,7 @@ def grazing_rows(rt, full):
     from ..camera import Camera
     from ..gbuffer import render_gbuffer
     from ..scene import Scene
-    from ..scenes import plane
+    from ..shapes import plane
     scene = Scene(plane(1.0, thickness=0.04), resolution=48 if not full else 96, radius=0.3,
                   device=rt)
     rows = []

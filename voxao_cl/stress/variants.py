@@ -42,7 +42,7 @@ def case_variants(runtime=None, full=False, mesh_dir=None):
     sum's."""
     from ..reference import reference_ao
     from ..scene import Scene
-    from ..scenes import demo_scene
+    from ..shapes import demo_scene
     rt = runtime_for(runtime)
     res, px = (64, 48) if full else (40, 32)
     methods = ('binned',) if not full else ('binned', 'formfactor')

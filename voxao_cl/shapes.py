@@ -1,4 +1,4 @@
-"""Scenes the project generates itself (trimesh.creation): the built-in demo and the
+"""Shapes the project generates itself (trimesh.creation): the built-in demo scene and the
 analytic test scenes with closed-form AO. All in arbitrary world units, y up."""
 from __future__ import annotations
 
@@ -122,7 +122,7 @@ def write_demo(path) -> None:
     demo_scene().to_trimesh().export(path)
 
 
-if __name__ == '__main__':  # python -m voxao_cl.scenes data/demo_scene.obj
+if __name__ == '__main__':  # python -m voxao_cl.shapes data/demo_scene.obj
     import sys
     write_demo(sys.argv[1] if len(sys.argv) > 1 else 'demo_scene.obj')
 
