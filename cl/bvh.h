@@ -189,31 +189,28 @@ inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const f
     int hit = -1;
     float bu = 0.0f, bv = 0.0f;
     for (;;) {
-        const voxao_children c = voxao_bvh_children(nodes, node, &r, tmin, t);
-        const int lref = c.lref, lcnt = c.lcnt, rref = c.rref, rcnt = c.rcnt;
-        const float tl = c.tl, tr = c.tr;
-        int hl = c.hl, hr = c.hr;
-        if (hl && lcnt > 0) {
-            hit = voxao_leaf_closest(tris, &r, lref, lcnt, tmin, &t, &bu, &bv, hit);
-            hl = 0;
+        voxao_children c = voxao_bvh_children(nodes, node, &r, tmin, t);
+        if (c.hl && c.lcnt > 0) {
+            hit = voxao_leaf_closest(tris, &r, c.lref, c.lcnt, tmin, &t, &bu, &bv, hit);
+            c.hl = 0;
         }
-        if (hr && rcnt > 0 && tr <= t) {
-            hit = voxao_leaf_closest(tris, &r, rref, rcnt, tmin, &t, &bu, &bv, hit);
-            hr = 0;
+        if (c.hr && c.rcnt > 0 && c.tr <= t) {
+            hit = voxao_leaf_closest(tris, &r, c.rref, c.rcnt, tmin, &t, &bu, &bv, hit);
+            c.hr = 0;
         }
         /* inner children still worth visiting (t may have shrunk on a leaf) */
-        int gl = hl && lcnt == 0 && tl <= t;
-        int gr = hr && rcnt == 0 && tr <= t;
+        int gl = c.hl && c.lcnt == 0 && c.tl <= t;
+        int gr = c.hr && c.rcnt == 0 && c.tr <= t;
         if (gl && gr) {
-            int left_first = tl <= tr;
-            stack[sp] = left_first ? rref : lref;
-            stack_t[sp] = left_first ? tr : tl;
+            int left_first = c.tl <= c.tr;
+            stack[sp] = left_first ? c.rref : c.lref;
+            stack_t[sp] = left_first ? c.tr : c.tl;
             ++sp;
-            node = left_first ? lref : rref;
+            node = left_first ? c.lref : c.rref;
         } else if (gl) {
-            node = lref;
+            node = c.lref;
         } else if (gr) {
-            node = rref;
+            node = c.rref;
         } else {
             node = -1;
             while (sp > 0) {
@@ -280,26 +277,23 @@ inline int voxao_bvh_any_from(__global const float4 *nodes, __global const float
     int sp = 0;
     int node = root;
     for (;;) {
-        const voxao_children c = voxao_bvh_children(nodes, node, &r, tmin, tmax);
-        const int lref = c.lref, lcnt = c.lcnt, rref = c.rref, rcnt = c.rcnt;
-        const float tl = c.tl, tr = c.tr;
-        int hl = c.hl, hr = c.hr;
-        if (hl && lcnt > 0) {
-            if (voxao_leaf_any(tris, &r, lref, lcnt, tmin, tmax)) return 1;
-            hl = 0;
+        voxao_children c = voxao_bvh_children(nodes, node, &r, tmin, tmax);
+        if (c.hl && c.lcnt > 0) {
+            if (voxao_leaf_any(tris, &r, c.lref, c.lcnt, tmin, tmax)) return 1;
+            c.hl = 0;
         }
-        if (hr && rcnt > 0) {
-            if (voxao_leaf_any(tris, &r, rref, rcnt, tmin, tmax)) return 1;
-            hr = 0;
+        if (c.hr && c.rcnt > 0) {
+            if (voxao_leaf_any(tris, &r, c.rref, c.rcnt, tmin, tmax)) return 1;
+            c.hr = 0;
         }
-        if (hl && hr) {
-            int left_first = tl <= tr;
-            stack[sp++] = left_first ? rref : lref;
-            node = left_first ? lref : rref;
-        } else if (hl) {
-            node = lref;
-        } else if (hr) {
-            node = rref;
+        if (c.hl && c.hr) {
+            int left_first = c.tl <= c.tr;
+            stack[sp++] = left_first ? c.rref : c.lref;
+            node = left_first ? c.lref : c.rref;
+        } else if (c.hl) {
+            node = c.lref;
+        } else if (c.hr) {
+            node = c.rref;
         } else {
             if (sp == 0) break;
             node = stack[--sp];
