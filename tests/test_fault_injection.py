@@ -67,6 +67,10 @@ def _env():
 
 def test_signals_at_random_moments_leave_an_old_or_new_set(runtime, tmp_path):
     ref = _layout(tmp_path / 'ref')
+    # the first run may compile the kernels (a fresh HOME has no PoCL cache); the trials
+    # run warm, so time a warm run, or the random moments fall after most trials have ended
+    subprocess.run(_command(_layout(tmp_path / 'warm')), capture_output=True, env=_env(),
+                   timeout=600, cwd=HERE)
     t0 = time.perf_counter()
     done = subprocess.run(_command(ref), capture_output=True, env=_env(), timeout=600, cwd=HERE)
     duration = time.perf_counter() - t0
