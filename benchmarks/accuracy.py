@@ -26,7 +26,7 @@ from voxao_cl.baselines import GTAO
 from voxao_cl.refcache import cached_reference, mesh_hash
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
-from voxao_cl.report import save_figure, subplots, table, write_json, write_text
+from voxao_cl.report import save_figure, subplots, table, write_results
 from voxao_cl.shapes import demo_scene
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -159,11 +159,10 @@ def main(argv=None):
         r, _ = run_mesh(name, mesh, configs, a.size, a.cache, a.ref_se, image_dir,
                         lambda s: print(s, flush=True))
         rows += r
-    write_json(os.path.join(a.out, 'accuracy.json'),
-               dict(device=device, size=a.size, configs=dict(configs), rows=rows))
     md = markdown(rows)
-    write_text(os.path.join(a.out, 'accuracy.md'),
-               f'Device: {device}; {a.size}x{a.size}, default views, R = 0.1 diagonal.\n\n' + md)
+    write_results(a.out, 'accuracy', dict(device=device, size=a.size, configs=dict(configs),
+                                          rows=rows),
+                  f'Device: {device}; {a.size}x{a.size}, default views, R = 0.1 diagonal.\n\n' + md)
     print(md)
     return 0
 

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from voxao_cl import load_mesh
-from voxao_cl.report import table, write_json, write_text
+from voxao_cl.report import table, write_results
 from voxao_cl.runtime import Runtime, choose_device, device_properties
 from voxao_cl.scene import Scene
 from voxao_cl.shapes import demo_scene
@@ -97,10 +97,8 @@ def main(argv=None):
               f'({device_properties(device)["platform"]})', file=sys.stderr)
         for label, mesh in meshes:
             rows.append(time_mesh(label, mesh, runtime, sizes, args.repeats))
-    os.makedirs(args.out, exist_ok=True)
-    write_json(os.path.join(args.out, 'gpu_timing.json'), rows)
     text = markdown(rows)
-    write_text(os.path.join(args.out, 'gpu_timing.md'), text)
+    write_results(args.out, 'gpu_timing', rows, text)
     print(text)
     return 0
 

@@ -33,8 +33,7 @@ import numpy as np
 
 import voxao_cl as vx
 from voxao_cl.refcache import cached_reference, mesh_hash
-from voxao_cl.report import fmt, table, write_text
-from voxao_cl.files import write_json
+from voxao_cl.report import fmt, table, write_results
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
 
@@ -134,10 +133,10 @@ def main(argv=None):
                           lambda s: print(s, flush=True))
     data = dict(device=vx.get_runtime().name, size=a.size, repeats=a.repeats,
                 configs=[[c, kw] for c, kw in configs], rows=rows)
-    print(markdown(data))
+    md = markdown(data)
+    print(md)
     if a.out:
-        write_json(os.path.join(a.out, 'levers.json'), data)
-        write_text(os.path.join(a.out, 'levers.md'), markdown(data))
+        write_results(a.out, 'levers', data, md)
     return 0
 
 

@@ -461,11 +461,9 @@ def main(argv=None):
             res['radius'] = radius_sweep(scene, cam, a.repeats, log)
     finally:
         pool.close()
-    os.makedirs(a.out, exist_ok=True)
-    from voxao_cl.report import write_json, write_text
-    write_json(os.path.join(a.out, 'vs_embree.json'), res)
+    from voxao_cl.report import write_results
     md = markdown(res)
-    write_text(os.path.join(a.out, 'vs_embree.md'), md)
+    write_results(a.out, 'vs_embree', res, md)
     print(md)
     return 0
 

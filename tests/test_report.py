@@ -48,3 +48,12 @@ def test_docs_hold_the_blocks_their_scripts_fill():
         sys.path.remove(str(ROOT / 'benchmarks'))
     assert set(skipping_report.SECTIONS) <= _blocks('skipping.md')
     assert {'regenerate', 'setup', 'result', 'tables', 'embree'} <= _blocks('benchmarks.md')
+
+
+def test_write_results_writes_the_json_and_markdown_pair(tmp_path):
+    import json
+    from voxao_cl.report import write_results
+    paths = write_results(tmp_path / 'out', 'bench', {'x': float('nan'), 'n': 2}, '| a |\n')
+    assert paths == (str(tmp_path / 'out' / 'bench.json'), str(tmp_path / 'out' / 'bench.md'))
+    assert json.loads((tmp_path / 'out' / 'bench.json').read_text()) == {'x': None, 'n': 2}
+    assert (tmp_path / 'out' / 'bench.md').read_text() == '| a |\n'

@@ -3,7 +3,7 @@
 Markdown: :func:`fmt` (a number or '-'), :func:`table` (a pipe table), :func:`verdict`
 (a target met or not), :func:`fill_sections` (generated blocks inside a hand-written doc),
 :func:`write_text`. Data: :func:`write_json` and :func:`write_csv` (NaN written as null /
-empty). Figures: :func:`figures_available`, :func:`pyplot` (matplotlib, headless),
+empty); :func:`write_results` (a benchmark's JSON and Markdown side by side). Figures: :func:`figures_available`, :func:`pyplot` (matplotlib, headless),
 :func:`subplots`, :func:`save_figure`. Files are written through
 :func:`voxao_cl.files.atomic_path`: a run that fails leaves the previous file whole.
 """
@@ -77,6 +77,15 @@ def write_text(path, text) -> str:
         with open(tmp, 'w') as fh:
             fh.write(text.rstrip('\n') + '\n')
     return os.fspath(path)
+
+
+def write_results(folder, name, data, markdown) -> tuple:
+    """A benchmark's results: ``folder/name.json`` (``data``) and ``folder/name.md``
+    (``markdown``), the folder created; returns the two paths."""
+    os.makedirs(folder, exist_ok=True)
+    json_path = os.path.join(folder, f'{name}.json')
+    write_json(json_path, data)
+    return json_path, write_text(os.path.join(folder, f'{name}.md'), markdown)
 
 
 def write_csv(path, rows, first=()) -> str:
