@@ -162,7 +162,7 @@ def test_near_rays_below_their_shared_start_node_hit_as_from_the_root(runtime):
     import pyopencl as cl
     any_both = cl.Kernel(runtime.build(spliced_source('near_start_test.cl',
                                                       source=NEAR_START_KERNEL),
-                                       'near_start_test.cl', **bvh.program_defines()),
+                                       'near_start_test.cl'),
                          'any_both')
     nodes, tris = bvh.to_device(runtime)
     q = runtime.queue

@@ -209,9 +209,6 @@ class BVH:
         """World points (..., 3) to the float32 local frame (subtracting in float64)."""
         return (np.asarray(points_world, np.float64) - self.origin_world).astype(np.float32)
 
-    def program_defines(self) -> dict:
-        return {'VOXAO_BVH_STACK_SIZE': STACK_SIZE}
-
     def __repr__(self):
         return (f'BVH({self.mesh.name!r}: {self.triangle_count} triangles, {self.node_count} '
                 f'inner nodes, depth {self.depth}, built in {self.build_ms:.0f} ms)')
@@ -271,7 +268,7 @@ class Tracer:
         import pyopencl as cl
         rt = self.runtime
         nodes, tris = self.bvh.to_device(rt)
-        kern = rt.kernel(TRACE_FILE, name, **self.bvh.program_defines())
+        kern = rt.kernel(TRACE_FILE, name)
         local = rt.local_size(TRACE_LOCAL, kern)
         mf = cl.mem_flags
         n = len(ro)

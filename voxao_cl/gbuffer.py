@@ -272,7 +272,7 @@ def trace_primary_device(bvh, camera: Camera, runtime=None) -> dict:
            'tri_id': cla.empty(rt.queue, n, np.int32),
            'normal': cla.empty(rt.queue, (n, 4), np.float32),
            'pos': cla.empty(rt.queue, (n, 4), np.float32)}
-    kern = rt.kernel(TRACE_FILE, 'voxao_primary', **bvh.program_defines())
+    kern = rt.kernel(TRACE_FILE, 'voxao_primary')
     local = rt.local_shape(PRIMARY_LOCAL, kern)
     out['event'] = rt.launch(kern, (w, h), local, nodes, tris, np.int32(w), np.int32(h), eye,
                              right_s, up_s, forward, np.float32(0.0), np.float32(np.inf),

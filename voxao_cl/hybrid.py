@@ -94,8 +94,7 @@ class HybridEstimator(AOEstimator):
         d['VOXAO_FAR_KAPPA'] = self.kappa
         far_start = max(0.0, self.settings.near_radius_vox - self.settings.near_overlap_vox)
         d.update(VOXAO_FAR_START=float(far_start),
-                 VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
-                 **self.bvh.program_defines())
+                 VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays))
         return d
 
     def eps_world(self, eye_distance_world: float) -> float:

@@ -207,7 +207,7 @@ class _Launcher:
         self.nodes, self.tris = bvh.to_device(rt)
         self.b_pts = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
         self.b_nrm = cl.Buffer(rt.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nrm)
-        self.kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_ao', **bvh.program_defines())
+        self.kern = rt.kernel(REFERENCE_FILE, 'voxao_reference_ao')
         self.local = rt.local_size(REFERENCE_LOCAL, self.kern)
         # beyond float32 a radius is infinite for the rays (every hit counts), not an overflow
         self.ray_radius = np.float32(min(radius, float(np.finfo(np.float32).max)))
