@@ -78,7 +78,9 @@ class GBuffer:
         self.stats = dict(stats or {})
         self.runtime = runtime
         self.depth_dev, self.normal_dev, self.tri_dev = depth_dev, normal_dev, tri_dev
-        self.depth_kind, self.depth_near, self.depth_far = depth_kind, depth_near, depth_far
+        self.depth_kind = depth_kind
+        self.depth_near = 1.0 if depth_near is None else depth_near
+        self.depth_far = 2.0 if depth_far is None else depth_far
         self._depth_host = depth_host  # the user's depth (float32) to upload, if any
         self._face_objects = face_objects
         self._host = {}
@@ -92,8 +94,6 @@ class GBuffer:
         self.shade_normals = None
         #: (H, W, 3) host positions the seen-air carving seeds from, when not pos_world
         self.seed_pos_world = None
-        self.depth_near = 1.0 if depth_near is None else depth_near
-        self.depth_far = 2.0 if depth_far is None else depth_far
 
     # -- host arrays, lazily ---------------------------------------------------------------
     def __getattr__(self, name):
