@@ -18,7 +18,8 @@
 
 #if VOXAO_SKIP
 #define VOXAO_PYRAMID_PARAMS , __global const int4 *levels, __global const float4 *oct_vec, \
-                             __global const float4 *oct_pos, __global const uint *count
+                             __global const float4 *oct_pos, __global const uint *count, \
+                             __global const uint *elem_first, __global const float4 *elem
 #else
 #define VOXAO_PYRAMID_PARAMS
 #endif
@@ -80,7 +81,8 @@ VOXAO_ENTRY void voxao_ao(__global const float4 *pos_voxel, __global const float
     if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
 #if VOXAO_SKIP
-        mine = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+        mine = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, elem_first, elem,
+                              x, n, t, b,
                               (float3)(0.0f), radius, lo, hi, first, stride, sum, comp);
 #else
         mine.x = voxao_sum_box(elements, dims, x, n, t, b, (float3)(0.0f), radius, lo, hi,

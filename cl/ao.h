@@ -304,51 +304,44 @@ inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const f
     }
 }
 
-/* Exact speed-ups, switchable only so benchmarks/levers.py can time them against the
- * kernels without them: the occupancy bits below, and no empty child pushed (sum_tree). */
+/* An exact speed-up, switchable only so benchmarks/levers.py can time it against the kernels
+ * without it: no empty child pushed (sum_tree). */
 #ifndef VOXAO_PUSH_CHECK
 #define VOXAO_PUSH_CHECK 1
 #endif
-#ifndef VOXAO_OCCUPANCY_BITS
-#define VOXAO_OCCUPANCY_BITS 1
-#endif
 
-/* As voxao_sum_box over the part [lo, hi] of the level-0 brick `node` whose first voxel is
- * origin, reading only the voxels its occupancy bits (pyramid.cl, the w lanes of oct_pos)
- * mark as holding an element; the same terms in the same order, so the same sums. Why: on
- * a surface brick most voxels are empty or interior (spot: 59% of the voxels the rows
- * reached), and reading them was about 40% of the far field's time. Returns the reads. */
-inline uint voxao_sum_brick(VOXAO_H4_VOLUME elements, int4 dims, __global const float4 *oct_pos,
-                            int node, int4 origin, float3 x, float3 n, float3 t, float3 b,
-                            float3 lift, float radius, int4 lo, int4 hi, float *sum,
-                            float *comp) {
-    uint reads = 0;
-    for (int z = lo.z; z <= hi.z; ++z) {
-        const uint slice = (uint)oct_pos[VOXAO_GROUPS * node + (z - origin.z)].w;
-        if (slice == 0u) continue;
-        for (int y = lo.y; y <= hi.y; ++y) {
-            const uint row = (slice >> (4 * (y - origin.y))) & 0xFu;
-            int i0, i1;
-            if (row == 0u || !voxao_row_range(x, n, radius, y, z, lo, hi, &i0, &i1)) continue;
-            for (int i = i0; i <= i1; ++i) {
-                if (((row >> (i - origin.x)) & 1u) == 0u) continue;
-                const float4 e = voxao_read_h4(elements, (int4)(i, y, z, 0), dims);
-                ++reads;
-                if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
-                const float3 d = voxao_element_position((int4)(i, y, z, 0), e) - x;
-                voxao_add_element(d, e.xyz, n, t, b, lift, sum, comp);
-            }
-        }
+/* As voxao_sum_box over the level-0 brick `brick` (its index among the bricks) whose first
+ * voxel is origin, from the brick's element list (cl/pyramid.cl): every element whose voxel
+ * centre lies within the radius of x and strictly above the tangent slab, as the row ranges
+ * of voxao_sum_box select them (up to the rounding at the sphere's edge), in the same order.
+ * Why: scanning the brick's voxels, their occupancy and their rows was about a third of the
+ * far field's time, and working out each element's position from its half floats a good part
+ * of the rest. Returns the elements read. */
+inline uint voxao_sum_brick(__global const uint *elem_first, __global const float4 *elem,
+                            int brick, int4 origin, float3 x, float3 n, float3 t, float3 b,
+                            float3 lift, float radius, float *sum, float *comp) {
+    const uint j0 = elem_first[brick], j1 = elem_first[brick + 1];
+    const float3 base = convert_float3(origin.xyz) + 0.5f - x; /* centre of voxel 0, from x */
+    for (uint j = j0; j < j1; ++j) {
+        const float4 p = elem[2 * j];
+        const int slot = as_int(p.w) ^ VOXAO_LIST_TAG;
+        const float3 centre = base + (float3)((float)(slot % VOXAO_BRICK),
+                                              (float)((slot / VOXAO_BRICK) % VOXAO_BRICK),
+                                              (float)(slot / (VOXAO_BRICK * VOXAO_BRICK)));
+        if (dot(centre, centre) > radius * radius || dot(n, centre) <= VOXAO_TANGENT_SLAB)
+            continue;
+        voxao_add_element(p.xyz - x, elem[2 * j + 1].xyz, n, t, b, lift, sum, comp);
     }
-    return reads;
+    return j1 - j0;
 }
 
 /* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
 inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const int4 *levels,
                             __global const float4 *oct_vec, __global const float4 *oct_pos,
-                            __global const uint *count, float3 x, float3 n, float3 t, float3 b,
-                            float3 lift, float radius, int4 lo, int4 hi, int first, int step, float *sum,
-                            float *comp) {
+                            __global const uint *count, __global const uint *elem_first,
+                            __global const float4 *elem, float3 x, float3 n, float3 t, float3 b,
+                            float3 lift, float radius, int4 lo, int4 hi, int first, int step,
+                            float *sum, float *comp) {
     uint4 work = (uint4)(0u);
     const int start_size = VOXAO_BRICK << VOXAO_START_LEVEL;
     const int4 s_lo = lo / start_size, s_hi = hi / start_size;
@@ -390,16 +383,8 @@ inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const 
                 continue;
             }
             if (level == 0) {
-#if VOXAO_BRICK == 4 && VOXAO_GROUPS >= 4
-                if (VOXAO_OCCUPANCY_BITS) {
-                    work.x += voxao_sum_brick(elements, dims, oct_pos, info.w + idx, box_lo, x,
-                                              n, t, b, lift, radius, max(box_lo, lo),
-                                              min(box_hi, hi), sum, comp);
-                    continue;
-                }
-#endif
-                work.x += voxao_sum_box(elements, dims, x, n, t, b, lift, radius, max(box_lo, lo),
-                                        min(box_hi, hi), 0, 1, sum, comp);
+                work.x += voxao_sum_brick(elem_first, elem, idx, box_lo, x, n, t, b, lift,
+                                          radius, sum, comp);
                 continue;
             }
             const int4 ci = levels[level - 1];

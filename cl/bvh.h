@@ -302,6 +302,93 @@ inline int voxao_bvh_any_from(__global const float4 *nodes, __global const float
     return 0;
 }
 
+/* Can a ray from org of elevation (dot(dir, up) / |dir|) at least min_elevation and length
+ * below reach meet anything in a region whose highest point is `top` above org along up (at
+ * least -below) and whose nearest point is dist from org? The ray's points at distance d from
+ * org lie min_elevation d or more above it. Margins of 0.1% cover the rounding. */
+inline int voxao_rays_reach(float top, float dist, float below, float reach,
+                            float min_elevation) {
+    return top >= -below && dist < reach && top + below >= 0.999f * min_elevation * dist;
+}
+
+/* Which of n_rays rays from one origin meet a triangle with 0 < t < tmax (bit j of the result
+ * for ray j, n_rays <= 64): one traversal of the tree below root for all of them, where
+ * voxao_bvh_any_from would descend once per ray. Every direction must lie in the closed
+ * half-space dot(dir, up) >= 0 (a hemisphere of rays around `up`, unit); elevation[j] is
+ * dot(dir_j, up) / |dir_j|; reach bounds every ray's segment (tmax |dir| plus rounding).
+ *
+ * Why: from a receiver on the surface most short rays meet nothing (67-99% of the hybrid's
+ * receivers on the nine benchmark scenes have no near hit at all), and whether anything can
+ * be hit is decided per node and per triangle rather than per ray: a node or triangle is
+ * passed over, for every ray at once, when no ray can reach it (voxao_rays_reach): farther
+ * than reach, wholly below the plane at height -below (every point of a ray has height >= 0,
+ * so with `below` far above the rounding of the coordinates the watertight test rejects such
+ * a triangle), or lower than the shallowest ray rises over its distance. A triangle left is
+ * tested against each ray not yet hit that is shallow enough for it, in the same voxao_tri_hit
+ * as voxao_bvh_any_from, so the hits are the same, ray for ray. */
+inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const float4 *tris,
+                                int root, float3 org, float3 up, float below, float reach,
+                                const voxao_ray *rays, const float *elevation, int n_rays,
+                                float tmax) {
+    const ulong all_rays = n_rays >= 64 ? ~0ul : ((1ul << n_rays) - 1ul);
+    float min_elevation = 1.0f;
+    for (int j = 0; j < n_rays; ++j) min_elevation = min(min_elevation, elevation[j]);
+    min_elevation = max(min_elevation, 0.0f);
+    ulong hit = 0ul;
+    int stack[VOXAO_BVH_STACK_SIZE];
+    int sp = 0;
+    stack[sp++] = root;
+    while (sp > 0 && hit != all_rays) {
+        const int node = stack[--sp];
+        for (int side = 0; side < 2; ++side) {
+            const float4 b0 = nodes[4 * node + 2 * side], b1 = nodes[4 * node + 2 * side + 1];
+            const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
+            if (cnt < 0) continue;
+            /* the box corner highest along up, and the box's nearest point */
+            const float3 corner = (float3)(up.x >= 0.0f ? b1.x : b0.x,
+                                           up.y >= 0.0f ? b1.y : b0.y,
+                                           up.z >= 0.0f ? b1.z : b0.z);
+            float3 gap = b0.xyz - org;
+            const float3 over = org - b1.xyz;
+            gap = over > gap ? over : gap;
+            gap = gap > 0.0f ? gap : (float3)(0.0f);
+            if (!voxao_rays_reach(dot(corner - org, up), length(gap), below, reach,
+                                  min_elevation))
+                continue;
+            if (cnt == 0) { stack[sp++] = ref; continue; }
+            for (int k = ref; k < ref + cnt && hit != all_rays; ++k) {
+                const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
+                const float h_max = max(max(dot(v0.xyz - org, up), dot(v1.xyz - org, up)),
+                                        dot(v2.xyz - org, up));
+                /* the nearest point: no nearer than the centroid less the farthest corner */
+                const float3 c = (v0.xyz + v1.xyz + v2.xyz) * (1.0f / 3.0f);
+                const float rad2 = max(max(dot(v0.xyz - c, v0.xyz - c),
+                                           dot(v1.xyz - c, v1.xyz - c)),
+                                       dot(v2.xyz - c, v2.xyz - c));
+                const float dist = max(0.0f, length(c - org) - sqrt(rad2));
+                if (!voxao_rays_reach(h_max, dist, below, reach, min_elevation)) continue;
+                /* the steepest ray that can meet it */
+                const float steepest = dist > 0.0f ? (h_max + below) / (0.999f * dist)
+                                                   : INFINITY;
+                const float3 oc = c - org;
+                const float oc2 = dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
+                for (int j = 0; j < n_rays; ++j) {
+                    if (((hit >> j) & 1ul) || elevation[j] > steepest) continue;
+                    /* the ray's line passes farther than the triangle's bounding sphere
+                     * (slack for the cancellation in oc2 - along^2 and for |dir| = 1 only
+                     * to rounding) */
+                    const float along = dot(oc, rays[j].dir);
+                    if (oc2 - along * along > rad2_pad) continue;
+                    float tt = tmax, bu, bv;
+                    if (voxao_tri_hit(&rays[j], v0, v1, v2, 0.0f, &tt, &bu, &bv))
+                        hit |= 1ul << j;
+                }
+            }
+        }
+    }
+    return hit;
+}
+
 /* Any hit with tmin < t < tmax in the whole tree. */
 inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tris,
                          float3 org, float3 dir, float tmin, float tmax) {

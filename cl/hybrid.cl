@@ -52,6 +52,29 @@ inline float voxao_hash_unit(uint h) {
     return (float)(h >> 8) * (1.0f / 16777216.0f);
 }
 
+/* Ray j of bin q of the receiver with rotation (ru, rv): a rank-1 lattice in the bin's cell,
+ * rotated per pixel, and by a golden-ratio step per bin (decorrelates the bins of one pixel). */
+inline float3 voxao_near_direction(int q, int j, float ru, float rv, float3 n, float3 t,
+                                   float3 b) {
+    const float rot = (float)q * VOXAO_GOLDEN;
+    float u = ((float)j + 0.5f) / VOXAO_NEAR_RAYS_PER_BIN + ru + rot;
+    float v = (float)j * VOXAO_GOLDEN + rv + rot * VOXAO_GOLDEN;
+    u -= floor(u);
+    v -= floor(v);
+    return voxao_bin_direction(q, u, v, n, t, b);
+}
+
+/* All rays of a receiver in one traversal (the CPU launch, one item per receiver) when they
+ * fit the 64 bits of voxao_bvh_any_rays; 0 keeps one traversal per ray (for measurements). */
+#define VOXAO_NEAR_RAYS (VOXAO_BINS * VOXAO_NEAR_RAYS_PER_BIN)
+#ifndef VOXAO_NEAR_PACKET
+#define VOXAO_NEAR_PACKET 1
+#endif
+#if VOXAO_NEAR_RAYS > 64
+#undef VOXAO_NEAR_PACKET
+#define VOXAO_NEAR_PACKET 0
+#endif
+
 /* Near field, one work-item per receiver k (launched (n, 1): every bin, the default) or per
  * (receiver k, bin q) (launched (n, bins)): VOXAO_NEAR_RAYS_PER_BIN rays of length
  * near_world from the true surface point (BVH local frame: grid_local.xyz + grid_local.w *
@@ -90,18 +113,37 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                      voxao_bvh_start_node(nodes, org - reach, org + reach) : 0;
     const uint h = voxao_hash((uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u));
     const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
-    for (int q = q0; q < q1; ++q) {
-        const float rot = (float)q * VOXAO_GOLDEN; /* decorrelates the bins of one pixel */
-        int hits = 0;
-        for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
-            /* a rank-1 lattice in the bin's cell, rotated per pixel */
-            float u = ((float)j + 0.5f) / VOXAO_NEAR_RAYS_PER_BIN + ru + rot;
-            float v = (float)j * VOXAO_GOLDEN + rv + rot * VOXAO_GOLDEN;
-            u -= floor(u);
-            v -= floor(v);
-            hits += voxao_bvh_any_from(nodes, tris, root, org,
-                                       voxao_bin_direction(q, u, v, n, t, b), 0.0f, near_world);
+#if VOXAO_NEAR_PACKET
+    if (all_bins) { /* every ray of the receiver in one traversal (voxao_bvh_any_rays) */
+        voxao_ray rays[VOXAO_NEAR_RAYS];
+        float elevation[VOXAO_NEAR_RAYS];
+        for (int q = 0; q < VOXAO_BINS; ++q)
+            for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j)
+            {
+                const float3 d = voxao_near_direction(q, j, ru, rv, n, t, b);
+                rays[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_make_ray(org, d);
+                elevation[q * VOXAO_NEAR_RAYS_PER_BIN + j] = dot(d, n) / length(d);
+            }
+        /* the rays start eps_world above the surface point: half of that is far above the
+         * rounding of the coordinates, and the receiver's own triangle lies below it */
+        const ulong hit = voxao_bvh_any_rays(nodes, tris, root, org, n, 0.5f * eps_world,
+                                             max(max(reach.x, reach.y), reach.z), rays,
+                                             elevation, VOXAO_NEAR_RAYS, near_world);
+        for (int q = 0; q < VOXAO_BINS; ++q) {
+            const ulong bits = (hit >> (q * VOXAO_NEAR_RAYS_PER_BIN)) &
+                               (VOXAO_NEAR_RAYS_PER_BIN >= 64 ? ~0ul :
+                                (1ul << VOXAO_NEAR_RAYS_PER_BIN) - 1ul);
+            near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)popcount(bits);
         }
+        return;
+    }
+#endif
+    for (int q = q0; q < q1; ++q) {
+        int hits = 0;
+        for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j)
+            hits += voxao_bvh_any_from(nodes, tris, root, org,
+                                       voxao_near_direction(q, j, ru, rv, n, t, b), 0.0f,
+                                       near_world);
         near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)hits;
     }
 }
@@ -121,6 +163,7 @@ inline float voxao_resolve_hybrid(const float *near, const float *far) {
 inline uint4 voxao_far_field(VOXAO_H4_VOLUME elements, int4 dims, float radius,
                              __global const int4 *levels, __global const float4 *oct_vec,
                              __global const float4 *oct_pos, __global const uint *count,
+                             __global const uint *elem_first, __global const float4 *elem,
                              float4 p, float4 nrm, float *far) {
     float comp[VOXAO_BINS];
     for (int q = 0; q < VOXAO_BINS; ++q) far[q] = comp[q] = 0.0f;
@@ -129,7 +172,8 @@ inline uint4 voxao_far_field(VOXAO_H4_VOLUME elements, int4 dims, float radius,
     uint4 counters = (uint4)(0u);
     if (voxao_receiver(elements, p, nrm, radius, dims, &x, &n, &lo, &hi) == 1) {
         voxao_tangent_frame(n, &t, &b);
-        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, x, n, t, b,
+        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, elem_first,
+                                  elem, x, n, t, b,
                                   x - p.xyz, radius, lo, hi, 0, 1, far, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
@@ -145,7 +189,8 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
                               const float radius, __global float *occlusion,
                               __global uint4 *work, __global const int4 *levels,
                               __global const float4 *oct_vec, __global const float4 *oct_pos,
-                              __global const uint *count, __global const uchar *near_hits) {
+                              __global const uint *count, __global const uint *elem_first,
+                              __global const float4 *elem, __global const uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     float far[VOXAO_BINS], near[VOXAO_BINS];
@@ -153,7 +198,7 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
         near[q] = (float)near_hits[(size_t)k * VOXAO_BINS + q] *
                   (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
     work[k] = voxao_far_field(elements, dims, radius, levels, oct_vec, oct_pos, count,
-                              pos_voxel[k], normal[k], far);
+                              elem_first, elem, pos_voxel[k], normal[k], far);
     occlusion[k] = voxao_resolve_hybrid(near, far);
 }
 
@@ -167,13 +212,14 @@ __kernel void voxao_far_bins(__global const float4 *pos_voxel, __global const fl
                              VOXAO_H4_VOLUME elements, const int4 dims, const float radius,
                              __global float *far_bins, __global uint4 *work,
                              __global const int4 *levels, __global const float4 *oct_vec,
-                             __global const float4 *oct_pos, __global const uint *count) {
+                             __global const float4 *oct_pos, __global const uint *count,
+                             __global const uint *elem_first, __global const float4 *elem) {
     const int i = get_global_id(0);
     if (i >= n_far) return;
     const int k = far_list[i];
     float far[VOXAO_BINS];
     work[i] = voxao_far_field(elements, dims, radius, levels, oct_vec, oct_pos, count,
-                              pos_voxel[k], normal[k], far);
+                              elem_first, elem, pos_voxel[k], normal[k], far);
     for (int q = 0; q < VOXAO_BINS; ++q) far_bins[(size_t)i * VOXAO_BINS + q] = far[q];
 }
 

@@ -11,9 +11,11 @@
  * (nx, ny, nz, off)); node i's group o lives at [VOXAO_GROUPS i + o] in oct_vec (xyz: sum of e, w: sum
  * of |e|) and oct_pos (xyz: centroid in voxel coordinates, w: 0); count[i] is its element
  * count. Positions are continuous voxel coordinates (voxel centres at i + 0.5).
- * Level 0 with 4^3 bricks: the w lanes of oct_pos groups 0..3 hold which voxels of the brick
- * hold an element, one z slice of the brick each (bit 4 dy + dx, as a float: exact below
- * 2^24), so the AO traversal reads only those (cl/ao.h voxao_sum_brick); 0 elsewhere.
+ * Element lists (voxao_pyramid_lists): every brick's elements, packed one after another in the
+ * brick's z, y, x order from elem_first[brick]: two float4 each, (position on its face in voxel
+ * coordinates, TAG(index of the voxel in the brick, 16 z + 4 y + x for 4^3)) and (area-weighted
+ * outward normal, 0). The AO sums read a brick's list (cl/ao.h voxao_sum_brick) instead of
+ * scanning its voxels: no empty voxel, no half floats to convert, no position to work out.
  */
 #include "common.h"
 
@@ -46,7 +48,6 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
     float4 vec[VOXAO_GROUPS], pos[VOXAO_GROUPS];
     for (int o = 0; o < VOXAO_GROUPS; ++o) vec[o] = pos[o] = (float4)(0.0f);
     uint n = 0;
-    uint slice[4] = {0u, 0u, 0u, 0u};
     const int4 lo = b * VOXAO_BRICK;
     const int4 hi = min(lo + VOXAO_BRICK, dims);
     for (int z = lo.z; z < hi.z; ++z)
@@ -63,16 +64,12 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
                 vec[o] += (float4)(e, w);
                 pos[o].xyz += w * voxao_element_position(v, e4);
                 ++n;
-#if VOXAO_BRICK == 4
-                slice[z - lo.z] |= 1u << (4 * (y - lo.y) + (x - lo.x));
-#endif
             }
     const int node = level0.w + b.x + level0.x * (b.y + level0.y * b.z);
     for (int o = 0; o < VOXAO_GROUPS; ++o) {
         oct_vec[VOXAO_GROUPS * node + o] = vec[o];
-        const float occupied = (VOXAO_BRICK == 4 && o < 4) ? (float)slice[o & 3] : 0.0f;
         oct_pos[VOXAO_GROUPS * node + o] =
-            (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), occupied);
+            (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
     }
     count[node] = n;
 }
@@ -104,4 +101,66 @@ __kernel void voxao_pyramid_parents(const int4 child_level, const int4 parent_le
             (float4)(vec[o].w > 0.0f ? pos[o].xyz / vec[o].w : (float3)(0.0f), 0.0f);
     }
     count[node] = n;
+}
+
+/* elem_first from the bricks' counts, without the host: each row of bricks (along x) sums its
+ * counts into row_total, one item scans the rows, each row then writes its bricks' offsets.
+ * Rows, not bricks, for the sequential scan: a few thousand of them. */
+__kernel void voxao_pyramid_row_totals(__global const uint *count, const int4 level0,
+                                       __global uint *row_total) {
+    const int row = get_global_id(0);
+    if (row >= level0.y * level0.z) return;
+    uint total = 0u;
+    for (int x = 0; x < level0.x; ++x) total += count[level0.w + row * level0.x + x];
+    row_total[row] = total;
+}
+
+__kernel void voxao_pyramid_scan_rows(__global uint *row_total, const int n_rows) {
+    if (get_global_id(0) != 0) return;
+    uint run = 0u;
+    for (int row = 0; row < n_rows; ++row) {
+        const uint here = row_total[row];
+        row_total[row] = run;
+        run += here;
+    }
+    row_total[n_rows] = run;
+}
+
+__kernel void voxao_pyramid_offsets(__global const uint *count, const int4 level0,
+                                    __global const uint *row_first, __global uint *elem_first) {
+    const int row = get_global_id(0), n_rows = level0.y * level0.z;
+    if (row > n_rows) return;
+    if (row == n_rows) { elem_first[n_rows * level0.x] = row_first[n_rows]; return; }
+    uint run = row_first[row];
+    for (int x = 0; x < level0.x; ++x) {
+        elem_first[row * level0.x + x] = run;
+        run += count[level0.w + row * level0.x + x];
+    }
+}
+
+/* Level 0 again, one work-item per brick: its elements' records at elem[2 elem_first[brick]]
+ * (layout above; elem_first is the exclusive prefix sum of the bricks' counts). The same voxels
+ * in the same order as voxao_pyramid_bricks. */
+__kernel void voxao_pyramid_lists(__global const half *elements, const int4 dims,
+                                  const int4 level0, __global const uint *elem_first,
+                                  __global float4 *elem) {
+    const int4 b = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (b.x >= level0.x || b.y >= level0.y || b.z >= level0.z) return;
+    uint j = elem_first[b.x + level0.x * (b.y + level0.y * b.z)];
+    const int4 lo = b * VOXAO_BRICK;
+    const int4 hi = min(lo + VOXAO_BRICK, dims);
+    for (int z = lo.z; z < hi.z; ++z)
+        for (int y = lo.y; y < hi.y; ++y)
+            for (int x = lo.x; x < hi.x; ++x) {
+                const int4 v = (int4)(x, y, z, 0);
+                const ushort4 bits = ((__global const ushort4 *)elements)[voxao_linear(v, dims)];
+                if (((bits.x | bits.y | bits.z) & 0x7FFFu) == 0u) continue;
+                const float4 e4 = vload_half4(voxao_linear(v, dims), elements);
+                if (fabs(e4.x) + fabs(e4.y) + fabs(e4.z) < VOXAO_MIN_AREA) continue;
+                const int slot = (x - lo.x) + VOXAO_BRICK * ((y - lo.y) + VOXAO_BRICK * (z - lo.z));
+                elem[2 * j] = (float4)(voxao_element_position(v, e4),
+                                       as_float(slot ^ VOXAO_LIST_TAG));
+                elem[2 * j + 1] = (float4)(e4.xyz, 0.0f);
+                ++j;
+            }
 }

@@ -163,26 +163,37 @@ def test_pyramid_matches_numpy_and_sums_up(runtime):
     assert pyr.stats['bricks_empty'] == int((cnt == 0).sum()) > 0
 
 
-def test_pyramid_marks_the_voxels_holding_elements(runtime):
-    """Level 0's occupancy bits (oct_pos w of groups 0..3, one z slice of the 4^3 brick each,
-    bit 4 dy + dx) are exactly the voxels holding an element: the AO traversal reads only
-    those."""
+def test_pyramid_lists_every_element_of_each_brick(runtime):
+    """Level 0's element lists (cl/pyramid.cl voxao_pyramid_lists) hold exactly the voxels
+    holding an element, brick by brick in z, y, x order from elem_first (the prefix sum of the
+    bricks' counts), each with its position on its voxel face, its area-weighted normal and
+    its voxel's slot in the brick: the AO sums read these instead of the voxels."""
     grid = blob_grid((30, 27, 35))
     volume = GradientVolume(runtime, grid, 'buffer')
     pyr = volume.pyramid
-    assert pyr.BRICK == 4
-    bits = pyr.oct_pos.get().reshape(-1, pyr.GROUPS, 4)[:pyr.bricks, :4, 3]
-    assert np.array_equal(bits, np.floor(bits)) and bits.max() <= 0xFFFF
-    bits = bits.astype(np.int64)
-    e = volume.elements_host[..., :3].astype(np.float64)
-    filled = np.abs(e).sum(-1) >= 1e-4
+    b = pyr.BRICK
+    first = pyr.elem_first.get().astype(np.int64)
+    count = pyr.count.get()[:pyr.bricks].astype(np.int64)
+    assert first[0] == 0 and np.array_equal(np.diff(first), count)
+    assert first[-1] == pyr.elements == volume.element_count > 0
+    rec = pyr.elem.get().reshape(-1, 2, 4)[:pyr.elements]
+    e4 = volume.elements_host.astype(np.float32)
+    filled = np.abs(e4[..., :3]).sum(-1) >= 1e-4
     nz, ny, nx = filled.shape
-    bx, by = -(-nx // 4), -(-ny // 4)
-    z, y, x = np.indices(filled.shape).reshape(3, -1)
-    node = x // 4 + bx * (y // 4 + by * (z // 4))
-    marked = (bits[node, z % 4] >> (4 * (y % 4) + x % 4)) & 1
-    assert filled.any() and not filled.all()
-    assert np.array_equal(marked.astype(bool), filled.ravel())
+    bx, by = -(-nx // b), -(-ny // b)
+    z, y, x = (v[filled] for v in np.indices(filled.shape))
+    brick = x // b + bx * (y // b + by * (z // b))
+    order = np.lexsort((x, y, z, brick))  # by brick, then z, y, x inside it
+    z, y, x, brick = z[order], y[order], x[order], brick[order]
+    e = e4[filled][order]
+    assert np.array_equal(np.repeat(np.arange(pyr.bricks), count), brick)
+    slot = rec[:, 0, 3].view(np.int32) ^ 0x3F800000
+    assert np.array_equal(slot, x % b + b * (y % b + b * (z % b)))
+    assert np.array_equal(rec[:, 1, :3], e[:, :3]) and not rec[:, 1, 3].any()
+    unit = e[:, :3] / np.linalg.norm(e[:, :3], axis=1, keepdims=True)
+    side = np.where(e[:, 3] > 0.5, 0.5, -0.5)[:, None]
+    pos = np.stack([x, y, z], axis=1) + 0.5 + side * unit
+    assert np.allclose(rec[:, 0, :3], pos, atol=1e-5)
 
 
 def test_far_field_keeps_the_error_of_the_exact_sum(runtime):

@@ -67,7 +67,8 @@ def test_device_bytes_in_the_stats(runtime):
     vol, pyr = scene.volume, scene.volume.pyramid
     nodes, tris = scene.bvh.to_device(scene.runtime)
     held = nodes.size + tris.size + vol.elements_buffer.nbytes + pyr.oct_vec.nbytes + \
-        pyr.oct_pos.nbytes + pyr.count.nbytes + pyr.levels_dev.nbytes
+        pyr.oct_pos.nbytes + pyr.count.nbytes + pyr.levels_dev.nbytes + \
+        pyr.elem_first.nbytes + pyr.elem.nbytes
     if vol.storage.mem is not vol.elements_buffer.data:
         held += vol.storage.mem.size
     held += scene.grid.occupancy.size  # fill 'auto': the seen-air test's uchar voxels

@@ -178,8 +178,7 @@ class AOEstimator:
                 occlusion.data, work.data]
         if self.settings.skip:
             pyramid = self.volume.pyramid
-            args += [pyramid.levels_dev.data, pyramid.oct_vec.data, pyramid.oct_pos.data,
-                     pyramid.count.data]
+            args += pyramid.kernel_args()
 
         def defines_for(local):  # one entry kernel; schedule and skipping are build options
             start = 0 if not self.settings.skip else \

@@ -182,9 +182,7 @@ class HybridEstimator(AOEstimator):
                  (occlusion.data, 4), (work.data, 16)))
             e_far = rt.launch(far, m, far_local, pos, nrm, np.int32(m), storage.mem,
                               np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
-                              occ, wrk, pyramid.levels_dev.data, pyramid.oct_vec.data,
-                              pyramid.oct_pos.data, pyramid.count.data, hits,
-                              wait_for=[e_near])
+                              occ, wrk, *pyramid.kernel_args(), hits, wait_for=[e_near])
             ms_near, ms_far = event_ms(e_near), event_ms(e_far)  # the chunk's one wait
             stats['near_ms'] += ms_near
             stats['far_ms'] += ms_far
@@ -221,8 +219,7 @@ class HybridEstimator(AOEstimator):
                              (work.data, 16)))
             e = rt.launch(far, m, far_local, pos_voxel.data, normal_list.data, lst,
                           np.int32(m), storage.mem, np.asarray(storage.dims4, np.int32),
-                          np.float32(self.radius_vox), fb, wrk, pyramid.levels_dev.data,
-                          pyramid.oct_vec.data, pyramid.oct_pos.data, pyramid.count.data)
+                          np.float32(self.radius_vox), fb, wrk, *pyramid.kernel_args())
             stats['far_ms'] += event_ms(e)
             return event_ms(e)
         run_in_chunks(rt, n, launch_near, stats)

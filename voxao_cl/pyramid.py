@@ -51,8 +51,45 @@ class ElementPyramid:
         self.levels_dev = cla.to_device(queue, self.levels)
         self.build_ms = sum(event_ms(e) for e in self._build(volume))
         self.bricks = int(np.prod(level_dims[0]))
-        self.empty_bricks = int((self.count[:self.bricks].get() == 0).sum())
+        brick_counts = self.count[:self.bricks].get()
+        self.empty_bricks = int((brick_counts == 0).sum())
+        self.build_ms += self._build_lists(volume, brick_counts)
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
+
+    def _build_lists(self, volume, brick_counts):
+        """The bricks' element lists (cl/pyramid.cl voxao_pyramid_lists): ``elem_first``
+        (bricks + 1,) uint32 offsets, the exclusive prefix sum of the bricks' counts (made on
+        the device), and ``elem`` (2 float4 per element; ``brick_counts`` sizes it). Returns
+        the kernels' milliseconds."""
+        rt, queue, level0 = self.runtime, self.runtime.queue, self.levels[0]
+        self.elements = int(np.asarray(brick_counts, np.int64).sum())
+        n_rows = int(level0[1] * level0[2])
+        row_first = cla.empty(queue, n_rows + 1, np.uint32)
+        self.elem_first = cla.empty(queue, self.bricks + 1, np.uint32)
+        alloc = cla.zeros if rt.is_simulator else cla.empty
+        self.elem = alloc(queue, max(self.elements, 1) * 8, np.float32)
+        k_rows, k_scan, k_offsets, k_lists = (
+            rt.kernel('pyramid.cl', name) for name in
+            ('voxao_pyramid_row_totals', 'voxao_pyramid_scan_rows', 'voxao_pyramid_offsets',
+             'voxao_pyramid_lists'))
+        events = [rt.launch(k_rows, n_rows, rt.local_size(64, k_rows), self.count.data,
+                            level0, row_first.data)]
+        events.append(rt.launch(k_scan, 1, 1, row_first.data, np.int32(n_rows),
+                                wait_for=events[-1:]))
+        events.append(rt.launch(k_offsets, n_rows + 1, rt.local_size(64, k_offsets),
+                                self.count.data, level0, row_first.data, self.elem_first.data,
+                                wait_for=events[-1:]))
+        events.append(rt.launch(k_lists, level0[:3], rt.local_shape(self.LOCAL, k_lists),
+                                volume.elements_buffer.data,
+                                np.array([*volume.grid.dims, 0], np.int32), level0,
+                                self.elem_first.data, self.elem.data, wait_for=events[-1:]))
+        return sum(event_ms(e) for e in events)
+
+    def kernel_args(self) -> list:
+        """The buffers the AO kernels take after their own (``VOXAO_PYRAMID_PARAMS`` of
+        cl/ao.cl): levels, group aggregates, counts, element lists."""
+        return [self.levels_dev.data, self.oct_vec.data, self.oct_pos.data, self.count.data,
+                self.elem_first.data, self.elem.data]
 
     def _build(self, volume):
         """Enqueue the brick sums and then each coarser level; returns the events."""
@@ -86,4 +123,6 @@ class ElementPyramid:
         return {'pyramid_ms': self.build_ms, 'pyramid_wall_ms': self.wall_ms,
                 'pyramid_levels': len(self.levels),
                 'bricks': self.bricks, 'bricks_empty': self.empty_bricks,
-                'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes)}
+                'pyramid_elements': self.elements,
+                'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes
+                                     + self.elem_first.nbytes + self.elem.nbytes)}

@@ -126,7 +126,7 @@ class Scene:
             held.append(vol.storage.mem)
         if vol._pyramid is not None:
             pyr = vol._pyramid
-            held += [pyr.oct_vec.data, pyr.oct_pos.data, pyr.count.data, pyr.levels_dev.data]
+            held += pyr.kernel_args()
         if self._seed_grid_dev is not None:  # the voxels seen-air seeds are tested against
             held.append(self._seed_grid_dev.data)
         return int(sum(m.size for m in held))
