@@ -311,6 +311,15 @@ inline int voxao_rays_reach(float top, float dist, float below, float reach,
     return top >= -below && dist < reach && top + below >= 0.999f * min_elevation * dist;
 }
 
+/* As voxao_rays_reach with the squared distance (no square root: the node test runs for
+ * every child the traversal meets). */
+inline int voxao_rays_reach2(float top, float dist2, float below, float reach,
+                             float min_elevation) {
+    const float rise = 0.999f * min_elevation;
+    return top >= -below && dist2 < reach * reach &&
+           (top + below) * (top + below) >= rise * rise * dist2;
+}
+
 /* Which of n_rays rays from one origin meet a triangle with 0 < t < tmax (bit j of the result
  * for ray j, n_rays <= 64): one traversal of the tree below root for all of them, where
  * voxao_bvh_any_from would descend once per ray. Every direction must lie in the closed
@@ -352,8 +361,8 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
             const float3 over = org - b1.xyz;
             gap = over > gap ? over : gap;
             gap = gap > 0.0f ? gap : (float3)(0.0f);
-            if (!voxao_rays_reach(dot(corner - org, up), length(gap), below, reach,
-                                  min_elevation))
+            if (!voxao_rays_reach2(dot(corner - org, up), dot(gap, gap), below, reach,
+                                   min_elevation))
                 continue;
             if (cnt == 0) { stack[sp++] = ref; continue; }
             for (int k = ref; k < ref + cnt && hit != all_rays; ++k) {

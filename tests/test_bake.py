@@ -352,14 +352,17 @@ def _obj_with_uv(tmp_path):
 def test_cli_bake_ply_and_texture(tmp_path, capsys, runtime):
     path, mesh = _obj_with_uv(tmp_path)
     out = tmp_path / 'out.ply'
+    # R = 1 reaches from the plane to the sphere (0.5 above it; the default R, 0.45, does not:
+    # the exact AO is then 1 everywhere)
     rc = main(['bake', str(path), '--out', str(out), '--texture', '16', '--resolution', '32',
-               '--texture-out', str(tmp_path / 'tex.png'), '--json', str(tmp_path / 's.json'),
-               '--no-progress'])
+               '--radius', '1.0', '--texture-out', str(tmp_path / 'tex.png'), '--json',
+               str(tmp_path / 's.json'), '--no-progress'])
     assert rc == 0
     t = trimesh.load(out, process=False)
     ao = t.metadata['_ply_raw']['vertex']['data']['ao']
     assert len(ao) == len(t.vertices) and (ao >= 0).all() and (ao <= 1).all()
-    assert ao.min() < 0.95  # the plane under the sphere is darkened
+    # the plane under the sphere is darkened: 1 - (a/D)^2 = 0.75 right below it
+    assert ao.min() < 0.9
     import imageio.v3 as iio
     assert iio.imread(tmp_path / 'tex.png').shape == (16, 16)
     stats = json.loads((tmp_path / 's.json').read_text())

@@ -71,7 +71,7 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
         traced, _ = _reference_estimator(scene.bvh, radius, buried_samples,
                                          seed + BURIED_SEED_OFFSET, scene.runtime, {})
         info.update(buried=0, buried_samples=int(buried_samples), buried_ms=0.0)
-    reach_vox = float(est.settings.near_radius_vox) if method == 'hybrid' else BURIED_REACH_VOX
+    reach_vox = est.near_radius_vox if method == 'hybrid' else BURIED_REACH_VOX
     return _voxel_occlusion(scene, est, traced, reach_vox, info), info
 
 

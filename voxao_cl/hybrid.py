@@ -79,7 +79,10 @@ class HybridEstimator(AOEstimator):
         super().__init__(runtime, volume, settings)
         self.bvh = bvh
         grid = volume.grid
-        self.near_world = float(settings.near_radius_vox * grid.voxel_size)
+        #: the rays' reach: near_radius_vox, but never past the AO radius (a longer ray would
+        #: count occluders the radius excludes)
+        self.near_radius_vox = float(min(settings.near_radius_vox, self.radius_vox))
+        self.near_world = self.near_radius_vox * float(grid.voxel_size)
         self.grid_local = np.zeros(4, np.float32)
         self.grid_local[:3] = grid.origin_world - bvh.origin_world
         self.grid_local[3] = grid.voxel_size
@@ -92,7 +95,9 @@ class HybridEstimator(AOEstimator):
     def _defines(self, local_size, start_level=0):
         d = super()._defines(local_size, start_level)
         d['VOXAO_FAR_KAPPA'] = self.kappa
-        far_start = max(0.0, self.settings.near_radius_vox - self.settings.near_overlap_vox)
+        far_start = max(0.0, self.near_radius_vox - self.settings.near_overlap_vox)
+        if self.near_radius_vox >= self.radius_vox:  # the rays cover the whole radius: no
+            far_start = self.radius_vox + 1.0        # voxel sum (every element is nearer)
         d.update(VOXAO_FAR_START=float(far_start),
                  VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays))
         return d

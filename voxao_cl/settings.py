@@ -76,7 +76,7 @@ class AOSettings:
     face_offset_vox: float = FACE_OFFSET_VOX
     skip: bool = True
     far_field: float = 2.0
-    near_radius_vox: float = 4.0
+    near_radius_vox: float = 6.0
     near_overlap_vox: float = 1.0
     near_rays: int = 1
     denoise_px: int = 1
