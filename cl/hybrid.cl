@@ -170,6 +170,8 @@ inline uint4 voxao_far_field(VOXAO_H4_VOLUME elements, int4 dims, float radius,
     float3 x, n, t, b;
     int4 lo, hi;
     uint4 counters = (uint4)(0u);
+    /* the near rays cover the whole radius (voxao_cl/hybrid.py puts the start beyond it) */
+    if (VOXAO_FAR_START > radius) return counters;
     if (voxao_receiver(elements, p, nrm, radius, dims, &x, &n, &lo, &hi) == 1) {
         voxao_tangent_frame(n, &t, &b);
         counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, elem_first,

@@ -24,9 +24,10 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error at the apex, resolution 64, R = 0.4: 0.043 at 60 degrees, 0.021 at 90,
-# 0.024 at 120 (too dark). The rest is the far field seeing
-# the walls' voxel staircases edge-on beyond the rays' reach (central differences: -0.16).
+# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.037 at 60
+# degrees, 0.020 at 90, 0.018 at 120 (4 voxels: 0.043, 0.021, 0.024, too dark). The rest is
+# the far field seeing the walls' voxel staircases edge-on beyond the rays' reach (central
+# differences: -0.16).
 @pytest.mark.parametrize('opening_deg', [60.0, 90.0, 120.0])
 def test_v_groove_apex(runtime, opening_deg):
     """At the apex of a V-groove V = sin(beta/2): a crease no voxel resolves."""
@@ -48,11 +49,11 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (2 rays per bin): 0.041 at 64, 0.049 at 128 (at
-# d = 0.1-0.15, where the gap under the sphere is 1-3 voxels: the near rays reach part of
-# the sphere and the voxel far field, whose elements there sit on the filled gap, the rest).
-# The issue's target is 0.03 at the default resolution: missed. A near field of 8 voxels
-# gives 0.029 at 128, at about twice the ray cost.
+# Measured max error over d in [0.02, 0.7] (2 rays per bin, rays of 6 voxels): 0.038 at 64,
+# 0.022 at 128 (with rays of 4 voxels 0.041 and 0.049, at d = 0.1-0.15, where the gap under
+# the sphere is 1-3 voxels: the near rays reach part of the sphere and the voxel far field,
+# whose elements there sit on the filled gap, the rest). The issue's target is 0.03 at the
+# default resolution (128): met since the rays reach 6 voxels.
 @pytest.mark.parametrize('resolution', [64, 128])
 def test_sphere_resting_on_a_plane_contact(runtime, resolution):
     """Points on the plane around the contact of a resting sphere (h = a):
@@ -276,7 +277,7 @@ def test_near_rays_of_a_receiver_in_one_traversal_hit_as_one_by_one(runtime, ray
 
 def test_near_rays_stop_at_the_ao_radius(runtime):
     """Near rays longer than the AO radius would count occluders beyond it: their reach is
-    clamped to R. A sphere 0.3 above a plane, R = 0.25 (10 voxels) and near rays asked for 20
+    clamped to R, and then no voxel sum is needed. A sphere 0.3 above a plane, R = 0.25 (10 voxels) and near rays asked for 20
     voxels: the plane below the sphere sees nothing within R (exactly V = 1)."""
     mesh = sphere_over_plane(0.3, 0.6, half_size=0.8, thickness=0.05)
     scene = Scene(mesh, resolution=64, radius=0.25, device=runtime)
@@ -286,3 +287,5 @@ def test_near_rays_stop_at_the_ao_radius(runtime):
     pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
     occ = est.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
     assert occ.max() < 0.01, occ
+    # the rays cover the whole radius: no voxel is read
+    assert est.last_stats['voxel_lookups'] == est.last_stats['far_terms'] == 0
