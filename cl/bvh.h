@@ -49,20 +49,28 @@ inline float voxao_comp(float3 v, int k) {
     return k == 0 ? v.x : (k == 1 ? v.y : v.z);
 }
 
-inline voxao_ray voxao_make_ray(float3 org, float3 dir) {
+/* The shear of the watertight triangle test only (voxao_tri_hit), without the box test's
+ * reciprocal direction (inv is left 0): the rays of voxao_bvh_any_rays meet no box. */
+inline voxao_ray voxao_make_shear(float3 org, float3 dir) {
     voxao_ray r;
     r.org = org;
     r.dir = dir;
-    float3 a = fabs(dir);
-    int kz = (a.x > a.y) ? ((a.x > a.z) ? 0 : 2) : ((a.y > a.z) ? 1 : 2);
+    r.inv = (float3)(0.0f);
+    const float3 a = fabs(dir);
+    const int kz = (a.x > a.y) ? ((a.x > a.z) ? 0 : 2) : ((a.y > a.z) ? 1 : 2);
     int kx = kz + 1; if (kx == 3) kx = 0;
     int ky = kx + 1; if (ky == 3) ky = 0;
-    float dz = voxao_comp(dir, kz);
-    if (dz < 0.0f) { int tmp = kx; kx = ky; ky = tmp; }
+    const float dz = voxao_comp(dir, kz);
+    if (dz < 0.0f) { const int tmp = kx; kx = ky; ky = tmp; }
     r.kx = kx; r.ky = ky; r.kz = kz;
     r.sx = voxao_comp(dir, kx) / dz;
     r.sy = voxao_comp(dir, ky) / dz;
     r.sz = 1.0f / dz;
+    return r;
+}
+
+inline voxao_ray voxao_make_ray(float3 org, float3 dir) {
+    voxao_ray r = voxao_make_shear(org, dir);
     float3 d = dir;
     const float tiny = 1e-30f;
     d.x = fabs(d.x) < tiny ? copysign(tiny, d.x) : d.x;

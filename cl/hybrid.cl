@@ -34,6 +34,25 @@
 
 #define VOXAO_GOLDEN 0.61803398875f
 
+/* sin and cos of phi in [-pi, pi], to about 1e-7: the quadrant, then Taylor polynomials on
+ * [-pi/4, pi/4] (their first omitted terms are below 3e-8 there). Why not sin and cos: the
+ * library's were a third of the near rays' set-up on PoCL, and a ray direction needs no
+ * correctly rounded sine. (Not sincos either: Oclgrind mis-evaluates it, as reference.cl
+ * notes.) */
+inline void voxao_sin_cos(float phi, float *s, float *c) {
+    const float k = rint(phi * (2.0f / VOXAO_PI));
+    /* phi - k pi/2 in two steps (pi/2 = 1.5707963705062866 - 4.37113900018624e-8) */
+    const float r = (phi - k * 1.5707963705062866f) + k * 4.37113900018624e-8f;
+    const float r2 = r * r;
+    const float sr = r * (1.0f + r2 * (-1.0f / 6.0f + r2 * (1.0f / 120.0f +
+                                       r2 * (-1.0f / 5040.0f + r2 * (1.0f / 362880.0f)))));
+    const float cr = 1.0f + r2 * (-0.5f + r2 * (1.0f / 24.0f + r2 * (-1.0f / 720.0f +
+                                                               r2 * (1.0f / 40320.0f))));
+    const int q = (int)k & 3; /* k in -2..2; & 3 maps -1 to 3 and -2 to 2 */
+    *s = q == 0 ? sr : (q == 1 ? cr : (q == 2 ? -sr : -cr));
+    *c = q == 0 ? cr : (q == 1 ? -sr : (q == 2 ? -cr : sr));
+}
+
 /* Cosine-distributed unit direction in bin (ring, sector) at (u, v) in [0, 1)^2: the bin is
  * the cell [ring, ring + 1) / rings in rho^2 and [sector, sector + 1) / sectors in azimuth
  * (from -pi, as voxao_sector) of the unit disk the hemisphere projects onto. */
@@ -41,8 +60,8 @@ inline float3 voxao_bin_direction(int bin, float u, float v, float3 n, float3 t,
     const int ring = bin / VOXAO_BIN_SECTORS, sector = bin % VOXAO_BIN_SECTORS;
     const float rho2 = ((float)ring + u) * (1.0f / VOXAO_BIN_RINGS);
     const float phi = -VOXAO_PI + (2.0f * VOXAO_PI / VOXAO_BIN_SECTORS) * ((float)sector + v);
-    /* sin and cos, not sincos: Oclgrind mis-evaluates sincos (as reference.cl notes) */
-    const float s = sin(phi), c = cos(phi);
+    float s, c;
+    voxao_sin_cos(phi, &s, &c);
     const float rho = sqrt(rho2);
     return rho * (c * t + s * b) + sqrt(max(0.0f, 1.0f - rho2)) * n;
 }
@@ -121,7 +140,7 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
             for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j)
             {
                 const float3 d = voxao_near_direction(q, j, ru, rv, n, t, b);
-                rays[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_make_ray(org, d);
+                rays[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_make_shear(org, d);
                 elevation[q * VOXAO_NEAR_RAYS_PER_BIN + j] = dot(d, n) / length(d);
             }
         /* the rays start eps_world above the surface point: half of that is far above the
