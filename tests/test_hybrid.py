@@ -193,84 +193,13 @@ def test_near_rays_below_their_shared_start_node_hit_as_from_the_root(runtime):
     assert (anywhere[:, 2] > 0).mean() > 0.5  # the descent is shared, not a no-op
 
 
-NEAR_PACKET_KERNEL = r'''
-#include "bvh.h"
-/* receiver i: RAYS directions dir[RAYS i + j] from org[i] above its surface (normal up[i]) */
-__kernel void packet_vs_single(__global const float4 *nodes, __global const float4 *tris,
-                               __global const float4 *org, __global const float4 *up,
-                               __global const float4 *dir, const float reach,
-                               const float below, __global int *out) {
-    const int i = get_global_id(0);
-    const float3 o = org[i].xyz, n = up[i].xyz;
-    const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
-    const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
-    voxao_ray rays[RAYS];
-    float elevation[RAYS];
-    for (int j = 0; j < RAYS; ++j) {
-        const float3 d = dir[RAYS * i + j].xyz;
-        rays[j] = voxao_make_ray(o, d);
-        elevation[j] = dot(d, n) / length(d);
-    }
-    const ulong hit = voxao_bvh_any_rays(nodes, tris, root, o, n, below,
-                                         max(max(pad.x, pad.y), pad.z), rays, elevation, RAYS,
-                                         reach);
-    for (int j = 0; j < RAYS; ++j) {
-        out[2 * (RAYS * i + j)] = (int)((hit >> j) & 1ul);
-        out[2 * (RAYS * i + j) + 1] = voxao_bvh_any(nodes, tris, o, dir[RAYS * i + j].xyz,
-                                                    0.0f, reach);
-    }
-}
-'''
-
-
 @pytest.mark.parametrize('rays', [32, 64])
 def test_near_rays_of_a_receiver_in_one_traversal_hit_as_one_by_one(runtime, rays):
     """cl/bvh.h voxao_bvh_any_rays (all near rays of a receiver in one traversal, passing over
-    what no ray can reach) hits exactly what voxao_bvh_any hits ray by ray, from the root:
-    receivers on two spheres 0.05 apart and on a bumpy plane, rays of 0.1 diagonals over
-    the hemisphere, a third of them within 3 degrees of the horizon (where the culling by
-    elevation is tightest)."""
-    import pyopencl as cl
-    import pyopencl.array as cla
-    from voxao_cl.bvh import BVH
-    from voxao_cl.mesh import Mesh
-    from voxao_cl.runtime import spliced_source
-    rng = np.random.default_rng(3)
-    a, b = sphere(0.5, centre=(0.0, 0.0, 0.0)), sphere(0.5, centre=(1.05, 0.0, 0.0))
-    t = np.linspace(-1.0, 2.0, 41)
-    gx, gz = np.meshgrid(t, t)
-    floor_v = np.stack([gx, -0.55 + 0.01 * rng.standard_normal(gx.shape), gz], -1)
-    k = np.arange(40 * 40).reshape(40, 40)[:, :40] + np.arange(40)[:, None]
-    quads = np.stack([k, k + 1, k + 42, k + 41], -1).reshape(-1, 4)
-    floor_f = np.vstack([quads[:, [0, 2, 1]], quads[:, [0, 3, 2]]])
-    parts = [(a.vertices, a.faces), (b.vertices, b.faces), (floor_v.reshape(-1, 3), floor_f)]
-    offsets = np.cumsum([0] + [len(v) for v, _ in parts])
-    mesh = Mesh(np.vstack([v for v, _ in parts]),
-                np.vstack([f + o for (_, f), o in zip(parts, offsets)]))
-    bvh = BVH(mesh)
-    kern = cl.Kernel(runtime.build(spliced_source('packet_test.cl', source=NEAR_PACKET_KERNEL),
-                                   'packet_test.cl', RAYS=rays), 'packet_vs_single')
-    faces = rng.integers(0, len(mesh.faces), 1500)
-    w = rng.dirichlet(np.ones(3), len(faces))
-    normal = mesh.face_normals()[faces]
-    eps = 1e-5 * bvh.diagonal
-    pos = (mesh.triangles[faces] * w[:, :, None]).sum(1) + eps * normal
-    d = rng.normal(size=(len(faces), rays, 3))
-    d -= (d * normal[:, None]).sum(-1, keepdims=True) * normal[:, None]  # tangent ...
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    elev = np.where(rng.random((len(faces), rays)) < 1 / 3, rng.uniform(0, 0.05, (len(faces), rays)),
-                    rng.uniform(0, 1, (len(faces), rays)))
-    d = np.sqrt(1 - elev ** 2)[..., None] * d + elev[..., None] * normal[:, None]  # ... lifted
-    org4, up4 = np.zeros((2, len(faces), 4), np.float32)
-    org4[:, :3], up4[:, :3] = bvh.to_local(pos), normal
-    dir4 = np.zeros((len(faces), rays, 4), np.float32)
-    dir4[..., :3] = d
-    q = runtime.queue
-    out = cla.empty(q, 2 * rays * len(faces), np.int32)
-    kern(q, (len(faces),), None, *bvh.to_device(runtime), cla.to_device(q, org4).data,
-         cla.to_device(q, up4).data, cla.to_device(q, dir4).data,
-         np.float32(0.1 * bvh.diagonal), np.float32(0.5 * eps), out.data)
-    packet, single = out.get().reshape(-1, 2).T
+    what no ray can reach) hits exactly what voxao_bvh_any hits ray by ray, from the root (see
+    packet_check.py for the scene and the rays)."""
+    from packet_check import packet_and_single
+    packet, single = packet_and_single(runtime, rays, 1500)
     assert 0.02 < single.mean() < 0.9  # hits and misses both
     assert np.array_equal(packet, single)
 

@@ -42,7 +42,9 @@ def test_mapping_behaviour():
 
 @pytest.mark.parametrize('method', ['hybrid', 'binned', 'gtao'])
 def test_render_stats_are_typed(method, runtime):
-    scene = Scene(demo_scene(), resolution=32, device=runtime, method=method)
+    # N = 64: R is 11 voxels, beyond the hybrid's near rays (at N = 32 they cover all of R
+    # and no voxel is read)
+    scene = Scene(demo_scene(), resolution=64, device=runtime, method=method)
     s = scene.render(scene.default_camera(40, 32)).stats
     assert isinstance(s, FrameStats) and s.method == method
     assert isinstance(s.pixels_shaded, int) and s.pixels_shaded > 0

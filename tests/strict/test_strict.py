@@ -255,3 +255,11 @@ def test_seen_air_seed_count(strict):
     occupied = strict.to_device((grid.occupancy != 0).astype(np.uint8).ravel())
     assert host <= count_fill_seeds(strict, gb, grid, occupied, SEED_BACKOFF_VOX) \
         <= host + 5
+
+
+def test_near_ray_packet(strict):
+    """All near rays of a receiver in one traversal (cl/bvh.h voxao_bvh_any_rays, the CPU
+    launch of the hybrid) hit what voxao_bvh_any hits ray by ray (tests/packet_check.py)."""
+    from packet_check import packet_and_single
+    packet, single = packet_and_single(strict, 32, 24)
+    assert single.any() and np.array_equal(packet, single)

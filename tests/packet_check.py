@@ -1,0 +1,93 @@
+"""All near rays of a receiver in one traversal (cl/bvh.h voxao_bvh_any_rays) against
+voxao_bvh_any ray by ray, on any device: shared by tests/test_hybrid.py and the strict suite."""
+import numpy as np
+
+from voxao_cl.shapes import sphere
+
+NEAR_PACKET_KERNEL = r'''
+#include "bvh.h"
+/* receiver i: RAYS directions dir[RAYS i + j] from org[i] above its surface (normal up[i]) */
+__kernel void packet_vs_single(__global const float4 *nodes, __global const float4 *tris,
+                               __global const float4 *org, __global const float4 *up,
+                               __global const float4 *dir, const float reach,
+                               const float below, __global int *out) {
+    const int i = get_global_id(0);
+    const float3 o = org[i].xyz, n = up[i].xyz;
+    const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
+    const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
+    voxao_ray rays[RAYS];
+    float elevation[RAYS];
+    for (int j = 0; j < RAYS; ++j) {
+        const float3 d = dir[RAYS * i + j].xyz;
+        rays[j] = voxao_make_shear(o, d);
+        elevation[j] = dot(d, n) / length(d);
+    }
+    const ulong hit = voxao_bvh_any_rays(nodes, tris, root, o, n, below,
+                                         max(max(pad.x, pad.y), pad.z), rays, elevation, RAYS,
+                                         reach);
+    for (int j = 0; j < RAYS; ++j) {
+        out[2 * (RAYS * i + j)] = (int)((hit >> j) & 1ul);
+        out[2 * (RAYS * i + j) + 1] = voxao_bvh_any(nodes, tris, o, dir[RAYS * i + j].xyz,
+                                                    0.0f, reach);
+    }
+}
+'''
+
+
+def two_spheres_over_a_bumpy_floor(rng):
+    """Two unit-diameter spheres 0.05 apart over a 40 x 40 floor with 0.01 bumps."""
+    from voxao_cl.mesh import Mesh
+    a, b = sphere(0.5, centre=(0.0, 0.0, 0.0)), sphere(0.5, centre=(1.05, 0.0, 0.0))
+    t = np.linspace(-1.0, 2.0, 41)
+    gx, gz = np.meshgrid(t, t)
+    floor_v = np.stack([gx, -0.55 + 0.01 * rng.standard_normal(gx.shape), gz], -1)
+    k = np.arange(40 * 40).reshape(40, 40) + np.arange(40)[:, None]
+    quads = np.stack([k, k + 1, k + 42, k + 41], -1).reshape(-1, 4)
+    floor_f = np.vstack([quads[:, [0, 2, 1]], quads[:, [0, 3, 2]]])
+    parts = [(a.vertices, a.faces), (b.vertices, b.faces), (floor_v.reshape(-1, 3), floor_f)]
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts])
+    return Mesh(np.vstack([v for v, _ in parts]),
+                np.vstack([f + o for (_, f), o in zip(parts, offsets)]))
+
+
+def hemisphere_rays(rng, normal, rays):
+    """(n, rays, 3) unit directions around each normal (n, 3): elevations uniform in [0, 1),
+    a third of them below 0.05 (within 3 degrees of the horizon)."""
+    n = len(normal)
+    d = rng.normal(size=(n, rays, 3))
+    d -= (d * normal[:, None]).sum(-1, keepdims=True) * normal[:, None]
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    low = rng.random((n, rays)) < 1 / 3
+    elev = np.where(low, rng.uniform(0, 0.05, (n, rays)), rng.uniform(0, 1, (n, rays)))
+    return np.sqrt(1 - elev ** 2)[..., None] * d + elev[..., None] * normal[:, None]
+
+
+def packet_and_single(runtime, rays, receivers):
+    """(packet, single): int arrays (receivers * rays,) of the hits of voxao_bvh_any_rays and
+    of voxao_bvh_any for the same rays, from points on the surfaces of
+    two_spheres_over_a_bumpy_floor (offset 1e-5 diagonals, as the hybrid's) along
+    hemisphere_rays of 0.1 diagonals."""
+    import pyopencl as cl
+    import pyopencl.array as cla
+    from voxao_cl.bvh import BVH
+    from voxao_cl.runtime import spliced_source
+    rng = np.random.default_rng(3)
+    mesh = two_spheres_over_a_bumpy_floor(rng)
+    bvh = BVH(mesh)
+    kern = cl.Kernel(runtime.build(spliced_source('packet_test.cl', source=NEAR_PACKET_KERNEL),
+                                   'packet_test.cl', RAYS=rays), 'packet_vs_single')
+    faces = rng.integers(0, len(mesh.faces), receivers)
+    w = rng.dirichlet(np.ones(3), receivers)
+    normal = mesh.face_normals()[faces]
+    eps = 1e-5 * bvh.diagonal
+    pos = (mesh.triangles[faces] * w[:, :, None]).sum(1) + eps * normal
+    org4, up4 = np.zeros((2, receivers, 4), np.float32)
+    org4[:, :3], up4[:, :3] = bvh.to_local(pos), normal
+    dir4 = np.zeros((receivers, rays, 4), np.float32)
+    dir4[..., :3] = hemisphere_rays(rng, normal, rays)
+    q = runtime.queue
+    out = cla.empty(q, 2 * rays * receivers, np.int32)
+    kern(q, (receivers,), None, *bvh.to_device(runtime), cla.to_device(q, org4).data,
+         cla.to_device(q, up4).data, cla.to_device(q, dir4).data,
+         np.float32(0.1 * bvh.diagonal), np.float32(0.5 * eps), out.data)
+    return out.get().reshape(-1, 2).T
