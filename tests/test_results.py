@@ -42,7 +42,7 @@ def test_mapping_behaviour():
 
 @pytest.mark.parametrize('method', ['hybrid', 'binned', 'gtao'])
 def test_render_stats_are_typed(method, runtime):
-    # N = 64: R is 11 voxels, beyond the hybrid's near rays (at N = 32 they cover all of R
+    # N = 64: R is 9.5 voxels, beyond the hybrid's near rays (at N = 32, 4.7 voxels, they cover R
     # and no voxel is read)
     scene = Scene(demo_scene(), resolution=64, device=runtime, method=method)
     s = scene.render(scene.default_camera(40, 32)).stats
