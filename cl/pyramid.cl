@@ -37,9 +37,18 @@ inline int voxao_octant(float3 e) {
 #endif
 }
 
-/* Level 0: one work-item per brick, summing its voxels' elements. A voxel whose three
- * halves are +-0 (most of the volume: empty space and interior) is passed over on its bits,
- * without converting them: its |e| sum is 0, below VOXAO_MIN_AREA either way. */
+/* Does voxel v hold an element (its summed |e| at least VOXAO_MIN_AREA)? Then *e4 is its
+ * element. A voxel whose three halves are +-0 (most of the volume: empty space and interior)
+ * is passed over on its bits, without converting them: its |e| sum is 0 either way. Both
+ * level-0 kernels take their voxels from here, so the lists hold what the counts count. */
+inline int voxao_holds_element(__global const half *elements, int4 v, int4 dims, float4 *e4) {
+    const ushort4 bits = ((__global const ushort4 *)elements)[voxao_linear(v, dims)];
+    if (((bits.x | bits.y | bits.z) & 0x7FFFu) == 0u) return 0;
+    *e4 = vload_half4(voxao_linear(v, dims), elements);
+    return fabs(e4->x) + fabs(e4->y) + fabs(e4->z) >= VOXAO_MIN_AREA;
+}
+
+/* Level 0: one work-item per brick, summing its voxels' elements. */
 __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dims,
                                    const int4 level0, __global float4 *oct_vec,
                                    __global float4 *oct_pos, __global uint *count) {
@@ -54,11 +63,9 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
         for (int y = lo.y; y < hi.y; ++y)
             for (int x = lo.x; x < hi.x; ++x) {
                 const int4 v = (int4)(x, y, z, 0);
-                const ushort4 bits = ((__global const ushort4 *)elements)[voxao_linear(v, dims)];
-                if (((bits.x | bits.y | bits.z) & 0x7FFFu) == 0u) continue;
-                const float4 e4 = vload_half4(voxao_linear(v, dims), elements);
+                float4 e4;
+                if (!voxao_holds_element(elements, v, dims, &e4)) continue;
                 const float3 e = e4.xyz;
-                if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
                 const float w = length(e);
                 const int o = voxao_octant(e);
                 vec[o] += (float4)(e, w);
@@ -153,11 +160,10 @@ __kernel void voxao_pyramid_lists(__global const half *elements, const int4 dims
         for (int y = lo.y; y < hi.y; ++y)
             for (int x = lo.x; x < hi.x; ++x) {
                 const int4 v = (int4)(x, y, z, 0);
-                const ushort4 bits = ((__global const ushort4 *)elements)[voxao_linear(v, dims)];
-                if (((bits.x | bits.y | bits.z) & 0x7FFFu) == 0u) continue;
-                const float4 e4 = vload_half4(voxao_linear(v, dims), elements);
-                if (fabs(e4.x) + fabs(e4.y) + fabs(e4.z) < VOXAO_MIN_AREA) continue;
-                const int slot = (x - lo.x) + VOXAO_BRICK * ((y - lo.y) + VOXAO_BRICK * (z - lo.z));
+                float4 e4;
+                if (!voxao_holds_element(elements, v, dims, &e4)) continue;
+                const int slot = (x - lo.x) +
+                                 VOXAO_BRICK * ((y - lo.y) + VOXAO_BRICK * (z - lo.z));
                 elem[2 * j] = (float4)(voxao_element_position(v, e4),
                                        as_float(slot ^ VOXAO_LIST_TAG));
                 elem[2 * j + 1] = (float4)(e4.xyz, 0.0f);
