@@ -12,11 +12,17 @@ worst scene.
         [--meshes NAME ...] [--out DIR]  # DIR/levers.json, DIR/levers.md
     python benchmarks/levers.py --from-json DIR/levers.json  # the tables again
 
-benchmarks/results/levers.* (the kernels before and after the exact speed-ups) came from
+benchmarks/results/levers.* (the kernels before and after the first round of exact
+speed-ups) came from the command below. Its VOXAO_OCCUPANCY_BITS define is gone since the
+element lists replaced the occupancy bits (docs/accuracy.md, "Cost"), so that run cannot be
+repeated as such; the others still switch their speed-ups off.
 
     python benchmarks/levers.py --size 512 --out benchmarks/results --configs \
         before:D_VOXAO_OCCUPANCY_BITS=0,D_VOXAO_PUSH_CHECK=0,D_VOXAO_NEAR_START_NODE=0,xnear=0 \
         after:xnear=1
+
+D_VOXAO_NEAR_PACKET=0 traces a receiver's near rays one traversal each (the second round's
+one-traversal rays switched off).
 
 Configurations are as benchmarks/accuracy.py's (a CONFIGS name or NAME:key=value,...); a key
 D_NAME sets the kernel define NAME (variants with no setting), xlocal the hybrid's local size,
