@@ -84,7 +84,8 @@ inline float3 voxao_near_direction(int q, int j, float ru, float rv, float3 n, f
 }
 
 /* All rays of a receiver in one traversal (the CPU launch, one item per receiver) when they
- * fit the 64 bits of voxao_bvh_any_rays; 0 keeps one traversal per ray (for measurements). */
+ * fit the 64 bits of voxao_bvh_any_rays; 0 keeps one traversal per ray (the host builds GPU
+ * launches so, where the array of rays would only cost private memory, and measurements). */
 #define VOXAO_NEAR_RAYS (VOXAO_BINS * VOXAO_NEAR_RAYS_PER_BIN)
 #ifndef VOXAO_NEAR_PACKET
 #define VOXAO_NEAR_PACKET 1

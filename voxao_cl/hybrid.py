@@ -98,9 +98,16 @@ class HybridEstimator(AOEstimator):
         far_start = max(0.0, self.near_radius_vox - self.settings.near_overlap_vox)
         if self.near_radius_vox >= self.radius_vox:  # the rays cover the whole radius: no
             far_start = self.radius_vox + 1.0        # voxel sum (every element is nearer)
+        # the one-traversal near rays only where one item traces all its bins (their private
+        # arrays of rays would otherwise weigh on every GPU work-item that never uses them)
         d.update(VOXAO_FAR_START=float(far_start),
-                 VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays))
+                 VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
+                 VOXAO_NEAR_PACKET=int(self._near_per_item()))
         return d
+
+    def _near_per_item(self) -> bool:
+        """Does one near-ray work-item trace all the bins of its receiver (CPU devices)?"""
+        return bool(NEAR_BINS_PER_ITEM and self.runtime.is_cpu)
 
     def eps_world(self, eye_distance_world: float) -> float:
         """Ray origin offset for receivers up to ``eye_distance_world`` from the eye."""
@@ -169,7 +176,7 @@ class HybridEstimator(AOEstimator):
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
                  (near_hits.data, bins)))
-            per_item = NEAR_BINS_PER_ITEM and rt.is_cpu  # one item traces all its bins
+            per_item = self._near_per_item()  # one item traces all its bins
             return rt.launch(near, (m, 1 if per_item else bins), (near_local, 1), pos, nrm,
                              np.int32(m), nodes, tris, pix, self.grid_local,
                              np.float32(self.near_world), eps, seed, hits)
