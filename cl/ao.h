@@ -324,7 +324,7 @@ inline uint voxao_sum_brick(__global const uint *elem_first, __global const floa
     const float3 base = convert_float3(origin.xyz) + 0.5f - x; /* centre of voxel 0, from x */
     for (uint j = j0; j < j1; ++j) {
         const float4 p = elem[2 * j];
-        const int slot = as_int(p.w) ^ VOXAO_LIST_TAG;
+        const int slot = as_int(p.w) ^ VOXAO_INT_TAG;
         const float3 centre = base + (float3)((float)(slot % VOXAO_BRICK),
                                               (float)((slot / VOXAO_BRICK) % VOXAO_BRICK),
                                               (float)(slot / (VOXAO_BRICK * VOXAO_BRICK)));

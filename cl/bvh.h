@@ -7,7 +7,7 @@
  *                                   count == 0 inner node ref, count < 0 empty.
  *   __global const float4 *tris   : 3 float4 per triangle (v0, v1, v2) in the BVH's local
  *                                   frame; v0.w = TAG(original face index).
- * TAG(i) = as_float(i ^ 0x3F800000) (decode: VOXAO_BVH_INT). Small integers stored raw with
+ * TAG(i) = as_float(i ^ VOXAO_INT_TAG) (decode: VOXAO_BVH_INT). Small integers stored raw with
  * as_float are denormal floats; the w lanes ride along in the float4 arithmetic of the box
  * and triangle tests, and on x86 every denormal operand costs a microcode assist (~100+
  * cycles). Tagged, they are normal floats near 1.0: PoCL any-hit went from ~0.35 to ~1.2
@@ -31,9 +31,9 @@
 /* Fixed private stack of VOXAO_BVH_STACK_SIZE (voxao_cl/constants.py); the builder guarantees
  * the tree fits. */
 
-/* Integers in the w lanes are tagged (see above); keep in step with voxao_cl/bvh.py. */
-#define VOXAO_BVH_TAG 0x3F800000
-#define VOXAO_BVH_INT(f) (as_int(f) ^ VOXAO_BVH_TAG)
+/* Integers in the w lanes are tagged (see above; VOXAO_INT_TAG is voxao_cl/constants.py's
+ * INT_TAG, which voxao_cl/bvh.py applies). */
+#define VOXAO_BVH_INT(f) (as_int(f) ^ VOXAO_INT_TAG)
 
 #define VOXAO_BVH_BOX_SLACK 1.00000036f /* 1 + 2 gamma(3), gamma(n) = n eps / (1 - n eps) */
 

@@ -115,11 +115,6 @@ inline float3 voxao_element_position(int4 v, float4 e) {
     return centre + (e.w > 0.5f ? VOXAO_FACE_OFFSET : -VOXAO_FACE_OFFSET) * (e.xyz / len);
 }
 
-/* Integers stored in the w lane of a float4 (the pyramid's element lists) are tagged, XORed
- * with the bits of 1.0f, so they are normal floats: raw small integers would be denormals,
- * and each denormal operand of the float4 arithmetic costs x86 a microcode assist (cl/bvh.h). */
-#define VOXAO_LIST_TAG 0x3F800000
-
 /* Integer hash ("lowbias32", C. Wellons): good avalanche, cheap. */
 inline uint voxao_hash(uint x) {
     x ^= x >> 16;

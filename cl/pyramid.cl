@@ -13,8 +13,8 @@
  * count. Positions are continuous voxel coordinates (voxel centres at i + 0.5).
  * Element lists (voxao_pyramid_lists): every brick's elements, packed one after another in the
  * brick's z, y, x order from elem_first[brick]: two float4 each, (position on its face in voxel
- * coordinates, TAG(index of the voxel in the brick, 16 z + 4 y + x for 4^3)) and (area-weighted
- * outward normal, 0). The AO sums read a brick's list (cl/ao.h voxao_sum_brick) instead of
+ * coordinates, the index of the voxel in the brick (16 z + 4 y + x for 4^3) XORed with
+ * VOXAO_INT_TAG of voxao_cl/constants.py) and (area-weighted outward normal, 0). The AO sums read a brick's list (cl/ao.h voxao_sum_brick) instead of
  * scanning its voxels: no empty voxel, no half floats to convert, no position to work out.
  */
 #include "common.h"
@@ -165,7 +165,7 @@ __kernel void voxao_pyramid_lists(__global const half *elements, const int4 dims
                 const int slot = (x - lo.x) +
                                  VOXAO_BRICK * ((y - lo.y) + VOXAO_BRICK * (z - lo.z));
                 elem[2 * j] = (float4)(voxao_element_position(v, e4),
-                                       as_float(slot ^ VOXAO_LIST_TAG));
+                                       as_float(slot ^ VOXAO_INT_TAG));
                 elem[2 * j + 1] = (float4)(e4.xyz, 0.0f);
                 ++j;
             }

@@ -3,7 +3,7 @@ against each other, closed-form scenes, and defined output on bad input."""
 import numpy as np
 import pytest
 
-from voxao_cl import numpy_ref
+from voxao_cl import constants, numpy_ref
 from voxao_cl.ao import AOEstimator, AOSettings, GradientVolume, Unprojector
 from voxao_cl.camera import Camera, depth_from_view_z
 from voxao_cl.scene import Scene
@@ -187,7 +187,7 @@ def test_pyramid_lists_every_element_of_each_brick(runtime):
     z, y, x, brick = z[order], y[order], x[order], brick[order]
     e = e4[filled][order]
     assert np.array_equal(np.repeat(np.arange(pyr.bricks), count), brick)
-    slot = rec[:, 0, 3].view(np.int32) ^ 0x3F800000
+    slot = rec[:, 0, 3].view(np.int32) ^ constants.INT_TAG
     assert np.array_equal(slot, x % b + b * (y % b + b * (z % b)))
     assert np.array_equal(rec[:, 1, :3], e[:, :3]) and not rec[:, 1, 3].any()
     unit = e[:, :3] / np.linalg.norm(e[:, :3], axis=1, keepdims=True)

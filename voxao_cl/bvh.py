@@ -32,12 +32,10 @@ import weakref
 import numpy as np
 
 from .errors import VoxaoError
-from .constants import BVH_STACK_SIZE
+from .constants import BVH_STACK_SIZE, INT_TAG
 from .mesh import as_mesh
 
 LEAF_SIZE = 4
-#: XOR tag of the integers stored in float w lanes (the bits of 1.0f; cl/bvh.h VOXAO_BVH_TAG).
-INT_TAG = 0x3F800000
 #: Depth of the private traversal stack in cl/bvh.h; the builder guarantees every root-to-leaf
 #: path has fewer inner nodes than this.
 STACK_SIZE = BVH_STACK_SIZE

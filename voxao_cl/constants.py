@@ -50,6 +50,13 @@ METHOD_IDS = {'formfactor': 0, 'binned': 1, 'hybrid': 1}
 DEPTH_KIND_IDS = {'distance': 0, 'window': 1, 'reverse': 2, 'linear': 3}
 DEPTH_KINDS = tuple(DEPTH_KIND_IDS)
 
+# -- integers in float lanes (cl/bvh.h, the pyramid's element lists) -------------------------------
+#: XOR tag of the integers stored in the w lanes of float4 data (BVH references and counts,
+#: face ids, the element lists' voxel slots): the bits of 1.0f, so a small tagged integer is a
+#: normal float near 1. Raw, it would be a denormal, and each denormal operand of the float4
+#: arithmetic costs an x86 CPU a microcode assist (cl/bvh.h has the measured effect).
+INT_TAG = 0x3F800000
+
 # -- BVH (cl/bvh.h) -------------------------------------------------------------------------------
 #: Depth of the private traversal stack; the builder keeps every root-to-leaf path shorter.
 BVH_STACK_SIZE = 64
@@ -74,6 +81,7 @@ def kernel_defines() -> dict:
         'VOXAO_BIN_RINGS': BIN_RINGS, 'VOXAO_BIN_SECTORS': BIN_SECTORS,
         'VOXAO_BRICK': BRICK_VOX, 'VOXAO_GROUPING': GROUPING, 'VOXAO_GROUPS': GROUPS,
         'VOXAO_BVH_STACK_SIZE': BVH_STACK_SIZE, 'VOXAO_BOX_HALF': BOX_HALF_VOX,
+        'VOXAO_INT_TAG': INT_TAG,
         'NOISE_TILE': NOISE_TILE,
     }
     for prefix, ids in (('VOXAO_STORAGE_', STORAGE_IDS), ('VOXAO_DEPTH_', DEPTH_KIND_IDS),
