@@ -312,17 +312,12 @@ inline int voxao_bvh_any_from(__global const float4 *nodes, __global const float
 
 /* Can a ray from org of elevation (dot(dir, up) / |dir|) at least min_elevation and length
  * below reach meet anything in a region whose highest point is `top` above org along up (at
- * least -below) and whose nearest point is dist from org? The ray's points at distance d from
- * org lie min_elevation d or more above it. Margins of 0.1% cover the rounding. */
-inline int voxao_rays_reach(float top, float dist, float below, float reach,
+ * least -below) and whose nearest point is sqrt(dist2) from org? The ray's points at distance
+ * d from org lie min_elevation d or more above it. Margins of 0.1% cover the rounding. The
+ * distance comes squared: the node test runs for every child the traversal meets, and needs
+ * no square root then. */
+inline int voxao_rays_reach(float top, float dist2, float below, float reach,
                             float min_elevation) {
-    return top >= -below && dist < reach && top + below >= 0.999f * min_elevation * dist;
-}
-
-/* As voxao_rays_reach with the squared distance (no square root: the node test runs for
- * every child the traversal meets). */
-inline int voxao_rays_reach2(float top, float dist2, float below, float reach,
-                             float min_elevation) {
     const float rise = 0.999f * min_elevation;
     return top >= -below && dist2 < reach * reach &&
            (top + below) * (top + below) >= rise * rise * dist2;
@@ -369,8 +364,8 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
             const float3 over = org - b1.xyz;
             gap = over > gap ? over : gap;
             gap = gap > 0.0f ? gap : (float3)(0.0f);
-            if (!voxao_rays_reach2(dot(corner - org, up), dot(gap, gap), below, reach,
-                                   min_elevation))
+            if (!voxao_rays_reach(dot(corner - org, up), dot(gap, gap), below, reach,
+                                  min_elevation))
                 continue;
             if (cnt == 0) { stack[sp++] = ref; continue; }
             for (int k = ref; k < ref + cnt && hit != all_rays; ++k) {
@@ -383,7 +378,7 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
                                            dot(v1.xyz - c, v1.xyz - c)),
                                        dot(v2.xyz - c, v2.xyz - c));
                 const float dist = max(0.0f, length(c - org) - sqrt(rad2));
-                if (!voxao_rays_reach(h_max, dist, below, reach, min_elevation)) continue;
+                if (!voxao_rays_reach(h_max, dist * dist, below, reach, min_elevation)) continue;
                 /* the steepest ray that can meet it */
                 const float steepest = dist > 0.0f ? (h_max + below) / (0.999f * dist)
                                                    : INFINITY;
