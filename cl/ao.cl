@@ -81,9 +81,8 @@ VOXAO_ENTRY void voxao_ao(__global const float4 *pos_voxel, __global const float
     if (rc == 1) {
         voxao_tangent_frame(n, &t, &b);
 #if VOXAO_SKIP
-        mine = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, elem_first, elem,
-                              x, n, t, b,
-                              (float3)(0.0f), radius, lo, hi, first, stride, sum, comp);
+        mine = voxao_sum_tree(dims, levels, oct_vec, oct_pos, count, elem_first, elem, x, n, t,
+                              b, (float3)(0.0f), radius, lo, hi, first, stride, sum, comp);
 #else
         mine.x = voxao_sum_box(elements, dims, x, n, t, b, (float3)(0.0f), radius, lo, hi,
                                first, stride, sum, comp);

@@ -336,7 +336,7 @@ inline uint voxao_sum_brick(__global const uint *elem_first, __global const floa
 }
 
 /* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
-inline uint4 voxao_sum_tree(VOXAO_H4_VOLUME elements, int4 dims, __global const int4 *levels,
+inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                             __global const float4 *oct_vec, __global const float4 *oct_pos,
                             __global const uint *count, __global const uint *elem_first,
                             __global const float4 *elem, float3 x, float3 n, float3 t, float3 b,

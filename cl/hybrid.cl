@@ -138,8 +138,7 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
         voxao_ray rays[VOXAO_NEAR_RAYS];
         float elevation[VOXAO_NEAR_RAYS];
         for (int q = 0; q < VOXAO_BINS; ++q)
-            for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j)
-            {
+            for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
                 const float3 d = voxao_near_direction(q, j, ru, rv, n, t, b);
                 rays[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_make_shear(org, d);
                 elevation[q * VOXAO_NEAR_RAYS_PER_BIN + j] = dot(d, n) / length(d);
@@ -194,9 +193,8 @@ inline uint4 voxao_far_field(VOXAO_H4_VOLUME elements, int4 dims, float radius,
     if (VOXAO_FAR_START > radius) return counters;
     if (voxao_receiver(elements, p, nrm, radius, dims, &x, &n, &lo, &hi) == 1) {
         voxao_tangent_frame(n, &t, &b);
-        counters = voxao_sum_tree(elements, dims, levels, oct_vec, oct_pos, count, elem_first,
-                                  elem, x, n, t, b,
-                                  x - p.xyz, radius, lo, hi, 0, 1, far, comp);
+        counters = voxao_sum_tree(dims, levels, oct_vec, oct_pos, count, elem_first, elem, x,
+                                  n, t, b, x - p.xyz, radius, lo, hi, 0, 1, far, comp);
     }
     for (int q = 0; q < VOXAO_BINS; ++q) far[q] -= comp[q];
     return counters;
