@@ -69,7 +69,7 @@
 /* Azimuth sector of (u, v) among VOXAO_BIN_SECTORS equal sectors starting at angle -pi. With
  * 1, 2, 4 or 8 sectors every boundary is an axis or a diagonal, so sign and magnitude tests
  * give the exact sector without atan2 (the inner loop's most expensive call). */
-inline int voxao_sector(float u, float v) {
+VOXAO_INLINE int voxao_sector(float u, float v) {
 #if VOXAO_BIN_SECTORS == 1
     return 0;
 #elif VOXAO_BIN_SECTORS == 2 || VOXAO_BIN_SECTORS == 4 || VOXAO_BIN_SECTORS == 8
@@ -86,18 +86,18 @@ inline int voxao_sector(float u, float v) {
 }
 
 /* Equal-measure direction bin of psi: rings in rho^2 = 1 - (n.psi)^2, sectors in azimuth. */
-inline int voxao_bin(float3 psi, float cos_x, float3 t, float3 b) {
+VOXAO_INLINE int voxao_bin(float3 psi, float cos_x, float3 t, float3 b) {
 #if VOXAO_METHOD == VOXAO_METHOD_BINNED
-    const float rho2 = max(0.0f, 1.0f - cos_x * cos_x);
-    const int ring = min((int)(rho2 * VOXAO_BIN_RINGS), VOXAO_BIN_RINGS - 1);
-    return ring * VOXAO_BIN_SECTORS + voxao_sector(dot(psi, t), dot(psi, b));
+    const float rho2 = voxao_maxf(1.0f - cos_x * cos_x, 0.0f);
+    const int ring = voxao_mini((int)(rho2 * VOXAO_BIN_RINGS), VOXAO_BIN_RINGS - 1);
+    return ring * VOXAO_BIN_SECTORS + voxao_sector(voxao_dot(psi, t), voxao_dot(psi, b));
 #else
     return 0;
 #endif
 }
 
 
-inline void voxao_kahan_add(float *sum, float *comp, float value) {
+VOXAO_INLINE void voxao_kahan_add(float *sum, float *comp, float value) {
     const float y = value - *comp;
     const float t = *sum + y;
     *comp = (t - *sum) - y;
@@ -204,16 +204,17 @@ inline int voxao_row_range(float3 x, float3 n, float radius, int y, int z, int4 
 
 /* Add the form factor of one element (area-weighted outward normal e, in h^2) seen along d.
  * lift: the receiver minus its surface point (used only with VOXAO_FAR_START). */
-inline void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b, float3 lift,
-                              float *sum, float *comp) {
-    const float r2 = dot(d, d);
+VOXAO_INLINE void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b,
+                                    float3 lift, float *sum, float *comp) {
+    const float r2 = voxao_dot(d, d);
     /* the exact near field (hybrid.cl) owns everything closer than VOXAO_FAR_START to the
      * surface point, which sits `lift` below the receiver */
-    if (VOXAO_FAR_START > 0.0f && dot(d + lift, d + lift) < VOXAO_FAR_START * VOXAO_FAR_START)
+    if (VOXAO_FAR_START > 0.0f &&
+        voxao_dot(d + lift, d + lift) < VOXAO_FAR_START * VOXAO_FAR_START)
         return;
-    const float3 psi = d * rsqrt(r2);
-    const float cos_x = dot(n, psi);
-    const float cos_p_area = -dot(e, psi); /* cos(theta_P) * A_P */
+    const float3 psi = d * voxao_rsqrt(r2);
+    const float cos_x = voxao_dot(n, psi);
+    const float cos_p_area = -voxao_dot(e, psi); /* cos(theta_P) * A_P */
     /* written so a NaN (an element at the receiver itself: r2 = 0) is rejected too */
     if (!(cos_x > 0.0f && cos_p_area > 0.0f)) return;
     const int k = voxao_bin(psi, cos_x, t, b);
@@ -292,14 +293,15 @@ inline float voxao_resolve(const float *bins) {
  * keeps the number of levels at most 9. */
 #define VOXAO_STACK_SIZE 64
 
-inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
+VOXAO_INLINE void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
                                 int node, float3 x, float3 n, float3 t, float3 b, float3 lift,
                                 float radius, float *sum, float *comp) {
     for (int o = 0; o < VOXAO_GROUPS; ++o) {
         const float4 v = oct_vec[VOXAO_GROUPS * node + o];
         if (v.w <= 0.0f) continue;
         const float3 d = oct_pos[VOXAO_GROUPS * node + o].xyz - x;
-        if (dot(d, d) > radius * radius || dot(n, d) <= VOXAO_TANGENT_SLAB) continue;
+        if (voxao_dot(d, d) > radius * radius || voxao_dot(n, d) <= VOXAO_TANGENT_SLAB)
+            continue;
         voxao_add_element(d, v.xyz, n, t, b, lift, sum, comp);
     }
 }
@@ -317,7 +319,7 @@ inline void voxao_sum_aggregate(__global const float4 *oct_vec, __global const f
  * Why: scanning the brick's voxels, their occupancy and their rows was about a third of the
  * far field's time, and working out each element's position from its half floats a good part
  * of the rest. Returns the elements read. */
-inline uint voxao_sum_brick(__global const uint *elem_first, __global const float4 *elem,
+VOXAO_INLINE uint voxao_sum_brick(__global const uint *elem_first, __global const float4 *elem,
                             int brick, int4 origin, float3 x, float3 n, float3 t, float3 b,
                             float3 lift, float radius, float *sum, float *comp) {
     const uint j0 = elem_first[brick], j1 = elem_first[brick + 1];
@@ -328,7 +330,8 @@ inline uint voxao_sum_brick(__global const uint *elem_first, __global const floa
         const float3 centre = base + (float3)((float)(slot % VOXAO_BRICK),
                                               (float)((slot / VOXAO_BRICK) % VOXAO_BRICK),
                                               (float)(slot / (VOXAO_BRICK * VOXAO_BRICK)));
-        if (dot(centre, centre) > radius * radius || dot(n, centre) <= VOXAO_TANGENT_SLAB)
+        if (voxao_dot(centre, centre) > radius * radius ||
+            voxao_dot(n, centre) <= VOXAO_TANGENT_SLAB)
             continue;
         voxao_add_element(p.xyz - x, elem[2 * j + 1].xyz, n, t, b, lift, sum, comp);
     }
@@ -361,20 +364,25 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
             if (count[info.w + idx] == 0u) { work.z++; continue; }
             const int size = VOXAO_BRICK << level;
             const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y), 0);
-            const int4 box_lo = c * size, box_hi = min(box_lo + size, dims) - 1; /* inclusive */
+            const int4 box_lo = c * size;
+            const int4 box_hi = (int4)(voxao_mini(box_lo.x + size, dims.x),
+                                       voxao_mini(box_lo.y + size, dims.y),
+                                       voxao_mini(box_lo.z + size, dims.z), 0) - 1; /* inclusive */
             /* voxel centres span [box_lo + 0.5, box_hi + 0.5] */
             const float3 c_lo = convert_float3(box_lo.xyz) + 0.5f;
             const float3 c_hi = convert_float3(box_hi.xyz) + 0.5f;
-            const float3 gap = fmax(fmax(c_lo - x, x - c_hi), 0.0f);
-            const float d2 = dot(gap, gap);
+            const float3 gap = voxao_max3(voxao_max3(c_lo - x, x - c_hi), (float3)(0.0f));
+            const float d2 = voxao_dot(gap, gap);
             if (d2 > radius * radius) continue;
             if (VOXAO_FAR_START > 0.0f) { /* all within the exact near field (elements sit up
                                              to a voxel from their voxel centres) */
-                const float3 far_corner = fmax(fabs(c_lo - (x - lift)), fabs(c_hi - (x - lift)));
-                if (length(far_corner) + 1.0f < VOXAO_FAR_START) continue;
+                const float3 far_corner = voxao_max3(voxao_abs3(c_lo - (x - lift)),
+                                                     voxao_abs3(c_hi - (x - lift)));
+                if (voxao_length(far_corner) + 1.0f < VOXAO_FAR_START) continue;
             }
             const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
-            if (dot(n, mid - x) + dot(fabs(n), half_ext) <= VOXAO_TANGENT_SLAB) continue;
+            if (voxao_dot(n, mid - x) + voxao_dot(voxao_abs3(n), half_ext) <= VOXAO_TANGENT_SLAB)
+                continue;
             const float kappa = level == 0 ? VOXAO_FAR_KAPPA0 : VOXAO_FAR_KAPPA;
             if (VOXAO_FAR_KAPPA > 0.0f && d2 > (kappa * size) * (kappa * size)) {
                 voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, lift, radius, sum,

@@ -28,6 +28,8 @@
 #ifndef VOXAO_BVH_H
 #define VOXAO_BVH_H
 
+#include "inline_math.h"
+
 /* Fixed private stack of VOXAO_BVH_STACK_SIZE (voxao_cl/constants.py); the builder guarantees
  * the tree fits. */
 
@@ -45,18 +47,18 @@ typedef struct {
     int kx, ky, kz;
 } voxao_ray;
 
-inline float voxao_comp(float3 v, int k) {
+VOXAO_INLINE float voxao_comp(float3 v, int k) {
     return k == 0 ? v.x : (k == 1 ? v.y : v.z);
 }
 
 /* The shear of the watertight triangle test only (voxao_tri_hit), without the box test's
  * reciprocal direction (inv is left 0): the rays of voxao_bvh_any_rays meet no box. */
-inline voxao_ray voxao_make_shear(float3 org, float3 dir) {
+VOXAO_INLINE voxao_ray voxao_make_shear(float3 org, float3 dir) {
     voxao_ray r;
     r.org = org;
     r.dir = dir;
     r.inv = (float3)(0.0f);
-    const float3 a = fabs(dir);
+    const float3 a = voxao_abs3(dir);
     const int kz = (a.x > a.y) ? ((a.x > a.z) ? 0 : 2) : ((a.y > a.z) ? 1 : 2);
     int kx = kz + 1; if (kx == 3) kx = 0;
     int ky = kx + 1; if (ky == 3) ky = 0;
@@ -69,13 +71,13 @@ inline voxao_ray voxao_make_shear(float3 org, float3 dir) {
     return r;
 }
 
-inline voxao_ray voxao_make_ray(float3 org, float3 dir) {
+VOXAO_INLINE voxao_ray voxao_make_ray(float3 org, float3 dir) {
     voxao_ray r = voxao_make_shear(org, dir);
     float3 d = dir;
     const float tiny = 1e-30f;
-    d.x = fabs(d.x) < tiny ? copysign(tiny, d.x) : d.x;
-    d.y = fabs(d.y) < tiny ? copysign(tiny, d.y) : d.y;
-    d.z = fabs(d.z) < tiny ? copysign(tiny, d.z) : d.z;
+    d.x = voxao_absf(d.x) < tiny ? voxao_copysignf(tiny, d.x) : d.x;
+    d.y = voxao_absf(d.y) < tiny ? voxao_copysignf(tiny, d.y) : d.y;
+    d.z = voxao_absf(d.z) < tiny ? voxao_copysignf(tiny, d.z) : d.z;
     r.inv = (float3)(1.0f) / d;
     return r;
 }
@@ -83,7 +85,7 @@ inline voxao_ray voxao_make_ray(float3 org, float3 dir) {
 /* Does the ray meet box [bmin, bmax] within [tmin, tmax]? Writes the entry distance.
  * Plain comparisons instead of fmin/fmax: PoCL does not inline those (a call per box);
  * no NaN can arise here (inv is finite, empty boxes are skipped by count < 0). */
-inline int voxao_box_hit(const voxao_ray *r, float3 bmin, float3 bmax, float tmin, float tmax,
+VOXAO_INLINE int voxao_box_hit(const voxao_ray *r, float3 bmin, float3 bmax, float tmin, float tmax,
                          float *t_enter) {
     float3 t0 = (bmin - r->org) * r->inv;
     float3 t1 = (bmax - r->org) * r->inv;
@@ -101,7 +103,7 @@ inline int voxao_box_hit(const voxao_ray *r, float3 bmin, float3 bmax, float tmi
 
 /* Watertight ray/triangle test. On a hit with tmin < t < *t_best, updates *t_best and the
  * barycentrics (u of v1, v of v2) and returns 1. */
-inline int voxao_tri_hit(const voxao_ray *r, float4 v0, float4 v1, float4 v2,
+VOXAO_INLINE int voxao_tri_hit(const voxao_ray *r, float4 v0, float4 v1, float4 v2,
                          float tmin, float *t_best, float *bu, float *bv) {
 #pragma OPENCL FP_CONTRACT OFF
     float3 A = v0.xyz - r->org;
@@ -145,7 +147,7 @@ typedef struct {
     float tl, tr;
 } voxao_children;
 
-inline voxao_children voxao_bvh_children(__global const float4 *nodes, int node,
+VOXAO_INLINE voxao_children voxao_bvh_children(__global const float4 *nodes, int node,
                                          const voxao_ray *r, float tmin, float tmax) {
     voxao_children c;
     c.tl = c.tr = INFINITY;
@@ -162,7 +164,7 @@ inline voxao_children voxao_bvh_children(__global const float4 *nodes, int node,
 
 /* Closest hit among the leaf's triangle slots [first, first + count): lowers *t and the
  * barycentrics on each nearer hit; returns the last slot hit, else `hit`. */
-inline int voxao_leaf_closest(__global const float4 *tris, const voxao_ray *r, int first,
+VOXAO_INLINE int voxao_leaf_closest(__global const float4 *tris, const voxao_ray *r, int first,
                               int count, float tmin, float *t, float *bu, float *bv, int hit) {
     for (int k = first; k < first + count; ++k)
         if (voxao_tri_hit(r, tris[3 * k], tris[3 * k + 1], tris[3 * k + 2], tmin, t, bu, bv))
@@ -171,7 +173,7 @@ inline int voxao_leaf_closest(__global const float4 *tris, const voxao_ray *r, i
 }
 
 /* Does the ray meet any of the leaf's triangles within (tmin, tmax)? */
-inline int voxao_leaf_any(__global const float4 *tris, const voxao_ray *r, int first,
+VOXAO_INLINE int voxao_leaf_any(__global const float4 *tris, const voxao_ray *r, int first,
                           int count, float tmin, float tmax) {
     float bu, bv;
     for (int k = first; k < first + count; ++k) {
@@ -260,14 +262,20 @@ inline int voxao_bvh_closest(__global const float4 *nodes, __global const float4
  * from one point then share one descent: the near rays of a receiver spent about 90% of
  * their time getting from the root to the receiver's own leaves (bunny: 613 ms for rays of
  * 4 voxels, 549 ms for rays of a quarter voxel). */
+/* Do the closed boxes [alo, ahi] and [blo, bhi] overlap? */
+VOXAO_INLINE int voxao_boxes_meet(float3 alo, float3 ahi, float3 blo, float3 bhi) {
+    return alo.x <= bhi.x && alo.y <= bhi.y && alo.z <= bhi.z &&
+           ahi.x >= blo.x && ahi.y >= blo.y && ahi.z >= blo.z;
+}
+
 inline int voxao_bvh_start_node(__global const float4 *nodes, float3 qlo, float3 qhi) {
     int node = 0;
     for (int depth = 0; depth < VOXAO_BVH_STACK_SIZE; ++depth) { /* deeper than any path */
         const float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
         const float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
         const int lcnt = VOXAO_BVH_INT(l1.w), rcnt = VOXAO_BVH_INT(r1.w);
-        const int hl = lcnt >= 0 && all(qlo <= l1.xyz) && all(qhi >= l0.xyz);
-        const int hr = rcnt >= 0 && all(qlo <= r1.xyz) && all(qhi >= r0.xyz);
+        const int hl = lcnt >= 0 && voxao_boxes_meet(qlo, qhi, l0.xyz, l1.xyz);
+        const int hr = rcnt >= 0 && voxao_boxes_meet(qlo, qhi, r0.xyz, r1.xyz);
         if (hl && !hr && lcnt == 0) node = VOXAO_BVH_INT(l0.w);
         else if (hr && !hl && rcnt == 0) node = VOXAO_BVH_INT(r0.w);
         else break;
@@ -316,7 +324,7 @@ inline int voxao_bvh_any_from(__global const float4 *nodes, __global const float
  * d from org lie min_elevation d or more above it. Margins of 0.1% cover the rounding. The
  * distance comes squared: the node test runs for every child the traversal meets, and needs
  * no square root then. */
-inline int voxao_rays_reach(float top, float dist2, float below, float reach,
+VOXAO_INLINE int voxao_rays_reach(float top, float dist2, float below, float reach,
                             float min_elevation) {
     const float rise = 0.999f * min_elevation;
     return top >= -below && dist2 < reach * reach &&
@@ -344,8 +352,8 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
                                 float tmax) {
     const ulong all_rays = n_rays >= 64 ? ~0ul : ((1ul << n_rays) - 1ul);
     float min_elevation = 1.0f;
-    for (int j = 0; j < n_rays; ++j) min_elevation = min(min_elevation, elevation[j]);
-    min_elevation = max(min_elevation, 0.0f);
+    for (int j = 0; j < n_rays; ++j) min_elevation = voxao_minf(min_elevation, elevation[j]);
+    min_elevation = voxao_maxf(min_elevation, 0.0f);
     ulong hit = 0ul;
     int stack[VOXAO_BVH_STACK_SIZE];
     int sp = 0;
@@ -364,32 +372,33 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
             const float3 over = org - b1.xyz;
             gap = over > gap ? over : gap;
             gap = gap > 0.0f ? gap : (float3)(0.0f);
-            if (!voxao_rays_reach(dot(corner - org, up), dot(gap, gap), below, reach,
-                                  min_elevation))
+            if (!voxao_rays_reach(voxao_dot(corner - org, up), voxao_dot(gap, gap), below,
+                                  reach, min_elevation))
                 continue;
             if (cnt == 0) { stack[sp++] = ref; continue; }
             for (int k = ref; k < ref + cnt && hit != all_rays; ++k) {
                 const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
-                const float h_max = max(max(dot(v0.xyz - org, up), dot(v1.xyz - org, up)),
-                                        dot(v2.xyz - org, up));
+                const float h_max = voxao_maxf(voxao_maxf(voxao_dot(v0.xyz - org, up),
+                                                          voxao_dot(v1.xyz - org, up)),
+                                               voxao_dot(v2.xyz - org, up));
                 /* the nearest point: no nearer than the centroid less the farthest corner */
                 const float3 c = (v0.xyz + v1.xyz + v2.xyz) * (1.0f / 3.0f);
-                const float rad2 = max(max(dot(v0.xyz - c, v0.xyz - c),
-                                           dot(v1.xyz - c, v1.xyz - c)),
-                                       dot(v2.xyz - c, v2.xyz - c));
-                const float dist = max(0.0f, length(c - org) - sqrt(rad2));
+                const float rad2 = voxao_maxf(voxao_maxf(voxao_dot(v0.xyz - c, v0.xyz - c),
+                                                         voxao_dot(v1.xyz - c, v1.xyz - c)),
+                                              voxao_dot(v2.xyz - c, v2.xyz - c));
+                const float dist = voxao_maxf(voxao_length(c - org) - voxao_sqrt(rad2), 0.0f);
                 if (!voxao_rays_reach(h_max, dist * dist, below, reach, min_elevation)) continue;
                 /* the steepest ray that can meet it */
                 const float steepest = dist > 0.0f ? (h_max + below) / (0.999f * dist)
                                                    : INFINITY;
                 const float3 oc = c - org;
-                const float oc2 = dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
+                const float oc2 = voxao_dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
                 for (int j = 0; j < n_rays; ++j) {
                     if (((hit >> j) & 1ul) || elevation[j] > steepest) continue;
                     /* the ray's line passes farther than the triangle's bounding sphere
                      * (slack for the cancellation in oc2 - along^2 and for |dir| = 1 only
                      * to rounding) */
-                    const float along = dot(oc, rays[j].dir);
+                    const float along = voxao_dot(oc, rays[j].dir);
                     if (oc2 - along * along > rad2_pad) continue;
                     float tt = tmax, bu, bv;
                     if (voxao_tri_hit(&rays[j], v0, v1, v2, 0.0f, &tt, &bu, &bv))

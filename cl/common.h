@@ -6,6 +6,8 @@
 #ifndef VOXAO_COMMON_H
 #define VOXAO_COMMON_H
 
+#include "inline_math.h"
+
 /* Voxel storage, chosen on the host (voxao_cl/storage.py; ids in voxao_cl/constants.py):
  *   VOXAO_STORAGE_IMAGE3D        image3d_t (the GPU's texture path, 3D)
  *   VOXAO_STORAGE_IMAGE2D_ARRAY  image2d_array_t (one layer per z slice; layered textures)

@@ -39,8 +39,10 @@
  * library's were a third of the near rays' set-up on PoCL, and a ray direction needs no
  * correctly rounded sine. (Not sincos either: Oclgrind mis-evaluates it, as reference.cl
  * notes.) */
-inline void voxao_sin_cos(float phi, float *s, float *c) {
-    const float k = rint(phi * (2.0f / VOXAO_PI));
+VOXAO_INLINE void voxao_sin_cos(float phi, float *s, float *c) {
+    /* the nearest quadrant (halves away from zero: either neighbour reduces into range) */
+    const float x = phi * (2.0f / VOXAO_PI);
+    const float k = (float)(int)(x + (x >= 0.0f ? 0.5f : -0.5f));
     /* phi - k pi/2 in two steps (pi/2 = 1.5707963705062866 - 4.37113900018624e-8) */
     const float r = (phi - k * 1.5707963705062866f) + k * 4.37113900018624e-8f;
     const float r2 = r * r;
@@ -56,14 +58,14 @@ inline void voxao_sin_cos(float phi, float *s, float *c) {
 /* Cosine-distributed unit direction in bin (ring, sector) at (u, v) in [0, 1)^2: the bin is
  * the cell [ring, ring + 1) / rings in rho^2 and [sector, sector + 1) / sectors in azimuth
  * (from -pi, as voxao_sector) of the unit disk the hemisphere projects onto. */
-inline float3 voxao_bin_direction(int bin, float u, float v, float3 n, float3 t, float3 b) {
+VOXAO_INLINE float3 voxao_bin_direction(int bin, float u, float v, float3 n, float3 t, float3 b) {
     const int ring = bin / VOXAO_BIN_SECTORS, sector = bin % VOXAO_BIN_SECTORS;
     const float rho2 = ((float)ring + u) * (1.0f / VOXAO_BIN_RINGS);
     const float phi = -VOXAO_PI + (2.0f * VOXAO_PI / VOXAO_BIN_SECTORS) * ((float)sector + v);
     float s, c;
     voxao_sin_cos(phi, &s, &c);
-    const float rho = sqrt(rho2);
-    return rho * (c * t + s * b) + sqrt(max(0.0f, 1.0f - rho2)) * n;
+    const float rho = voxao_sqrt(rho2);
+    return rho * (c * t + s * b) + voxao_sqrt(voxao_maxf(1.0f - rho2, 0.0f)) * n;
 }
 
 /* 32-bit hash to [0, 1). */
@@ -73,13 +75,13 @@ inline float voxao_hash_unit(uint h) {
 
 /* Ray j of bin q of the receiver with rotation (ru, rv): a rank-1 lattice in the bin's cell,
  * rotated per pixel, and by a golden-ratio step per bin (decorrelates the bins of one pixel). */
-inline float3 voxao_near_direction(int q, int j, float ru, float rv, float3 n, float3 t,
+VOXAO_INLINE float3 voxao_near_direction(int q, int j, float ru, float rv, float3 n, float3 t,
                                    float3 b) {
     const float rot = (float)q * VOXAO_GOLDEN;
     float u = ((float)j + 0.5f) / VOXAO_NEAR_RAYS_PER_BIN + ru + rot;
     float v = (float)j * VOXAO_GOLDEN + rv + rot * VOXAO_GOLDEN;
-    u -= floor(u);
-    v -= floor(v);
+    u -= (float)(int)u; /* floor: u, v >= 0 */
+    v -= (float)(int)v;
     return voxao_bin_direction(q, u, v, n, t, b);
 }
 
@@ -141,7 +143,7 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
             for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
                 const float3 d = voxao_near_direction(q, j, ru, rv, n, t, b);
                 rays[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_make_shear(org, d);
-                elevation[q * VOXAO_NEAR_RAYS_PER_BIN + j] = dot(d, n) / length(d);
+                elevation[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_dot(d, n) / voxao_length(d);
             }
         /* the rays start eps_world above the surface point: half of that is far above the
          * rounding of the coordinates, and the receiver's own triangle lies below it */
@@ -172,7 +174,7 @@ inline float voxao_resolve_hybrid(const float *near, const float *far) {
     const float share = 1.0f / (float)VOXAO_BINS;
     float total = 0.0f;
     for (int k = 0; k < VOXAO_BINS; ++k)
-        total += share * near[k] + min(far[k], share * (1.0f - near[k]));
+        total += share * near[k] + voxao_minf(far[k], share * (1.0f - near[k]));
     return total;
 }
 

@@ -394,7 +394,9 @@ class Runtime:
         :func:`spliced_source`) with ``-D`` defines over the shared constants of
         :func:`voxao_cl.constants.kernel_defines`; a failure is one VoxaoError line
         carrying the build log. ``label`` names the source in that message."""
-        options = ['-cl-std=CL1.2'] + _define_flags({**kernel_defines(), **defines})
+        # VOXAO_CPU: the written-out square roots of cl/inline_math.h
+        options = ['-cl-std=CL1.2'] + _define_flags(
+            {**kernel_defines(), 'VOXAO_CPU': int(self.is_cpu), **defines})
         try:
             return cl.Program(self.context, source).build(options=options)
         except cl.RuntimeError as exc:
