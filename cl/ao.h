@@ -85,12 +85,14 @@ VOXAO_INLINE int voxao_sector(float u, float v) {
 #endif
 }
 
-/* Equal-measure direction bin of psi: rings in rho^2 = 1 - (n.psi)^2, sectors in azimuth. */
-VOXAO_INLINE int voxao_bin(float3 psi, float cos_x, float3 t, float3 b) {
+/* Equal-measure direction bin of the direction d (any length): rings in
+ * rho^2 = 1 - cos^2(theta), from cos2_x = (n.d)^2 / |d|^2, sectors in azimuth (which the
+ * length of d does not change). */
+VOXAO_INLINE int voxao_bin(float3 d, float cos2_x, float3 t, float3 b) {
 #if VOXAO_METHOD == VOXAO_METHOD_BINNED
-    const float rho2 = voxao_maxf(1.0f - cos_x * cos_x, 0.0f);
+    const float rho2 = voxao_maxf(1.0f - cos2_x, 0.0f);
     const int ring = voxao_mini((int)(rho2 * VOXAO_BIN_RINGS), VOXAO_BIN_RINGS - 1);
-    return ring * VOXAO_BIN_SECTORS + voxao_sector(voxao_dot(psi, t), voxao_dot(psi, b));
+    return ring * VOXAO_BIN_SECTORS + voxao_sector(voxao_dot(d, t), voxao_dot(d, b));
 #else
     return 0;
 #endif
@@ -206,19 +208,21 @@ inline int voxao_row_range(float3 x, float3 n, float radius, int y, int z, int4 
  * lift: the receiver minus its surface point (used only with VOXAO_FAR_START). */
 VOXAO_INLINE void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b,
                                     float3 lift, float *sum, float *comp) {
-    const float r2 = voxao_dot(d, d);
     /* the exact near field (hybrid.cl) owns everything closer than VOXAO_FAR_START to the
      * surface point, which sits `lift` below the receiver */
     if (VOXAO_FAR_START > 0.0f &&
         voxao_dot(d + lift, d + lift) < VOXAO_FAR_START * VOXAO_FAR_START)
         return;
-    const float3 psi = d * voxao_rsqrt(r2);
-    const float cos_x = voxao_dot(n, psi);
-    const float cos_p_area = -voxao_dot(e, psi); /* cos(theta_P) * A_P */
-    /* written so a NaN (an element at the receiver itself: r2 = 0) is rejected too */
-    if (!(cos_x > 0.0f && cos_p_area > 0.0f)) return;
-    const int k = voxao_bin(psi, cos_x, t, b);
-    voxao_kahan_add(&sum[k], &comp[k], cos_x * cos_p_area / (VOXAO_PI * r2));
+    /* F_P = (n.psi)(-N_P.psi) A_P / (pi r^2) with psi = d / r is (n.d)(-e.d) / (pi r^4): one
+     * division and no square root per element (the root and two divisions were the element
+     * loop's slowest instructions) */
+    const float n_d = voxao_dot(n, d);
+    const float e_d = -voxao_dot(e, d); /* r cos(theta_P) A_P */
+    /* written so a NaN (an element at the receiver itself: d = 0) is rejected too */
+    if (!(n_d > 0.0f && e_d > 0.0f)) return;
+    const float inv_r2 = 1.0f / voxao_dot(d, d);
+    const int k = voxao_bin(d, n_d * n_d * inv_r2, t, b);
+    voxao_kahan_add(&sum[k], &comp[k], n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI));
 }
 
 /* Add the form factors of one row of voxels [i0, i1] to the bins; returns the lookups made. */
