@@ -88,14 +88,19 @@ VOXAO_INLINE int voxao_sector(float u, float v) {
 /* Equal-measure direction bin of the direction d (any length): rings in
  * rho^2 = 1 - cos^2(theta), from cos2_x = (n.d)^2 / |d|^2, sectors in azimuth (which the
  * length of d does not change). */
-VOXAO_INLINE int voxao_bin(float3 d, float cos2_x, float3 t, float3 b) {
+VOXAO_INLINE int voxao_bin_uv(float cos2_x, float u, float v) {
 #if VOXAO_METHOD == VOXAO_METHOD_BINNED
     const float rho2 = voxao_maxf(1.0f - cos2_x, 0.0f);
     const int ring = voxao_mini((int)(rho2 * VOXAO_BIN_RINGS), VOXAO_BIN_RINGS - 1);
-    return ring * VOXAO_BIN_SECTORS + voxao_sector(voxao_dot(d, t), voxao_dot(d, b));
+    return ring * VOXAO_BIN_SECTORS + voxao_sector(u, v);
 #else
     return 0;
 #endif
+}
+
+/* As voxao_bin_uv, with the azimuth coordinates (u, v) = (d.t, d.b). */
+VOXAO_INLINE int voxao_bin(float3 d, float cos2_x, float3 t, float3 b) {
+    return voxao_bin_uv(cos2_x, voxao_dot(d, t), voxao_dot(d, b));
 }
 
 
@@ -342,6 +347,72 @@ VOXAO_INLINE uint voxao_sum_brick(__global const uint *elem_first, __global cons
     return j1 - j0;
 }
 
+/* Four elements of a brick list at a time: voxao_sum_brick's selection and form factors in
+ * the four lanes of float4 (elements j .. j + 3; lanes past the list's end repeat its last
+ * element and are masked off), then each selected lane's bin and compensated sum, in list
+ * order, as voxao_sum_brick adds them. Why: the loop then makes one vector division and
+ * one branch per four elements, where the scalar loop's tests and divisions were most of the
+ * far field's time on the CPU (PoCL does not vectorise across work-items here: the
+ * traversal diverges). The CPU build's loop (VOXAO_ELEMENT_LANES, VOXAO_CPU by default); a
+ * GPU keeps voxao_sum_brick, one element per step, as its lanes are its work-items. */
+#ifndef VOXAO_ELEMENT_LANES
+#define VOXAO_ELEMENT_LANES VOXAO_CPU
+#endif
+VOXAO_INLINE void voxao_add_lane(int ok, float cos2_x, float u, float v, float ff, float *sum,
+                                 float *comp) {
+    if (!ok) return;
+    const int k = voxao_bin_uv(cos2_x, u, v);
+    voxao_kahan_add(&sum[k], &comp[k], ff);
+}
+
+VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global const float4 *elem,
+                                   int brick, int4 origin, float3 x, float3 n, float3 t,
+                                   float3 b, float3 lift, float radius, float *sum,
+                                   float *comp) {
+    const uint j0 = elem_first[brick], j1 = elem_first[brick + 1];
+    const float3 base = convert_float3(origin.xyz) + 0.5f - x; /* centre of voxel 0, from x */
+    for (uint j = j0; j < j1; j += 4) {
+        const uint last = j1 - 1u;
+        const uint ja = j, jb = j + 1u < last ? j + 1u : last, jc = j + 2u < last ? j + 2u : last,
+                   jd = j + 3u < last ? j + 3u : last;
+        const float4 pa = elem[2 * ja], pb = elem[2 * jb], pc = elem[2 * jc], pd = elem[2 * jd];
+        const float4 ea = elem[2 * ja + 1], eb = elem[2 * jb + 1], ec = elem[2 * jc + 1],
+                     ed = elem[2 * jd + 1];
+        const int4 slot = (int4)(as_int(pa.w), as_int(pb.w), as_int(pc.w), as_int(pd.w)) ^
+                          VOXAO_INT_TAG;
+        const float4 cx = base.x + convert_float4(slot % VOXAO_BRICK);
+        const float4 cy = base.y + convert_float4((slot / VOXAO_BRICK) % VOXAO_BRICK);
+        const float4 cz = base.z + convert_float4(slot / (VOXAO_BRICK * VOXAO_BRICK));
+        const float4 dx = (float4)(pa.x, pb.x, pc.x, pd.x) - x.x;
+        const float4 dy = (float4)(pa.y, pb.y, pc.y, pd.y) - x.y;
+        const float4 dz = (float4)(pa.z, pb.z, pc.z, pd.z) - x.z;
+        const float4 nx = (float4)(ea.x, eb.x, ec.x, ed.x);
+        const float4 ny = (float4)(ea.y, eb.y, ec.y, ed.y);
+        const float4 nz = (float4)(ea.z, eb.z, ec.z, ed.z);
+        /* the same tests as voxao_sum_brick and voxao_add_element, negated where those skip */
+        int4 ok = (int4)(0, 1, 2, 3) < (int4)(j1 - j);
+        ok &= !(cx * cx + cy * cy + cz * cz > radius * radius);
+        ok &= !(n.x * cx + n.y * cy + n.z * cz <= VOXAO_TANGENT_SLAB);
+        if (VOXAO_FAR_START > 0.0f) {
+            const float4 sx = dx + lift.x, sy = dy + lift.y, sz = dz + lift.z;
+            ok &= !(sx * sx + sy * sy + sz * sz < VOXAO_FAR_START * VOXAO_FAR_START);
+        }
+        const float4 n_d = n.x * dx + n.y * dy + n.z * dz;
+        const float4 e_d = -(nx * dx + ny * dy + nz * dz);
+        ok &= n_d > 0.0f & e_d > 0.0f;
+        if (!(ok.x | ok.y | ok.z | ok.w)) continue;
+        const float4 inv_r2 = 1.0f / (dx * dx + dy * dy + dz * dz);
+        const float4 cos2_x = n_d * n_d * inv_r2;
+        const float4 ff = n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI);
+        const float4 u = t.x * dx + t.y * dy + t.z * dz, v = b.x * dx + b.y * dy + b.z * dz;
+        voxao_add_lane(ok.x, cos2_x.x, u.x, v.x, ff.x, sum, comp);
+        voxao_add_lane(ok.y, cos2_x.y, u.y, v.y, ff.y, sum, comp);
+        voxao_add_lane(ok.z, cos2_x.z, u.z, v.z, ff.z, sum, comp);
+        voxao_add_lane(ok.w, cos2_x.w, u.w, v.w, ff.w, sum, comp);
+    }
+    return j1 - j0;
+}
+
 /* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
 inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                             __global const float4 *oct_vec, __global const float4 *oct_pos,
@@ -395,6 +466,11 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                 continue;
             }
             if (level == 0) {
+#if VOXAO_ELEMENT_LANES
+                work.x += voxao_sum_brick4(elem_first, elem, idx, box_lo, x, n, t, b, lift,
+                                           radius, sum, comp);
+                continue;
+#endif
                 work.x += voxao_sum_brick(elem_first, elem, idx, box_lo, x, n, t, b, lift,
                                           radius, sum, comp);
                 continue;

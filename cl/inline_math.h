@@ -12,20 +12,23 @@
  * compute, for the finite inputs they get: dot as a.x b.x + a.y b.y + a.z b.z may differ from
  * the built-in by rounding only (the built-in's order is unspecified), and min/max return
  * their second argument where the built-ins' NaN rules differ. Portable OpenCL C 1.2: the
- * attribute is only given to clang-based compilers, and the square root is the CPU build's
- * (VOXAO_CPU, set by voxao_cl/runtime.py): __builtin_sqrtf is the correctly rounded
- * instruction there, while a GPU keeps its own (possibly faster, 3-ulp) sqrt and rsqrt. */
+ * attribute and __builtin_sqrtf (the correctly rounded instruction) are only for the CPU
+ * build (VOXAO_CPU, set by voxao_cl/runtime.py) of a clang-based compiler; other devices keep
+ * plain inline and their own (possibly faster, 3-ulp) sqrt and rsqrt. */
 #ifndef VOXAO_INLINE_MATH_H
 #define VOXAO_INLINE_MATH_H
 
-#if defined(__clang__)
+#ifndef VOXAO_CPU
+#define VOXAO_CPU 0
+#endif
+
+/* Forced inlining for the CPU build only: GPU compilers inline these anyway, and Oclgrind
+ * (which builds with -cl-opt-disable) cannot run the llvm.experimental.noalias.scope.decl
+ * that forced inlining leaves at -O0. */
+#if VOXAO_CPU && defined(__clang__)
 #define VOXAO_INLINE inline __attribute__((always_inline))
 #else
 #define VOXAO_INLINE inline
-#endif
-
-#ifndef VOXAO_CPU
-#define VOXAO_CPU 0
 #endif
 
 VOXAO_INLINE float voxao_dot(float3 a, float3 b) {

@@ -218,3 +218,30 @@ def test_near_rays_stop_at_the_ao_radius(runtime):
     assert occ.max() < 0.01, occ
     # the rays cover the whole radius: no voxel is read
     assert est.last_stats['voxel_lookups'] == est.last_stats['far_terms'] == 0
+
+
+@pytest.mark.parametrize('method', ['hybrid', 'binned'])
+def test_far_field_in_four_lanes_sums_as_one_element_at_a_time(runtime, method):
+    """cl/ao.h voxao_sum_brick4 (the CPU build's level-0 sums, four list elements per step,
+    lanes past a list's end masked off) selects the same elements as voxao_sum_brick and adds
+    them in the same order: the same occlusion and the same work counts. A sphere resting on
+    a plane, receivers on both and in the contact, every brick list length."""
+    mesh = sphere_over_plane(0.3, 0.3, half_size=0.8, thickness=0.05)
+    scene = Scene(mesh, resolution=96, radius=0.6, device=runtime)
+    rng = np.random.default_rng(7)
+    faces = rng.integers(0, len(mesh.faces), 3000)
+    bary = rng.dirichlet(np.ones(3), len(faces))
+    pts = np.einsum('ij,ijk->ik', bary, mesh.triangles[faces])
+    nrm = mesh.face_normals()[faces]
+    results = []
+    for lanes in (0, 1):
+        est = scene.with_settings(method=method)
+        own = est._defines
+        est._defines = lambda *a, own=own, lanes=lanes, **k: {**own(*a, **k),
+                                                              'VOXAO_ELEMENT_LANES': lanes}
+        occ = est.occlusion_at(pts, nrm)
+        results.append((occ, est.last_stats['voxel_lookups'], est.last_stats['far_terms']))
+    (one, lookups_one, terms_one), (four, lookups_four, terms_four) = results
+    assert lookups_one == lookups_four > 100 * len(pts) and terms_one == terms_four
+    assert 0.05 < float(np.mean(one > 0.01)) < 0.95  # occluded and open receivers both
+    assert np.abs(one - four).max() <= 1e-6

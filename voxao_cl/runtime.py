@@ -394,9 +394,11 @@ class Runtime:
         :func:`spliced_source`) with ``-D`` defines over the shared constants of
         :func:`voxao_cl.constants.kernel_defines`; a failure is one VoxaoError line
         carrying the build log. ``label`` names the source in that message."""
-        # VOXAO_CPU: the written-out square roots of cl/inline_math.h
+        # VOXAO_CPU: a CPU driver's build (cl/inline_math.h); not a simulator's, which
+        # reports every device type and cannot run forced inlining at -O0
+        cpu = int(self.is_cpu and not self.is_simulator)
         options = ['-cl-std=CL1.2'] + _define_flags(
-            {**kernel_defines(), 'VOXAO_CPU': int(self.is_cpu), **defines})
+            {**kernel_defines(), 'VOXAO_CPU': cpu, **defines})
         try:
             return cl.Program(self.context, source).build(options=options)
         except cl.RuntimeError as exc:

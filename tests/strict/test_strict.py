@@ -217,6 +217,23 @@ def test_hybrid_kernels(strict, reference, far_stride):
         assert_rays_agree(res.visibility, want.visibility)
 
 
+def test_hybrid_far_field_in_four_lanes(strict, reference):
+    """The CPU build's level-0 far-field sums, four list elements per step (cl/ao.h
+    voxao_sum_brick4, VOXAO_ELEMENT_LANES), built for this device: within bounds (Oclgrind)
+    and as the CPU driver renders."""
+    from voxao_cl.scene import Scene
+    kw = dict(resolution=24, storage='buffer', denoise_px=0)
+    scene = Scene(demo_scene(), device=strict, **kw)
+    est = scene.with_settings()
+    own = est._defines
+    est._defines = lambda *a, **k: {**own(*a, **k), 'VOXAO_ELEMENT_LANES': 1}
+    res = scene.render(small_camera(), estimator=est)
+    assert np.isfinite(res.visibility).sum() > 10 and res.stats['voxel_lookups'] > 0
+    if reference is not None:
+        want = Scene(demo_scene(), device=reference, **kw).render(small_camera())
+        assert_rays_agree(res.visibility, want.visibility)
+
+
 @pytest.mark.parametrize('radius_px', [1, 2])
 def test_denoise_and_scatter_kernels(strict, radius_px):
     """cl/denoise.cl: the device denoise against its host reference (voxao_cl/denoise.py)
