@@ -301,6 +301,12 @@ inline float voxao_resolve(const float *bins) {
 /* DFS stack: a popped inner node pushes at most 8 children, so 7 per level plus one. The host
  * keeps the number of levels at most 9. */
 #define VOXAO_STACK_SIZE 64
+/* The CPU build keeps each stacked node's coordinates beside its code, so a popped node needs
+ * no three integer divisions (far field 0.89x on four meshes, same images); a GPU keeps its
+ * private memory at 4 bytes per entry and divides. */
+#ifndef VOXAO_STACK_COORDS
+#define VOXAO_STACK_COORDS VOXAO_CPU
+#endif
 
 VOXAO_INLINE void voxao_sum_aggregate(__global const float4 *oct_vec, __global const float4 *oct_pos,
                                 int node, float3 x, float3 n, float3 t, float3 b, float3 lift,
@@ -426,10 +432,16 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
     const int4 s_n = s_hi - s_lo + 1;
     const int n_start = s_n.x * s_n.y * s_n.z;
     int stack[VOXAO_STACK_SIZE];
+#if VOXAO_STACK_COORDS
+    int4 stack_c[VOXAO_STACK_SIZE];
+#endif
     for (int q = first; q < n_start; q += step) {
         const int4 sc = s_lo + (int4)(q % s_n.x, (q / s_n.x) % s_n.y, q / (s_n.x * s_n.y), 0);
         const int4 si = levels[VOXAO_START_LEVEL];
         int sp = 0;
+#if VOXAO_STACK_COORDS
+        stack_c[sp] = sc;
+#endif
         stack[sp++] = (sc.x + si.x * (sc.y + si.y * sc.z)) * 16 + VOXAO_START_LEVEL;
         while (sp > 0) {
             const int code = stack[--sp];
@@ -438,7 +450,11 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
             work.w++;
             if (count[info.w + idx] == 0u) { work.z++; continue; }
             const int size = VOXAO_BRICK << level;
+#if VOXAO_STACK_COORDS
+            const int4 c = stack_c[sp];
+#else
             const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y), 0);
+#endif
             const int4 box_lo = c * size;
             const int4 box_hi = (int4)(voxao_mini(box_lo.x + size, dims.x),
                                        voxao_mini(box_lo.y + size, dims.y),
@@ -486,6 +502,9 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                     work.z++;
                     continue;
                 }
+#if VOXAO_STACK_COORDS
+                stack_c[sp] = cc;
+#endif
                 stack[sp++] = child * 16 + level - 1;
             }
         }
