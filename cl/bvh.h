@@ -355,6 +355,12 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
     for (int j = 0; j < n_rays; ++j) min_elevation = voxao_minf(min_elevation, elevation[j]);
     min_elevation = voxao_maxf(min_elevation, 0.0f);
     ulong hit = 0ul;
+    float dir_x[64], dir_y[64], dir_z[64]; /* the directions by coordinate, for the masks */
+    for (int j = 0; j < n_rays; ++j) {
+        dir_x[j] = rays[j].dir.x;
+        dir_y[j] = rays[j].dir.y;
+        dir_z[j] = rays[j].dir.z;
+    }
     int stack[VOXAO_BVH_STACK_SIZE];
     int sp = 0;
     stack[sp++] = root;
@@ -393,13 +399,22 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
                                                    : INFINITY;
                 const float3 oc = c - org;
                 const float oc2 = voxao_dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
+                /* the rays still open that are shallow enough for it and whose line passes
+                 * within its bounding sphere (slack for the cancellation in oc2 - along^2
+                 * and for |dir| = 1 only to rounding): a mask made in one loop of plain
+                 * arithmetic over the rays' coordinates, which the compiler vectorises
+                 * (near rays 0.78-1.03x against testing ray by ray, same hits) */
+                ulong open = 0ul;
                 for (int j = 0; j < n_rays; ++j) {
-                    if (((hit >> j) & 1ul) || elevation[j] > steepest) continue;
-                    /* the ray's line passes farther than the triangle's bounding sphere
-                     * (slack for the cancellation in oc2 - along^2 and for |dir| = 1 only
-                     * to rounding) */
-                    const float along = voxao_dot(oc, rays[j].dir);
-                    if (oc2 - along * along > rad2_pad) continue;
+                    const float along = oc.x * dir_x[j] + oc.y * dir_y[j] + oc.z * dir_z[j];
+                    const int pass = !(elevation[j] > steepest) &&
+                                     !(oc2 - along * along > rad2_pad);
+                    open |= (ulong)pass << j;
+                }
+                open &= ~hit;
+                for (int j = 0; j < n_rays && open; ++j) {
+                    if (!((open >> j) & 1ul)) continue;
+                    open &= ~(1ul << j);
                     float tt = tmax, bu, bv;
                     if (voxao_tri_hit(&rays[j], v0, v1, v2, 0.0f, &tt, &bu, &bv))
                         hit |= 1ul << j;
