@@ -9,7 +9,8 @@
  * without it the same code runs in float).
  *
  * Build defines: VOXAO_DEPTH_KIND (cl/unproject.cl's kinds), VOXAO_DENOISE_RADIUS,
- * VOXAO_NORMAL_POWER, VOXAO_PLANE_FOOTPRINTS (voxao_cl/denoise.py). */
+ * VOXAO_NORMAL_POWER (and VOXAO_NORMAL_SQUARINGS when it is a power of two),
+ * VOXAO_PLANE_FOOTPRINTS (voxao_cl/denoise.py). */
 #include "common.h"
 
 #ifdef cl_khr_fp64
@@ -75,6 +76,17 @@ inline real3 voxao_dn_normal(float4 n, real3 dir) {
     return VOXAO_REAL3(n.xyz);
 }
 
+/* c^VOXAO_NORMAL_POWER: by VOXAO_NORMAL_SQUARINGS squarings when the power is 2^squarings
+ * (the default 256: 8 multiplications where pow took about a fifth of the denoise), else pow. */
+inline real voxao_dn_normal_weight(real c) {
+#ifdef VOXAO_NORMAL_SQUARINGS
+    for (int k = 0; k < VOXAO_NORMAL_SQUARINGS; ++k) c *= c;
+    return c;
+#else
+    return pow(c, (real)VOXAO_NORMAL_POWER);
+#endif
+}
+
 /* Weight of the neighbour (i2, j2) for the pixel at p with normal n, and its value. */
 inline real voxao_dn_weight(int i2, int j2, int width, int height, real3 p, real3 n,
                             real sigma, __global const float *vis, __global const float *depth,
@@ -91,7 +103,7 @@ inline real voxao_dn_weight(int i2, int j2, int width, int height, real3 p, real
     const real c = clamp(dot(n, n2), (real)0.0, (real)1.0);
     const real off = dot(p2 - p, n) / sigma;
     *value = (real)v;
-    return pow(c, (real)VOXAO_NORMAL_POWER) * exp(-off * off);
+    return voxao_dn_normal_weight(c) * exp(-off * off);
 }
 
 /* One work-item per pixel: the symmetric joint bilateral average of voxao_cl/denoise.py

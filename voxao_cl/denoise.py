@@ -107,11 +107,13 @@ def denoise_device(runtime, visibility, gbuffer, radius_px=1, wait_for=None):
     from .constants import DEPTH_KIND_IDS
     cam = gbuffer.camera
     out = cla.empty(runtime.queue, cam.width * cam.height, np.float32)
-    kern = runtime.kernel(DENOISE_FILE, 'voxao_denoise',
-                          VOXAO_DEPTH_KIND=DEPTH_KIND_IDS[gbuffer.depth_kind],
-                          VOXAO_DENOISE_RADIUS=int(radius_px),
-                          VOXAO_NORMAL_POWER=float(NORMAL_POWER),
-                          VOXAO_PLANE_FOOTPRINTS=float(PLANE_FOOTPRINTS))
+    defines = dict(VOXAO_DEPTH_KIND=DEPTH_KIND_IDS[gbuffer.depth_kind],
+                   VOXAO_DENOISE_RADIUS=int(radius_px), VOXAO_NORMAL_POWER=float(NORMAL_POWER),
+                   VOXAO_PLANE_FOOTPRINTS=float(PLANE_FOOTPRINTS))
+    squarings = np.log2(NORMAL_POWER)
+    if squarings == int(squarings) and squarings >= 0:  # c^(2^k) by k squarings
+        defines['VOXAO_NORMAL_SQUARINGS'] = int(squarings)
+    kern = runtime.kernel(DENOISE_FILE, 'voxao_denoise', **defines)
     _, right_s, up_s, forward = cam.kernel_frame()
     local = runtime.local_shape(IMAGE_LOCAL, kern)
     event = runtime.launch(kern, (cam.width, cam.height), local, visibility.data,
