@@ -419,6 +419,121 @@ VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global con
     return j1 - j0;
 }
 
+/* What the traversal does with a node: pass over it, sum its aggregates, or open it (sum a
+ * brick's elements, or push an inner node's children); UNTESTED: not judged yet. */
+#define VOXAO_NODE_SKIP 0
+#define VOXAO_NODE_AGGREGATE 1
+#define VOXAO_NODE_OPEN 2
+#define VOXAO_NODE_UNTESTED 3
+
+/* The verdict on a node holding elements, of size `size` voxels and opening parameter kappa,
+ * whose voxel centres span [c_lo, c_hi]: skipped when it lies outside the radius, wholly
+ * inside the exact near field or wholly below the tangent slab. Only the aggregate test must
+ * be exact: every element and aggregate a node passes on is tested again on its own. */
+VOXAO_INLINE int voxao_node_verdict(float3 c_lo, float3 c_hi, int size, float kappa, float3 x,
+                                    float3 n, float3 lift, float radius) {
+    const float3 gap = voxao_max3(voxao_max3(c_lo - x, x - c_hi), (float3)(0.0f));
+    const float d2 = voxao_dot(gap, gap);
+    if (d2 > radius * radius) return VOXAO_NODE_SKIP;
+    if (VOXAO_FAR_START > 1.0f) { /* all within the exact near field (elements sit up to a
+                                     voxel from their voxel centres) */
+        const float3 far_corner = voxao_max3(voxao_abs3(c_lo - (x - lift)),
+                                             voxao_abs3(c_hi - (x - lift)));
+        if (voxao_dot(far_corner, far_corner) <
+            (VOXAO_FAR_START - 1.0f) * (VOXAO_FAR_START - 1.0f))
+            return VOXAO_NODE_SKIP;
+    }
+    const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
+    if (voxao_dot(n, mid - x) + voxao_dot(voxao_abs3(n), half_ext) <= VOXAO_TANGENT_SLAB)
+        return VOXAO_NODE_SKIP;
+    if (VOXAO_FAR_KAPPA > 0.0f && d2 > (kappa * size) * (kappa * size))
+        return VOXAO_NODE_AGGREGATE;
+    return VOXAO_NODE_OPEN;
+}
+
+/* The voxel-centre span of the node at coordinates c of size `size`, clipped to the grid. */
+VOXAO_INLINE void voxao_node_span(int4 c, int size, int4 dims, int4 *box_lo, float3 *c_lo,
+                                  float3 *c_hi) {
+    *box_lo = c * size;
+    const int4 box_hi = (int4)(voxao_mini(box_lo->x + size, dims.x),
+                               voxao_mini(box_lo->y + size, dims.y),
+                               voxao_mini(box_lo->z + size, dims.z), 0) - 1; /* inclusive */
+    *c_lo = convert_float3(box_lo->xyz) + 0.5f;
+    *c_hi = convert_float3(box_hi.xyz) + 0.5f;
+}
+
+/* The CPU build judges an inner node's eight children together, in the lanes of int8/float8,
+ * before pushing only those to sum or open (VOXAO_CHILD_LANES: it keeps the verdict in the
+ * stacked coordinates' w). Why: one by one, each child was pushed, popped, and judged in
+ * scalar code, and most were then passed over. */
+#ifndef VOXAO_CHILD_LANES
+#define VOXAO_CHILD_LANES VOXAO_STACK_COORDS
+#endif
+#if VOXAO_CHILD_LANES && !VOXAO_STACK_COORDS
+#error "VOXAO_CHILD_LANES keeps its verdicts on the coordinate stack (VOXAO_STACK_COORDS)"
+#endif
+
+VOXAO_INLINE float8 voxao_abs8(float8 v) { return as_float8(as_uint8(v) & 0x7fffffffu); }
+VOXAO_INLINE int voxao_lanes8(int8 mask) { /* lanes set (-1) in mask */
+    return -(mask.s0 + mask.s1 + mask.s2 + mask.s3 + mask.s4 + mask.s5 + mask.s6 + mask.s7);
+}
+
+/* voxao_node_verdict of the children of the inner node at coordinates c (lane k: the child
+ * at 2 c + (k & 1, (k >> 1) & 1, k >> 2), of level `level`, whose dims and first node are ci),
+ * lane by lane the same arithmetic; SKIP for a child outside the grid or empty. Adds the
+ * children inside the grid to *visited and the empty ones to *empty, as the one-by-one
+ * traversal counts them. */
+VOXAO_INLINE int8 voxao_child_verdicts(int4 c, int level, int4 ci, int4 dims,
+                                       __global const uint *count, float3 x, float3 n,
+                                       float3 lift, float radius, uint *visited, uint *empty) {
+    const int8 k = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    const int8 ccx = 2 * c.x + (k & 1), ccy = 2 * c.y + ((k >> 1) & 1), ccz = 2 * c.z + (k >> 2);
+    const int8 inside = ccx < ci.x & ccy < ci.y & ccz < ci.z;
+    const int8 child = inside ? ci.w + ccx + ci.x * (ccy + ci.y * ccz) : (int8)(ci.w);
+    const int8 held = (int8)(count[child.s0], count[child.s1], count[child.s2],
+                             count[child.s3], count[child.s4], count[child.s5],
+                             count[child.s6], count[child.s7]) != (int8)(0);
+    *visited += (uint)voxao_lanes8(inside);
+    *empty += (uint)voxao_lanes8(inside & ~held);
+    const int size = VOXAO_BRICK << level;
+    const int8 lox = ccx * size, loy = ccy * size, loz = ccz * size;
+    const int8 hix = (lox + size < dims.x ? lox + size : (int8)(dims.x)) - 1;
+    const int8 hiy = (loy + size < dims.y ? loy + size : (int8)(dims.y)) - 1;
+    const int8 hiz = (loz + size < dims.z ? loz + size : (int8)(dims.z)) - 1;
+    const float8 clx = convert_float8(lox) + 0.5f, chx = convert_float8(hix) + 0.5f;
+    const float8 cly = convert_float8(loy) + 0.5f, chy = convert_float8(hiy) + 0.5f;
+    const float8 clz = convert_float8(loz) + 0.5f, chz = convert_float8(hiz) + 0.5f;
+    float8 gx = clx - x.x > x.x - chx ? clx - x.x : x.x - chx;
+    float8 gy = cly - x.y > x.y - chy ? cly - x.y : x.y - chy;
+    float8 gz = clz - x.z > x.z - chz ? clz - x.z : x.z - chz;
+    gx = gx > 0.0f ? gx : 0.0f;
+    gy = gy > 0.0f ? gy : 0.0f;
+    gz = gz > 0.0f ? gz : 0.0f;
+    const float8 d2 = gx * gx + gy * gy + gz * gz;
+    int8 live = inside & held & !(d2 > radius * radius);
+    if (VOXAO_FAR_START > 1.0f) {
+        const float3 s = x - lift;
+        const float8 fx = voxao_abs8(clx - s.x) > voxao_abs8(chx - s.x) ? voxao_abs8(clx - s.x)
+                                                                       : voxao_abs8(chx - s.x);
+        const float8 fy = voxao_abs8(cly - s.y) > voxao_abs8(chy - s.y) ? voxao_abs8(cly - s.y)
+                                                                       : voxao_abs8(chy - s.y);
+        const float8 fz = voxao_abs8(clz - s.z) > voxao_abs8(chz - s.z) ? voxao_abs8(clz - s.z)
+                                                                       : voxao_abs8(chz - s.z);
+        live &= !(fx * fx + fy * fy + fz * fz <
+                  (VOXAO_FAR_START - 1.0f) * (VOXAO_FAR_START - 1.0f));
+    }
+    const float3 an = voxao_abs3(n);
+    const float8 mx = 0.5f * (clx + chx), my = 0.5f * (cly + chy), mz = 0.5f * (clz + chz);
+    const float8 hx = 0.5f * (chx - clx), hy = 0.5f * (chy - cly), hz = 0.5f * (chz - clz);
+    live &= !((n.x * (mx - x.x) + n.y * (my - x.y) + n.z * (mz - x.z)) +
+                  (an.x * hx + an.y * hy + an.z * hz) <= VOXAO_TANGENT_SLAB);
+    const float kappa = level == 0 ? VOXAO_FAR_KAPPA0 : VOXAO_FAR_KAPPA;
+    const int8 aggregate = VOXAO_FAR_KAPPA > 0.0f ? d2 > (kappa * size) * (kappa * size)
+                                                  : (int8)(0);
+    return live ? (aggregate ? (int8)(VOXAO_NODE_AGGREGATE) : (int8)(VOXAO_NODE_OPEN))
+                : (int8)(VOXAO_NODE_SKIP);
+}
+
 /* Traverse from the start-level nodes first, first + step, ... overlapping [lo, hi]. */
 inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                             __global const float4 *oct_vec, __global const float4 *oct_pos,
@@ -440,42 +555,33 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
         const int4 si = levels[VOXAO_START_LEVEL];
         int sp = 0;
 #if VOXAO_STACK_COORDS
-        stack_c[sp] = sc;
+        stack_c[sp] = (int4)(sc.xyz, VOXAO_NODE_UNTESTED);
 #endif
         stack[sp++] = (sc.x + si.x * (sc.y + si.y * sc.z)) * 16 + VOXAO_START_LEVEL;
         while (sp > 0) {
             const int code = stack[--sp];
             const int level = code & 15, idx = code >> 4;
             const int4 info = levels[level];
-            work.w++;
-            if (count[info.w + idx] == 0u) { work.z++; continue; }
             const int size = VOXAO_BRICK << level;
 #if VOXAO_STACK_COORDS
             const int4 c = stack_c[sp];
 #else
-            const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y), 0);
+            const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y),
+                                  VOXAO_NODE_UNTESTED);
 #endif
-            const int4 box_lo = c * size;
-            const int4 box_hi = (int4)(voxao_mini(box_lo.x + size, dims.x),
-                                       voxao_mini(box_lo.y + size, dims.y),
-                                       voxao_mini(box_lo.z + size, dims.z), 0) - 1; /* inclusive */
-            /* voxel centres span [box_lo + 0.5, box_hi + 0.5] */
-            const float3 c_lo = convert_float3(box_lo.xyz) + 0.5f;
-            const float3 c_hi = convert_float3(box_hi.xyz) + 0.5f;
-            const float3 gap = voxao_max3(voxao_max3(c_lo - x, x - c_hi), (float3)(0.0f));
-            const float d2 = voxao_dot(gap, gap);
-            if (d2 > radius * radius) continue;
-            if (VOXAO_FAR_START > 0.0f) { /* all within the exact near field (elements sit up
-                                             to a voxel from their voxel centres) */
-                const float3 far_corner = voxao_max3(voxao_abs3(c_lo - (x - lift)),
-                                                     voxao_abs3(c_hi - (x - lift)));
-                if (voxao_length(far_corner) + 1.0f < VOXAO_FAR_START) continue;
+            int4 box_lo;
+            float3 c_lo, c_hi;
+            voxao_node_span(c, size, dims, &box_lo, &c_lo, &c_hi);
+            int verdict = c.w;
+            if (verdict == VOXAO_NODE_UNTESTED) {
+                work.w++;
+                if (count[info.w + idx] == 0u) { work.z++; continue; }
+                verdict = voxao_node_verdict(c_lo, c_hi, size,
+                                             level == 0 ? VOXAO_FAR_KAPPA0 : VOXAO_FAR_KAPPA, x,
+                                             n, lift, radius);
             }
-            const float3 mid = 0.5f * (c_lo + c_hi), half_ext = 0.5f * (c_hi - c_lo);
-            if (voxao_dot(n, mid - x) + voxao_dot(voxao_abs3(n), half_ext) <= VOXAO_TANGENT_SLAB)
-                continue;
-            const float kappa = level == 0 ? VOXAO_FAR_KAPPA0 : VOXAO_FAR_KAPPA;
-            if (VOXAO_FAR_KAPPA > 0.0f && d2 > (kappa * size) * (kappa * size)) {
+            if (verdict == VOXAO_NODE_SKIP) continue;
+            if (verdict == VOXAO_NODE_AGGREGATE) {
                 voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, lift, radius, sum,
                                     comp);
                 work.y++;
@@ -492,6 +598,24 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                 continue;
             }
             const int4 ci = levels[level - 1];
+#if VOXAO_CHILD_LANES
+            uint visited = 0u, empty = 0u;
+            const int8 judged = voxao_child_verdicts(c, level - 1, ci, dims, count, x, n, lift,
+                                                     radius, &visited, &empty);
+            work.w += visited;
+            work.z += empty;
+            /* pushed from the last child down, as below, so the first child is summed first */
+#define VOXAO_PUSH_CHILD(k, lane)                                                          \
+            if (judged.lane != VOXAO_NODE_SKIP) {                                          \
+                const int4 cc = 2 * c + (int4)((k) & 1, ((k) >> 1) & 1, (k) >> 2, 0);      \
+                stack_c[sp] = (int4)(cc.xyz, judged.lane);                                 \
+                stack[sp++] = (cc.x + ci.x * (cc.y + ci.y * cc.z)) * 16 + level - 1;       \
+            }
+            VOXAO_PUSH_CHILD(7, s7) VOXAO_PUSH_CHILD(6, s6) VOXAO_PUSH_CHILD(5, s5)
+            VOXAO_PUSH_CHILD(4, s4) VOXAO_PUSH_CHILD(3, s3) VOXAO_PUSH_CHILD(2, s2)
+            VOXAO_PUSH_CHILD(1, s1) VOXAO_PUSH_CHILD(0, s0)
+#undef VOXAO_PUSH_CHILD
+#else
             for (int k = 7; k >= 0; --k) {
                 const int4 cc = 2 * c + (int4)(k & 1, (k >> 1) & 1, (k >> 2) & 1, 0);
                 if (!(cc.x < ci.x && cc.y < ci.y && cc.z < ci.z)) continue;
@@ -503,10 +627,11 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                     continue;
                 }
 #if VOXAO_STACK_COORDS
-                stack_c[sp] = cc;
+                stack_c[sp] = (int4)(cc.xyz, VOXAO_NODE_UNTESTED);
 #endif
                 stack[sp++] = child * 16 + level - 1;
             }
+#endif
         }
     }
     return work;

@@ -221,27 +221,34 @@ def test_near_rays_stop_at_the_ao_radius(runtime):
 
 
 @pytest.mark.parametrize('method', ['hybrid', 'binned'])
-def test_far_field_in_four_lanes_sums_as_one_element_at_a_time(runtime, method):
-    """cl/ao.h voxao_sum_brick4 (the CPU build's level-0 sums, four list elements per step,
-    lanes past a list's end masked off) selects the same elements as voxao_sum_brick and adds
-    them in the same order: the same occlusion and the same work counts. A sphere resting on
-    a plane, receivers on both and in the contact, every brick list length."""
+@pytest.mark.parametrize('lanes', ['VOXAO_ELEMENT_LANES', 'VOXAO_CHILD_LANES'])
+def test_far_field_in_lanes_sums_as_one_at_a_time(runtime, method, lanes):
+    """The CPU build's far field in vector lanes (cl/ao.h): four brick-list elements per step
+    (voxao_sum_brick4, lanes past a list's end masked off), and an inner node's eight
+    children judged together (voxao_child_verdicts). Each selects what the one-at-a-time
+    loop selects and adds it in the same order: the same occlusion and the same work counts.
+    A sphere resting on a plane, receivers on both and in the contact."""
     mesh = sphere_over_plane(0.3, 0.3, half_size=0.8, thickness=0.05)
-    scene = Scene(mesh, resolution=96, radius=0.6, device=runtime)
+    # 78 x 33 x 78 voxels: odd node counts along y (9, 5, 3) with the sphere's top in the last
+    # row, so some judged children lie outside the grid
+    scene = Scene(mesh, resolution=75, radius=0.6, device=runtime)
     rng = np.random.default_rng(7)
     faces = rng.integers(0, len(mesh.faces), 3000)
     bary = rng.dirichlet(np.ones(3), len(faces))
     pts = np.einsum('ij,ijk->ik', bary, mesh.triangles[faces])
     nrm = mesh.face_normals()[faces]
+    keys = ('voxel_lookups', 'far_terms', 'nodes_visited', 'nodes_skipped_empty')
     results = []
-    for lanes in (0, 1):
+    for on in (0, 1):
         est = scene.with_settings(method=method)
         own = est._defines
-        est._defines = lambda *a, own=own, lanes=lanes, **k: {**own(*a, **k),
-                                                              'VOXAO_ELEMENT_LANES': lanes}
+        # the child lanes keep their verdicts on the coordinate stack
+        extra = {lanes: on, 'VOXAO_STACK_COORDS': 1}
+        est._defines = lambda *a, own=own, extra=extra, **k: {**own(*a, **k), **extra}
         occ = est.occlusion_at(pts, nrm)
-        results.append((occ, est.last_stats['voxel_lookups'], est.last_stats['far_terms']))
-    (one, lookups_one, terms_one), (four, lookups_four, terms_four) = results
-    assert lookups_one == lookups_four > 100 * len(pts) and terms_one == terms_four
+        results.append((occ, [est.last_stats[k] for k in keys]))
+    (one, work_one), (lanes_on, work_on) = results
+    assert work_one == work_on and work_one[0] > 100 * len(pts), (work_one, work_on)
+    assert work_one[1] > 0 and work_one[3] > 0
     assert 0.05 < float(np.mean(one > 0.01)) < 0.95  # occluded and open receivers both
-    assert np.abs(one - four).max() <= 1e-6
+    assert np.array_equal(one, lanes_on)  # the same terms in the same order, bit for bit

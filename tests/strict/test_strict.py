@@ -217,16 +217,17 @@ def test_hybrid_kernels(strict, reference, far_stride):
         assert_rays_agree(res.visibility, want.visibility)
 
 
-def test_hybrid_far_field_in_four_lanes(strict, reference):
-    """The CPU build's level-0 far-field sums, four list elements per step (cl/ao.h
-    voxao_sum_brick4, VOXAO_ELEMENT_LANES), built for this device: within bounds (Oclgrind)
-    and as the CPU driver renders."""
+def test_hybrid_far_field_in_lanes(strict, reference):
+    """The CPU build's far field in vector lanes (cl/ao.h: four brick-list elements per step,
+    an inner node's eight children judged together, the coordinate stack), built for this
+    device: within bounds (Oclgrind) and as the CPU driver renders."""
     from voxao_cl.scene import Scene
     kw = dict(resolution=24, storage='buffer', denoise_px=0)
     scene = Scene(demo_scene(), device=strict, **kw)
     est = scene.with_settings()
     own = est._defines
-    est._defines = lambda *a, **k: {**own(*a, **k), 'VOXAO_ELEMENT_LANES': 1}
+    lanes = dict(VOXAO_ELEMENT_LANES=1, VOXAO_CHILD_LANES=1, VOXAO_STACK_COORDS=1)
+    est._defines = lambda *a, **k: {**own(*a, **k), **lanes}
     res = scene.render(small_camera(), estimator=est)
     assert np.isfinite(res.visibility).sum() > 10 and res.stats['voxel_lookups'] > 0
     if reference is not None:
