@@ -371,6 +371,31 @@ VOXAO_INLINE void voxao_add_lane(int ok, float cos2_x, float u, float v, float f
     voxao_kahan_add(&sum[k], &comp[k], ff);
 }
 
+/* voxao_add_element for four elements at (dx, dy, dz) from x with area-weighted normals
+ * (nx, ny, nz), in lanes, those of ok only; then the selected lanes' bins and compensated sums
+ * in lane order. */
+VOXAO_INLINE void voxao_add_lanes4(float4 dx, float4 dy, float4 dz, float4 nx, float4 ny,
+                                   float4 nz, int4 ok, float3 n, float3 t, float3 b,
+                                   float3 lift, float *sum, float *comp) {
+    /* the same tests as voxao_add_element, negated where it skips */
+    if (VOXAO_FAR_START > 0.0f) {
+        const float4 sx = dx + lift.x, sy = dy + lift.y, sz = dz + lift.z;
+        ok &= !(sx * sx + sy * sy + sz * sz < VOXAO_FAR_START * VOXAO_FAR_START);
+    }
+    const float4 n_d = n.x * dx + n.y * dy + n.z * dz;
+    const float4 e_d = -(nx * dx + ny * dy + nz * dz);
+    ok &= n_d > 0.0f & e_d > 0.0f;
+    if (!(ok.x | ok.y | ok.z | ok.w)) return;
+    const float4 inv_r2 = 1.0f / (dx * dx + dy * dy + dz * dz);
+    const float4 cos2_x = n_d * n_d * inv_r2;
+    const float4 ff = n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI);
+    const float4 u = t.x * dx + t.y * dy + t.z * dz, v = b.x * dx + b.y * dy + b.z * dz;
+    voxao_add_lane(ok.x, cos2_x.x, u.x, v.x, ff.x, sum, comp);
+    voxao_add_lane(ok.y, cos2_x.y, u.y, v.y, ff.y, sum, comp);
+    voxao_add_lane(ok.z, cos2_x.z, u.z, v.z, ff.z, sum, comp);
+    voxao_add_lane(ok.w, cos2_x.w, u.w, v.w, ff.w, sum, comp);
+}
+
 VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global const float4 *elem,
                                    int brick, int4 origin, float3 x, float3 n, float3 t,
                                    float3 b, float3 lift, float radius, float *sum,
@@ -389,32 +414,15 @@ VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global con
         const float4 cx = base.x + convert_float4(slot % VOXAO_BRICK);
         const float4 cy = base.y + convert_float4((slot / VOXAO_BRICK) % VOXAO_BRICK);
         const float4 cz = base.z + convert_float4(slot / (VOXAO_BRICK * VOXAO_BRICK));
-        const float4 dx = (float4)(pa.x, pb.x, pc.x, pd.x) - x.x;
-        const float4 dy = (float4)(pa.y, pb.y, pc.y, pd.y) - x.y;
-        const float4 dz = (float4)(pa.z, pb.z, pc.z, pd.z) - x.z;
-        const float4 nx = (float4)(ea.x, eb.x, ec.x, ed.x);
-        const float4 ny = (float4)(ea.y, eb.y, ec.y, ed.y);
-        const float4 nz = (float4)(ea.z, eb.z, ec.z, ed.z);
-        /* the same tests as voxao_sum_brick and voxao_add_element, negated where those skip */
+        /* voxao_sum_brick's voxel-centre tests, negated where it skips */
         int4 ok = (int4)(0, 1, 2, 3) < (int4)(j1 - j);
         ok &= !(cx * cx + cy * cy + cz * cz > radius * radius);
         ok &= !(n.x * cx + n.y * cy + n.z * cz <= VOXAO_TANGENT_SLAB);
-        if (VOXAO_FAR_START > 0.0f) {
-            const float4 sx = dx + lift.x, sy = dy + lift.y, sz = dz + lift.z;
-            ok &= !(sx * sx + sy * sy + sz * sz < VOXAO_FAR_START * VOXAO_FAR_START);
-        }
-        const float4 n_d = n.x * dx + n.y * dy + n.z * dz;
-        const float4 e_d = -(nx * dx + ny * dy + nz * dz);
-        ok &= n_d > 0.0f & e_d > 0.0f;
-        if (!(ok.x | ok.y | ok.z | ok.w)) continue;
-        const float4 inv_r2 = 1.0f / (dx * dx + dy * dy + dz * dz);
-        const float4 cos2_x = n_d * n_d * inv_r2;
-        const float4 ff = n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI);
-        const float4 u = t.x * dx + t.y * dy + t.z * dz, v = b.x * dx + b.y * dy + b.z * dz;
-        voxao_add_lane(ok.x, cos2_x.x, u.x, v.x, ff.x, sum, comp);
-        voxao_add_lane(ok.y, cos2_x.y, u.y, v.y, ff.y, sum, comp);
-        voxao_add_lane(ok.z, cos2_x.z, u.z, v.z, ff.z, sum, comp);
-        voxao_add_lane(ok.w, cos2_x.w, u.w, v.w, ff.w, sum, comp);
+        voxao_add_lanes4((float4)(pa.x, pb.x, pc.x, pd.x) - x.x,
+                         (float4)(pa.y, pb.y, pc.y, pd.y) - x.y,
+                         (float4)(pa.z, pb.z, pc.z, pd.z) - x.z,
+                         (float4)(ea.x, eb.x, ec.x, ed.x), (float4)(ea.y, eb.y, ec.y, ed.y),
+                         (float4)(ea.z, eb.z, ec.z, ed.z), ok, n, t, b, lift, sum, comp);
     }
     return j1 - j0;
 }
