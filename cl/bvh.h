@@ -6,7 +6,9 @@
  *                                   count > 0 leaf [ref, ref+count) of triangles,
  *                                   count == 0 inner node ref, count < 0 empty.
  *   __global const float4 *tris   : 3 float4 per triangle (v0, v1, v2) in the BVH's local
- *                                   frame; v0.w = TAG(original face index).
+ *                                   frame; v0.w = TAG(original face index), v1.w = the
+ *                                   radius about the centroid (v0 + v1 + v2) / 3 that holds
+ *                                   the corners (bvh.py bounding_radii).
  * TAG(i) = as_float(i ^ VOXAO_INT_TAG) (decode: VOXAO_BVH_INT). Small integers stored raw with
  * as_float are denormal floats; the w lanes ride along in the float4 arithmetic of the box
  * and triangle tests, and on x86 every denormal operand costs a microcode assist (~100+
@@ -387,12 +389,12 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
                 const float h_max = voxao_maxf(voxao_maxf(voxao_dot(v0.xyz - org, up),
                                                           voxao_dot(v1.xyz - org, up)),
                                                voxao_dot(v2.xyz - org, up));
-                /* the nearest point: no nearer than the centroid less the farthest corner */
+                /* the nearest point: no nearer than the centroid less the bounding radius
+                 * (stored in v1.w: the root of the farthest corner was a tenth of the rays'
+                 * time) */
                 const float3 c = (v0.xyz + v1.xyz + v2.xyz) * (1.0f / 3.0f);
-                const float rad2 = voxao_maxf(voxao_maxf(voxao_dot(v0.xyz - c, v0.xyz - c),
-                                                         voxao_dot(v1.xyz - c, v1.xyz - c)),
-                                              voxao_dot(v2.xyz - c, v2.xyz - c));
-                const float dist = voxao_maxf(voxao_length(c - org) - voxao_sqrt(rad2), 0.0f);
+                const float rad2 = v1.w * v1.w;
+                const float dist = voxao_maxf(voxao_length(c - org) - v1.w, 0.0f);
                 if (!voxao_rays_reach(h_max, dist * dist, below, reach, min_elevation)) continue;
                 /* the steepest ray that can meet it */
                 const float steepest = dist > 0.0f ? (h_max + below) / (0.999f * dist)

@@ -409,3 +409,23 @@ def test_gbuffer_from_depth_errors_and_background(bunny_gbuffer):
     gb = gbuffer_from_depth(cam, rev, 'reverse', near=0.1, far=np.inf)
     assert not gb.mask[:5].any() and gb.mask[5:].all()
     np.testing.assert_allclose(gb.view_z[gb.mask], 0.2, rtol=1e-6)
+
+
+def test_triangle_bounding_radii_hold_the_corners_from_the_float32_centroid():
+    """voxao_cl.bvh.bounding_radii (tris' v1.w, read by the near rays' culling): about the
+    centroid a float32 kernel computes, every corner lies within the stored radius, for tiny,
+    huge, far-off and degenerate triangles; no radius is a denormal float."""
+    from voxao_cl.bvh import bounding_radii
+    rng = np.random.default_rng(11)
+    base = rng.uniform(-1, 1, (4000, 1, 3)) * rng.choice([1e-3, 1.0, 1e3, 1e6], (4000, 1, 1))
+    size = rng.choice([1e-7, 1e-3, 1.0, 10.0], (4000, 1, 1))
+    v = (base + size * rng.standard_normal((4000, 3, 3))).astype(np.float32)
+    v[:10] = v[:10, :1]  # degenerate: three equal corners
+    r = bounding_radii(v)
+    c = (v[:, 0] + v[:, 1] + v[:, 2]) * np.float32(1.0 / 3.0)
+    corner = np.linalg.norm(v.astype(np.float64) - c[:, None].astype(np.float64), axis=2)
+    assert (corner.max(axis=1) <= r.astype(np.float64)).all()
+    assert r.dtype == np.float32 and (r >= np.finfo(np.float32).tiny).all()
+    # not loose where the triangle is large against its coordinates' rounding
+    sized = corner.max(axis=1) > 1e-3 * np.abs(v).max(axis=(1, 2))
+    assert sized.sum() > 1000 and (r[sized] / corner.max(axis=1)[sized]).max() < 1.001

@@ -19,7 +19,9 @@ Device layout (``cl/bvh.h`` reads it):
   count == 0: an inner node with index ``ref``; count < 0: empty (only in one-triangle trees).
   Node 0 is the root.
 * ``tris``: 3 float4 per stored triangle (corners v0, v1, v2 relative to the origin);
-  ``v0.w = tag(original face index)``.
+  ``v0.w = tag(original face index)``, ``v1.w`` = the radius of a sphere about the float32
+  centroid ``(v0 + v1 + v2) / 3`` that holds the corners (:func:`bounding_radii`; the near
+  rays' culling reads it), ``v2.w = 0``.
 * ``tag(i)`` = the int32 bits ``i ^ INT_TAG`` read as float32 (``VOXAO_BVH_INT`` decodes):
   raw small integers would be denormal floats, and the w lanes take part in the kernels'
   float4 arithmetic, where each denormal operand costs a slow microcode assist on x86 CPUs.
@@ -189,6 +191,7 @@ class BVH:
         tris = np.zeros((self.triangle_count, 3, 4), np.float32)
         tris[..., :3] = self.tri_vertices
         tris.view(np.int32)[:, 0, 3] = self.tri_order.astype(np.int32) ^ INT_TAG
+        tris[:, 1, 3] = bounding_radii(self.tri_vertices)
         return nodes.reshape(-1, 4), tris.reshape(-1, 4)
 
     def to_device(self, runtime):
@@ -210,6 +213,20 @@ class BVH:
     def __repr__(self):
         return (f'BVH({self.mesh.name!r}: {self.triangle_count} triangles, {self.node_count} '
                 f'inner nodes, depth {self.depth}, built in {self.build_ms:.0f} ms)')
+
+
+def bounding_radii(tri_vertices) -> np.ndarray:
+    """(F,) float32 radii about each triangle's centroid as a float32 kernel computes it,
+    ``(v0 + v1 + v2) * (1 / 3)``, that hold its three corners: the float64 distance, padded
+    for the rounding to float32 and of the kernel's distances (a few float32 ulps of the
+    coordinates), and at least 1e-30 so no radius is a denormal float. tri_vertices: (F, 3, 3)
+    float32."""
+    v = np.asarray(tri_vertices, np.float32)
+    centroid = ((v[:, 0] + v[:, 1] + v[:, 2]) * np.float32(1.0 / 3.0)).astype(np.float64)
+    reach = np.linalg.norm(v.astype(np.float64) - centroid[:, None], axis=2).max(axis=1)
+    scale = np.abs(v).max(axis=(1, 2)).astype(np.float64)
+    padded = reach * (1.0 + 1e-6) + 8.0 * np.finfo(np.float32).eps * scale
+    return np.maximum(padded, 1e-30).astype(np.float32)
 
 
 def as_bvh(obj, name: str = 'mesh') -> BVH:
