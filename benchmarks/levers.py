@@ -22,7 +22,10 @@ repeated as such; the others still switch their speed-ups off.
         after:xnear=1
 
 D_VOXAO_NEAR_PACKET=0 traces a receiver's near rays one traversal each (the second round's
-one-traversal rays switched off).
+one-traversal rays switched off). D_VOXAO_ELEMENT_LANES=0, D_VOXAO_CHILD_LANES=0 and
+D_VOXAO_STACK_COORDS=0 switch off the third round's far-field lanes and coordinate stack on a
+CPU (the child lanes need the stack); with the child lanes on, D_VOXAO_PUSH_CHECK=0 changes
+nothing, since they judge the empty children with the rest.
 
 Configurations are as benchmarks/accuracy.py's (a CONFIGS name or NAME:key=value,...); a key
 D_NAME sets the kernel define NAME (variants with no setting), xlocal the hybrid's local size,

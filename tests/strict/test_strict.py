@@ -222,16 +222,20 @@ def test_hybrid_far_field_in_lanes(strict, reference):
     an inner node's eight children judged together, the coordinate stack), built for this
     device: within bounds (Oclgrind) and as the CPU driver renders."""
     from voxao_cl.scene import Scene
-    kw = dict(resolution=24, storage='buffer', denoise_px=0)
-    scene = Scene(demo_scene(), device=strict, **kw)
+    # R of 10.6 voxels from rays of 1.5: inner nodes to open, aggregates and brick lists
+    mesh = demo_scene()
+    kw = dict(resolution=24, storage='buffer', denoise_px=0, near_radius_vox=1.5,
+              radius=0.3 * float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0])))
+    scene = Scene(mesh, device=strict, **kw)
     est = scene.with_settings()
     own = est._defines
     lanes = dict(VOXAO_ELEMENT_LANES=1, VOXAO_CHILD_LANES=1, VOXAO_STACK_COORDS=1)
     est._defines = lambda *a, **k: {**own(*a, **k), **lanes}
     res = scene.render(small_camera(), estimator=est)
-    assert np.isfinite(res.visibility).sum() > 10 and res.stats['voxel_lookups'] > 0
+    assert np.isfinite(res.visibility).sum() > 10
+    assert res.stats['voxel_lookups'] > 0 and res.stats['far_terms'] > 0
     if reference is not None:
-        want = Scene(demo_scene(), device=reference, **kw).render(small_camera())
+        want = Scene(mesh, device=reference, **kw).render(small_camera())
         assert_rays_agree(res.visibility, want.visibility)
 
 
