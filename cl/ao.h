@@ -402,8 +402,8 @@ VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global con
                                    float *comp) {
     const uint j0 = elem_first[brick], j1 = elem_first[brick + 1];
     const float3 base = convert_float3(origin.xyz) + 0.5f - x; /* centre of voxel 0, from x */
+    const uint last = j1 - 1u; /* lanes past the end repeat it */
     for (uint j = j0; j < j1; j += 4) {
-        const uint last = j1 - 1u;
         const uint ja = j, jb = j + 1u < last ? j + 1u : last, jc = j + 2u < last ? j + 2u : last,
                    jd = j + 3u < last ? j + 3u : last;
         const float4 pa = elem[2 * ja], pb = elem[2 * jb], pc = elem[2 * jc], pd = elem[2 * jd];
@@ -459,14 +459,14 @@ VOXAO_INLINE int voxao_node_verdict(float3 c_lo, float3 c_hi, int size, float ka
     return VOXAO_NODE_OPEN;
 }
 
-/* The voxel-centre span of the node at coordinates c of size `size`, clipped to the grid. */
-VOXAO_INLINE void voxao_node_span(int4 c, int size, int4 dims, int4 *box_lo, float3 *c_lo,
-                                  float3 *c_hi) {
-    *box_lo = c * size;
-    const int4 box_hi = (int4)(voxao_mini(box_lo->x + size, dims.x),
-                               voxao_mini(box_lo->y + size, dims.y),
-                               voxao_mini(box_lo->z + size, dims.z), 0) - 1; /* inclusive */
-    *c_lo = convert_float3(box_lo->xyz) + 0.5f;
+/* The voxel-centre span [c_lo, c_hi] of the node at coordinates c of size `size`, clipped
+ * to the grid. */
+VOXAO_INLINE void voxao_node_span(int4 c, int size, int4 dims, float3 *c_lo, float3 *c_hi) {
+    const int4 box_lo = c * size;
+    const int4 box_hi = (int4)(voxao_mini(box_lo.x + size, dims.x),
+                               voxao_mini(box_lo.y + size, dims.y),
+                               voxao_mini(box_lo.z + size, dims.z), 0) - 1; /* inclusive */
+    *c_lo = convert_float3(box_lo.xyz) + 0.5f;
     *c_hi = convert_float3(box_hi.xyz) + 0.5f;
 }
 
@@ -577,13 +577,12 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
             const int4 c = (int4)(idx % info.x, (idx / info.x) % info.y, idx / (info.x * info.y),
                                   VOXAO_NODE_UNTESTED);
 #endif
-            int4 box_lo;
-            float3 c_lo, c_hi;
-            voxao_node_span(c, size, dims, &box_lo, &c_lo, &c_hi);
-            int verdict = c.w;
+            int verdict = c.w; /* children judged with their siblings come with a verdict */
             if (verdict == VOXAO_NODE_UNTESTED) {
                 work.w++;
                 if (count[info.w + idx] == 0u) { work.z++; continue; }
+                float3 c_lo, c_hi;
+                voxao_node_span(c, size, dims, &c_lo, &c_hi);
                 verdict = voxao_node_verdict(c_lo, c_hi, size,
                                              level == 0 ? VOXAO_FAR_KAPPA0 : VOXAO_FAR_KAPPA, x,
                                              n, lift, radius);
@@ -596,6 +595,7 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                 continue;
             }
             if (level == 0) {
+                const int4 box_lo = c * size;
 #if VOXAO_ELEMENT_LANES
                 work.x += voxao_sum_brick4(elem_first, elem, idx, box_lo, x, n, t, b, lift,
                                            radius, sum, comp);

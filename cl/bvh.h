@@ -258,18 +258,18 @@ inline int voxao_bvh_closest(__global const float4 *nodes, __global const float4
     return slot >= 0 ? voxao_bvh_face(tris, slot) : -1;
 }
 
-/* The deepest inner node below which lies every triangle that a segment inside the box
- * [qlo, qhi] can meet: descend while the box overlaps the bounds of one child only (the
- * other child's triangles lie inside its own bounds, so outside the box). Many short rays
- * from one point then share one descent: the near rays of a receiver spent about 90% of
- * their time getting from the root to the receiver's own leaves (bunny: 613 ms for rays of
- * 4 voxels, 549 ms for rays of a quarter voxel). */
 /* Do the closed boxes [alo, ahi] and [blo, bhi] overlap? */
 VOXAO_INLINE int voxao_boxes_meet(float3 alo, float3 ahi, float3 blo, float3 bhi) {
     return alo.x <= bhi.x && alo.y <= bhi.y && alo.z <= bhi.z &&
            ahi.x >= blo.x && ahi.y >= blo.y && ahi.z >= blo.z;
 }
 
+/* The deepest inner node below which lies every triangle that a segment inside the box
+ * [qlo, qhi] can meet: descend while the box overlaps the bounds of one child only (the
+ * other child's triangles lie inside its own bounds, so outside the box). Many short rays
+ * from one point then share one descent: the near rays of a receiver spent about 90% of
+ * their time getting from the root to the receiver's own leaves (bunny: 613 ms for rays of
+ * 4 voxels, 549 ms for rays of a quarter voxel). */
 inline int voxao_bvh_start_node(__global const float4 *nodes, float3 qlo, float3 qhi) {
     int node = 0;
     for (int depth = 0; depth < VOXAO_BVH_STACK_SIZE; ++depth) { /* deeper than any path */
