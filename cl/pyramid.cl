@@ -48,6 +48,15 @@ inline int voxao_holds_element(__global const half *elements, int4 v, int4 dims,
     return fabs(e4->x) + fabs(e4->y) + fabs(e4->z) >= VOXAO_MIN_AREA;
 }
 
+/* Voxel `slot` of brick b (slot = x + VOXAO_BRICK (y + VOXAO_BRICK z) inside the brick: z,
+ * then y, then x, the order of the lists): 0 when it lies outside the grid. Both level-0
+ * kernels walk a brick's voxels through it. */
+inline int voxao_brick_voxel(int4 b, int slot, int4 dims, int4 *v) {
+    *v = b * VOXAO_BRICK + (int4)(slot % VOXAO_BRICK, (slot / VOXAO_BRICK) % VOXAO_BRICK,
+                                  slot / (VOXAO_BRICK * VOXAO_BRICK), 0);
+    return v->x < dims.x && v->y < dims.y && v->z < dims.z;
+}
+
 /* Level 0: one work-item per brick, summing its voxels' elements. */
 __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dims,
                                    const int4 level0, __global float4 *oct_vec,
@@ -57,21 +66,18 @@ __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dim
     float4 vec[VOXAO_GROUPS], pos[VOXAO_GROUPS];
     for (int o = 0; o < VOXAO_GROUPS; ++o) vec[o] = pos[o] = (float4)(0.0f);
     uint n = 0;
-    const int4 lo = b * VOXAO_BRICK;
-    const int4 hi = min(lo + VOXAO_BRICK, dims);
-    for (int z = lo.z; z < hi.z; ++z)
-        for (int y = lo.y; y < hi.y; ++y)
-            for (int x = lo.x; x < hi.x; ++x) {
-                const int4 v = (int4)(x, y, z, 0);
-                float4 e4;
-                if (!voxao_holds_element(elements, v, dims, &e4)) continue;
-                const float3 e = e4.xyz;
-                const float w = length(e);
-                const int o = voxao_octant(e);
-                vec[o] += (float4)(e, w);
-                pos[o].xyz += w * voxao_element_position(v, e4);
-                ++n;
-            }
+    for (int slot = 0; slot < VOXAO_BRICK * VOXAO_BRICK * VOXAO_BRICK; ++slot) {
+        int4 v;
+        float4 e4;
+        if (!voxao_brick_voxel(b, slot, dims, &v) || !voxao_holds_element(elements, v, dims, &e4))
+            continue;
+        const float3 e = e4.xyz;
+        const float w = length(e);
+        const int o = voxao_octant(e);
+        vec[o] += (float4)(e, w);
+        pos[o].xyz += w * voxao_element_position(v, e4);
+        ++n;
+    }
     const int node = level0.w + b.x + level0.x * (b.y + level0.y * b.z);
     for (int o = 0; o < VOXAO_GROUPS; ++o) {
         oct_vec[VOXAO_GROUPS * node + o] = vec[o];
@@ -154,19 +160,13 @@ __kernel void voxao_pyramid_lists(__global const half *elements, const int4 dims
     const int4 b = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (b.x >= level0.x || b.y >= level0.y || b.z >= level0.z) return;
     uint j = elem_first[b.x + level0.x * (b.y + level0.y * b.z)];
-    const int4 lo = b * VOXAO_BRICK;
-    const int4 hi = min(lo + VOXAO_BRICK, dims);
-    for (int z = lo.z; z < hi.z; ++z)
-        for (int y = lo.y; y < hi.y; ++y)
-            for (int x = lo.x; x < hi.x; ++x) {
-                const int4 v = (int4)(x, y, z, 0);
-                float4 e4;
-                if (!voxao_holds_element(elements, v, dims, &e4)) continue;
-                const int slot = (x - lo.x) +
-                                 VOXAO_BRICK * ((y - lo.y) + VOXAO_BRICK * (z - lo.z));
-                elem[2 * j] = (float4)(voxao_element_position(v, e4),
-                                       as_float(slot ^ VOXAO_INT_TAG));
-                elem[2 * j + 1] = (float4)(e4.xyz, 0.0f);
-                ++j;
-            }
+    for (int slot = 0; slot < VOXAO_BRICK * VOXAO_BRICK * VOXAO_BRICK; ++slot) {
+        int4 v;
+        float4 e4;
+        if (!voxao_brick_voxel(b, slot, dims, &v) || !voxao_holds_element(elements, v, dims, &e4))
+            continue;
+        elem[2 * j] = (float4)(voxao_element_position(v, e4), as_float(slot ^ VOXAO_INT_TAG));
+        elem[2 * j + 1] = (float4)(e4.xyz, 0.0f);
+        ++j;
+    }
 }
