@@ -153,8 +153,16 @@ def test_compile_time_local_sizes_follow_the_built_kernels_limit(runtime, monkey
     lists = [Unprojector(r).run(cam, gb.distance, gb.normal_world, grid)
              for r in (runtime, rt)]
     assert lists[0][3] == lists[1][3] > 0
-    assert np.array_equal(lists[0][0].get()[:lists[0][3]], lists[1][0].get()[:lists[1][3]])
-    assert np.array_equal(lists[0][1].get(), lists[1][1].get())
+    # the same pixels with the same positions, bit for bit; work-groups append their pixels
+    # in the order they finish (cl/unproject.cl), so the lists are compared pixel by pixel
+    n = lists[0][3]
+    by_pixel = []
+    for pixel_list, pos, _, _, _ in lists:
+        pixels = pixel_list.get()[:n]
+        order = np.argsort(pixels)
+        by_pixel.append((pixels[order], pos.get().reshape(-1, 4)[:n][order]))
+    assert np.array_equal(by_pixel[0][0], by_pixel[1][0])
+    assert np.array_equal(by_pixel[0][1], by_pixel[1][1])
 
 
 # -- local memory -----------------------------------------------------------------------------
