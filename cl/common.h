@@ -109,12 +109,18 @@ inline void voxao_tangent_frame(float3 n, float3 *t, float3 *b) {
  * element of an occupied voxel is the inner half of a boundary face, that of an empty voxel
  * the outer half; shifting each by VOXAO_FACE_OFFSET voxel along its outward normal (outwards
  * for occupied, inwards for empty) puts both halves on the face between them, the boundary of
- * the voxel solid, instead of half a voxel on either side of it. */
+ * the voxel solid, instead of half a voxel on either side of it. VOXAO_ELEMENT_INSET then
+ * moves every element that far back along its normal, into the solid: the conservative voxel
+ * solid stands in front of the true surface (voxao_cl/constants.py, HYBRID_ELEMENT_INSET_VOX). */
+#ifndef VOXAO_ELEMENT_INSET
+#define VOXAO_ELEMENT_INSET 0.0f
+#endif
 inline float3 voxao_element_position(int4 v, float4 e) {
     const float len = length(e.xyz);
     const float3 centre = convert_float3(v.xyz) + 0.5f;
     if (len <= 0.0f) return centre;
-    return centre + (e.w > 0.5f ? VOXAO_FACE_OFFSET : -VOXAO_FACE_OFFSET) * (e.xyz / len);
+    const float offset = e.w > 0.5f ? VOXAO_FACE_OFFSET : -VOXAO_FACE_OFFSET;
+    return centre + (offset - VOXAO_ELEMENT_INSET) * (e.xyz / len);
 }
 
 /* Integer hash ("lowbias32", C. Wellons): good avalanche, cheap. */

@@ -93,6 +93,24 @@ def test_ao_kernel_matches_numpy(runtime, method, schedule, skip):
     assert np.abs(got - ref).max() < 1e-4
 
 
+@pytest.mark.parametrize('skip', [False, True])
+def test_element_placement_reaches_every_path(runtime, skip):
+    """face_offset_vox and element_inset_vox move the elements the same way in the direct
+    voxel loop and in the pyramid's lists and aggregates (the pyramid once ignored the face
+    offset): both match numpy's placement."""
+    grid = blob_grid()
+    volume = GradientVolume(runtime, grid, 'buffer')
+    pos, normals = receivers(grid)
+    settings = AOSettings(radius_world=0.4, method='binned', skip=skip, face_offset_vox=0.3,
+                          element_inset_vox=0.4, **EXACT)
+    got, _ = device_occlusion(runtime, volume, settings, pos, normals)
+    ref = numpy_ref.occlusion(pos, normals, volume.elements_host, 0.4 / grid.voxel_size,
+                              face_offset=0.3, inset=0.4)
+    default = numpy_ref.occlusion(pos, normals, volume.elements_host, 0.4 / grid.voxel_size)
+    assert np.abs(ref - default).max() > 0.01, 'the placement must change the sums'
+    assert np.abs(got - ref).max() < 1e-4
+
+
 def test_schedules_storages_and_group_sizes_agree(runtime):
     """Every schedule, storage and work-group size gives the same sums to 1e-5 (relative to
     the occlusion sum)."""
@@ -163,14 +181,17 @@ def test_pyramid_matches_numpy_and_sums_up(runtime):
     assert pyr.stats['bricks_empty'] == int((cnt == 0).sum()) > 0
 
 
-def test_pyramid_lists_every_element_of_each_brick(runtime):
+@pytest.mark.parametrize('face_offset,inset', [(0.5, 0.0), (0.5, 0.2), (0.25, 0.5)])
+def test_pyramid_lists_every_element_of_each_brick(runtime, face_offset, inset):
     """Level 0's element lists (cl/pyramid.cl voxao_pyramid_lists) hold exactly the voxels
     holding an element, brick by brick in z, y, x order from elem_first (the prefix sum of the
-    bricks' counts), each with its position on its voxel face, its area-weighted normal and
-    its voxel's slot in the brick: the AO sums read these instead of the voxels."""
+    bricks' counts), each with its position on its voxel face (moved ``inset`` back along its
+    normal), its area-weighted normal and its voxel's slot in the brick: the AO sums read these
+    instead of the voxels."""
     grid = blob_grid((30, 27, 35))
     volume = GradientVolume(runtime, grid, 'buffer')
-    pyr = volume.pyramid
+    pyr = volume.pyramid_for(face_offset, inset)
+    assert (pyr is volume.pyramid) == ((face_offset, inset) == (0.5, 0.0))
     b = pyr.BRICK
     first = pyr.elem_first.get().astype(np.int64)
     count = pyr.count.get()[:pyr.bricks].astype(np.int64)
@@ -191,8 +212,8 @@ def test_pyramid_lists_every_element_of_each_brick(runtime):
     assert np.array_equal(slot, x % b + b * (y % b + b * (z % b)))
     assert np.array_equal(rec[:, 1, :3], e[:, :3]) and not rec[:, 1, 3].any()
     unit = e[:, :3] / np.linalg.norm(e[:, :3], axis=1, keepdims=True)
-    side = np.where(e[:, 3] > 0.5, 0.5, -0.5)[:, None]
-    pos = np.stack([x, y, z], axis=1) + 0.5 + side * unit
+    side = np.where(e[:, 3] > 0.5, face_offset, -face_offset)[:, None]
+    pos = np.stack([x, y, z], axis=1) + 0.5 + (side - inset) * unit
     assert np.allclose(rec[:, 0, :3], pos, atol=1e-5)
 
 

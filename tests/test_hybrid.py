@@ -86,6 +86,31 @@ def test_floating_sphere_over_a_plane(runtime):
     assert err[3:].max() < 0.03, err.round(3)
 
 
+def test_each_method_reads_its_own_element_placement(runtime):
+    """The hybrid's elements sit HYBRID_ELEMENT_INSET_VOX inside the voxel solid; the voxel
+    methods keep theirs on its boundary. A voxel method over a hybrid scene gets a pyramid of
+    its own placement (built once, counted in the scene's device bytes) and the same sums as
+    in a scene of its own with the hybrid's stencil."""
+    from voxao_cl.constants import HYBRID_ELEMENT_INSET_VOX
+    from voxao_cl.settings import AOSettings
+    assert AOSettings(radius_world=1.0).element_inset_vox == HYBRID_ELEMENT_INSET_VOX > 0
+    assert AOSettings(radius_world=1.0, method='binned').element_inset_vox == 0.0
+    assert AOSettings(radius_world=1.0).replace(method='binned').element_inset_vox == 0.0
+    mesh = sphere_over_plane(0.3, 0.35, half_size=0.8)
+    scene = Scene(mesh, resolution=48, device=runtime)
+    cam = scene.default_camera(48, 48)
+    hybrid_bytes = scene.device_bytes()
+    binned = scene.with_settings(method='binned')
+    assert binned.pyramid is not scene.estimator.pyramid is scene.volume.pyramid
+    got = scene.render(cam, binned).visibility
+    assert scene.device_bytes() > hybrid_bytes
+    own = Scene(mesh, resolution=48, device=runtime, method='binned',
+                stencil='sobel').render(cam).visibility
+    assert np.array_equal(got, own, equal_nan=True)
+    assert len(scene.volume.pyramids) == 2 and binned.pyramid is scene.with_settings(
+        method='binned').pyramid
+
+
 def test_hybrid_is_deterministic_and_seeded(runtime):
     mesh = sphere_over_plane(0.3, 0.35, half_size=0.8)
     scene = Scene(mesh, resolution=64, device=runtime, method='hybrid')

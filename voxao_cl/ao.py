@@ -104,6 +104,12 @@ class AOEstimator:
         return frame.to_host(image, [event] if event else None), \
             {**receivers.stats, **stats}
 
+    @property
+    def pyramid(self) -> ElementPyramid:
+        """The volume's element pyramid with this estimator's element placement."""
+        s = self.settings
+        return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox)
+
     def check_storage(self):
         """VoxaoError when the voxel storage was released: the kernels would read freed
         memory (a crash, not an error)."""
@@ -144,6 +150,7 @@ class AOEstimator:
                     VOXAO_LIFT=float(s.lift_vox), VOXAO_TANGENT_SLAB=float(s.tangent_slab_vox),
                     VOXAO_LOCAL_SIZE=local_size, VOXAO_FAR_KAPPA=float(s.far_field),
                     VOXAO_FACE_OFFSET=float(s.face_offset_vox),
+                    VOXAO_ELEMENT_INSET=float(s.element_inset_vox),
                     VOXAO_BRICK=ElementPyramid.BRICK, VOXAO_GROUPS=ElementPyramid.GROUPS,
                     VOXAO_START_LEVEL=start_level)
 
@@ -177,12 +184,12 @@ class AOEstimator:
                 np.asarray(storage.dims4, np.int32), np.float32(self.radius_vox),
                 occlusion.data, work.data]
         if self.settings.skip:
-            pyramid = self.volume.pyramid
+            pyramid = self.pyramid
             args += pyramid.kernel_args()
 
         def defines_for(local):  # one entry kernel; schedule and skipping are build options
             start = 0 if not self.settings.skip else \
-                self.volume.pyramid.start_level(self.radius_vox, 1 if schedule == 'item' else local)
+                self.pyramid.start_level(self.radius_vox, 1 if schedule == 'item' else local)
             return dict(self._defines(local, start), VOXAO_SCHEDULE_GROUP=int(schedule == 'group'),
                         VOXAO_SKIP=int(bool(self.settings.skip)))
         if schedule == 'item':

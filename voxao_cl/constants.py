@@ -16,6 +16,19 @@ MIN_ELEMENT_AREA = 1e-4
 #: Elements sit on the voxel face they stand for: shifted half a voxel along their normal from
 #: the voxel centre (cl/common.h, voxao_element_position).
 FACE_OFFSET_VOX = 0.5
+#: The hybrid's elements are moved this far back along their normal, into the solid
+#: (``element_inset_vox``; VOXAO_ELEMENT_INSET). Why: a voxel is filled when the surface
+#: touches it, so the voxel solid's boundary stands in front of the true surface, by half a
+#: voxel on average for a plane at a random offset in its voxels (more for oblique planes), and
+#: elements on that boundary look nearer and larger than the surface they stand for: the far
+#: field over-darkened every mesh. Measured on the nine scenes (512x512, default view), mean
+#: RMSE 0.0114 -> 0.0106 at 0.2 (worst 0.0161 demo -> 0.0150 teapot) and -> 0.0099 at 0.5. But
+#: beyond 0.2 the closed-form scenes leave their bounds (tests/test_hybrid.py): at 0.25 the
+#: resting sphere's far error reaches 0.031 (bound 0.03) and at 0.5 the 60-degree V-groove's
+#: apex 0.064 (bound 0.05), where the Sobel normals' jitter on the staircase of an oblique wall
+#: through the receiver makes some elements face it once they sit on the true plane. The pure
+#: voxel methods keep 0: their receiver lift was tuned with the elements on the boundary.
+HYBRID_ELEMENT_INSET_VOX = 0.2
 
 # -- the receiver lift of the voxel estimators (cl/ao.h voxao_receiver, numpy_ref) ---------------
 #: Default lift along n, out of the receiver's own band of elements (binned and formfactor).

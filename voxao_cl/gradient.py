@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from .constants import FACE_OFFSET_VOX
 from .pyramid import ElementPyramid
 from .runtime import event_ms
 from .settings import STENCILS
@@ -34,12 +35,15 @@ class GradientVolume:
     checks (the Sobel stencil as 27 differences), kept for the tests that compare it with the
     default: the occupancy in a padded buffer, central differences in one pass and the Sobel
     stencil in three separable passes (steps, [1 2 1] along one axis across each component,
-    then along the other), the same elements bit for bit.
+    then along the other), the same elements bit for bit. ``face_offset_vox`` and
+    ``element_inset_vox``: where :attr:`pyramid` places the elements (the scene's estimator's
+    settings); another estimator over the same volume asks :meth:`pyramid_for` its own.
     """
 
     LOCAL = (8, 4, 2)
 
-    def __init__(self, runtime, grid, storage='auto', stencil='central', direct=False):
+    def __init__(self, runtime, grid, storage='auto', stencil='central', direct=False,
+                 face_offset_vox=FACE_OFFSET_VOX, element_inset_vox=0.0):
         from .grid import check_memory
         t0 = time.perf_counter()
         self.runtime = runtime
@@ -56,7 +60,8 @@ class GradientVolume:
         self.element_count = int(count.get()[0])
         self.normals_ms = sum(event_ms(e) for e in events)
         self._elements_host = None
-        self._pyramid = None
+        self._pyramids = {}
+        self.placement = (float(face_offset_vox), float(element_inset_vox))
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
     def _run(self, storage, out, count, stencil_id, direct):
@@ -134,10 +139,23 @@ class GradientVolume:
 
     @property
     def pyramid(self) -> 'ElementPyramid':
-        """The element pyramid, built on first use and kept."""
-        if self._pyramid is None:
-            self._pyramid = ElementPyramid(self.runtime, self)
-        return self._pyramid
+        """The element pyramid with the volume's own element placement (``face_offset_vox``,
+        ``element_inset_vox`` given at construction), built on first use and kept."""
+        return self.pyramid_for(*self.placement)
+
+    def pyramid_for(self, face_offset_vox: float, inset_vox: float) -> 'ElementPyramid':
+        """The element pyramid whose elements sit ``face_offset_vox`` from their voxel
+        centres and ``inset_vox`` back along their normals (cl/common.h,
+        voxao_element_position), built on first use and kept: one per placement asked for."""
+        key = (float(face_offset_vox), float(inset_vox))
+        if key not in self._pyramids:
+            self._pyramids[key] = ElementPyramid(self.runtime, self, *key)
+        return self._pyramids[key]
+
+    @property
+    def pyramids(self) -> list:
+        """The pyramids built so far."""
+        return list(self._pyramids.values())
 
     @property
     def stats(self) -> dict:

@@ -136,7 +136,7 @@ class HybridEstimator(AOEstimator):
         stats['device_bytes_ao'] = occlusion.nbytes + work.nbytes + near_hits.nbytes + (
             pixel_list.nbytes if own_pixel_list else 0)
         defines = self._defines(HYBRID_LOCAL_SIZE,
-                                self.volume.pyramid.start_level(self.radius_vox, 1))
+                                self.pyramid.start_level(self.radius_vox, 1))
         launch_near, launch = self._launchers(
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
             eye_distance_world, stats)
@@ -160,7 +160,7 @@ class HybridEstimator(AOEstimator):
         its chunk, adds its kernel times to ``stats`` and returns milliseconds."""
         rt = self.runtime
         pos_voxel, normal_list, pixel_list, near_hits, occlusion, work = buffers
-        storage, pyramid = self.volume.storage, self.volume.pyramid
+        storage, pyramid = self.volume.storage, self.pyramid
         nodes, tris = self.bvh.to_device(rt)
         bins = self.settings.rings * self.settings.sectors
         near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
@@ -207,7 +207,7 @@ class HybridEstimator(AOEstimator):
         them), the far field for the sparse set, then the bins combined per receiver (see
         :func:`far_sources`)."""
         rt, queue = self.runtime, self.runtime.queue
-        storage, pyramid = self.volume.storage, self.volume.pyramid
+        storage, pyramid = self.volume.storage, self.pyramid
         bins = self.settings.rings * self.settings.sectors
         # the plan is made on the host (lexsort per block): the receivers come down, the plan
         # goes back up (the default far_stride 1 never takes this path)

@@ -26,5 +26,5 @@ def volume_bytes(scene, skip) -> int:
     total = nx * ny * nz  # occupancy upload while the elements are built
     total += int(vol.elements_buffer.nbytes) + int(vol.storage.nbytes)
     if skip:
-        total += int(vol.pyramid.stats['pyramid_bytes'])
+        total += sum(int(p.stats['pyramid_bytes']) for p in vol.pyramids or [vol.pyramid])
     return int(total)

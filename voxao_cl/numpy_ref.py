@@ -113,8 +113,10 @@ def receiver_position(occupancy, p, n, radius, lift=LIFT_VOX, step=LIFT_STEP_VOX
 
 def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=BIN_RINGS,
               sectors=BIN_SECTORS, lift=LIFT_VOX, tangent_slab=0.0,
-              face_offset=FACE_OFFSET_VOX) -> np.ndarray:
-    """Occlusion sums (N,) of ao.cl for receivers at continuous voxel coordinates.
+              face_offset=FACE_OFFSET_VOX, inset=0.0) -> np.ndarray:
+    """Occlusion sums (N,) of ao.cl for receivers at continuous voxel coordinates; the
+    elements sit ``face_offset`` from their voxel centres and ``inset`` back along their
+    normals (voxao_element_position).
 
     elements: (nz, ny, nx, 4) from :func:`gradient_volume` (or the kernel's output): the
     area-weighted outward normal and the occupancy.
@@ -128,7 +130,7 @@ def occlusion(pos_voxel, normals, elements, radius_vox, method='binned', rings=B
     vecs = vec3[z, y, x]
     unit = vecs / np.linalg.norm(vecs, axis=1, keepdims=True)
     side = np.where(occupancy[z, y, x], 1.0, -1.0)[:, None]
-    positions = centres + face_offset * side * unit  # on the voxel face (voxao_element_position)
+    positions = centres + (face_offset * side - inset) * unit  # voxao_element_position
     out = np.zeros(len(pos_voxel))
     for k, (p, n) in enumerate(zip(np.asarray(pos_voxel, np.float64),
                                    np.asarray(normals, np.float64))):

@@ -24,16 +24,22 @@ class ElementPyramid:
     level whose grid is at most 4 nodes along every axis. ``levels`` (L, 4) int32 rows are
     (nx, ny, nz, first node index); ``oct_vec``/``oct_pos`` hold GROUPS float4 per node, one
     per group of similarly facing elements (summed area-weighted normal and weight; centroid
-    in voxel coordinates); ``count`` the elements.
+    in voxel coordinates); ``count`` the elements. The elements and centroids sit
+    ``face_offset_vox`` from their voxel centres and ``inset_vox`` back along their normals.
     """
 
     BRICK, GROUPING, GROUPS = constants.BRICK_VOX, constants.GROUPING, constants.GROUPS
     MAX_LEVELS = 9  # the traversal stack in ao.cl holds 7 entries per level
     LOCAL = (4, 4, 4)
 
-    def __init__(self, runtime, volume):
+    def __init__(self, runtime, volume, face_offset_vox=constants.FACE_OFFSET_VOX,
+                 inset_vox=0.0):
         t0 = time.perf_counter()
         self.runtime = runtime
+        # where the elements sit (cl/common.h, voxao_element_position): the brick sums and the
+        # element lists build with it; the coarser levels only add up the bricks
+        self.placement = dict(VOXAO_FACE_OFFSET=float(face_offset_vox),
+                              VOXAO_ELEMENT_INSET=float(inset_vox))
         queue = runtime.queue
         dims = np.array(volume.grid.dims)
         level_dims = [-(-dims // self.BRICK)]
@@ -69,7 +75,7 @@ class ElementPyramid:
         alloc = cla.zeros if rt.is_simulator else cla.empty
         self.elem = alloc(queue, max(self.elements, 1) * 8, np.float32)
         k_rows, k_scan, k_offsets, k_lists = (
-            rt.kernel('pyramid.cl', name) for name in
+            rt.kernel('pyramid.cl', name, **self.placement) for name in
             ('voxao_pyramid_row_totals', 'voxao_pyramid_scan_rows', 'voxao_pyramid_offsets',
              'voxao_pyramid_lists'))
         events = [rt.launch(k_rows, n_rows, rt.local_size(64, k_rows), self.count.data,
@@ -94,7 +100,7 @@ class ElementPyramid:
     def _build(self, volume):
         """Enqueue the brick sums and then each coarser level; returns the events."""
         rt = self.runtime
-        bricks = rt.kernel('pyramid.cl', 'voxao_pyramid_bricks')
+        bricks = rt.kernel('pyramid.cl', 'voxao_pyramid_bricks', **self.placement)
         parents = rt.kernel('pyramid.cl', 'voxao_pyramid_parents')
         self.local = (rt.local_shape(self.LOCAL, bricks), rt.local_shape(self.LOCAL, parents))
         bufs = (self.oct_vec.data, self.oct_pos.data, self.count.data)

@@ -74,7 +74,7 @@ class Scene:
         self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
                              runtime=self.runtime, region=region, casts=self._casts)
         t2 = time.perf_counter()
-        self.volume = GradientVolume(self.runtime, self.grid, storage, self.settings.stencil)
+        self.volume = self._gradient_volume(storage)
         t3 = time.perf_counter()
         self.estimator = self._make_estimator(self.settings)
         self._stale_volumes = []
@@ -124,8 +124,7 @@ class Scene:
         held.append(vol.elements_buffer.data)
         if vol.storage.mem is not None and vol.storage.mem is not vol.elements_buffer.data:
             held.append(vol.storage.mem)
-        if vol._pyramid is not None:
-            pyr = vol._pyramid
+        for pyr in vol.pyramids:
             held += pyr.kernel_args()
         if self._seed_grid_dev is not None:  # the voxels seen-air seeds are tested against
             held.append(self._seed_grid_dev.data)
@@ -138,6 +137,14 @@ class Scene:
         """An estimator with other settings (``method`` any registry name) over the same
         gradient volume and BVH (no re-voxelizing)."""
         return self._make_estimator(self.settings.replace(**changes))
+
+    def _gradient_volume(self, storage) -> GradientVolume:
+        """The grid's elements, placed for the scene's own estimator (its stencil, face
+        offset and element inset)."""
+        s = self.settings
+        return GradientVolume(self.runtime, self.grid, storage, s.stencil,
+                              face_offset_vox=s.face_offset_vox,
+                              element_inset_vox=s.element_inset_vox)
 
     def _make_estimator(self, settings):
         """The registry's estimator for ``settings.method`` over this scene's device data."""
@@ -277,8 +284,7 @@ class Scene:
             self.grid.occupancy[carve] = 0
             self._seed_grid_dev = None  # uploaded again, carved, by the next frame
             self._stale_volumes.append(self.volume)
-            self.volume = GradientVolume(self.runtime, self.grid, self._storage,
-                                         self.settings.stencil)
+            self.volume = self._gradient_volume(self._storage)
             self.estimator = self._make_estimator(self.settings)
             self.air_carved_voxels += carved
             self.setup_stats.update(self.volume.stats, air_carved_voxels=self.air_carved_voxels,

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import BIN_RINGS, BIN_SECTORS, FACE_OFFSET_VOX, LIFT_VOX
+from .constants import (BIN_RINGS, BIN_SECTORS, FACE_OFFSET_VOX, HYBRID_ELEMENT_INSET_VOX,
+                        LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
 
@@ -38,6 +39,9 @@ class AOSettings:
     lifted receiver over-darkens creases, measured). tangent_slab_vox:
     elements closer than this to the lifted receiver's tangent plane are ignored.
     face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
+    element_inset_vox: ... and then this far back along their normal, into the solid, where
+    the true surface lies on average (default 0.5 for the hybrid, 0 for the voxel methods; see
+    :data:`voxao_cl.constants.HYBRID_ELEMENT_INSET_VOX`). The pyramid is built once per value.
     stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume;
     default 'central' for the voxel methods and 'sobel' for the hybrid: its receivers on the
     true surface see voxel staircases edge-on, where unsmoothed risers count and treads do not
@@ -74,6 +78,7 @@ class AOSettings:
     schedule: str = 'auto'
     group_size: int = 64
     face_offset_vox: float = FACE_OFFSET_VOX
+    element_inset_vox: float = None
     skip: bool = True
     far_field: float = 2.0
     near_radius_vox: float = 6.0
@@ -87,6 +92,9 @@ class AOSettings:
         hybrid = self.method == 'hybrid'
         if self.lift_vox is None:
             object.__setattr__(self, 'lift_vox', 0.0 if hybrid else LIFT_VOX)
+        if self.element_inset_vox is None:
+            object.__setattr__(self, 'element_inset_vox',
+                               HYBRID_ELEMENT_INSET_VOX if hybrid else 0.0)
         if self.stencil is None:
             object.__setattr__(self, 'stencil', 'sobel' if hybrid else 'central')
         r = self.radius_world
@@ -102,7 +110,8 @@ class AOSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise VoxaoError(f'{name} must be a whole number, got {value!r}')
-        for name in ('lift_vox', 'tangent_slab_vox', 'face_offset_vox', 'far_field'):
+        for name in ('lift_vox', 'tangent_slab_vox', 'face_offset_vox', 'element_inset_vox',
+                     'far_field'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
                                                                  np.floating)):
@@ -137,9 +146,9 @@ class AOSettings:
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
 
     def replace(self, **changes) -> 'AOSettings':
-        """A copy with ``changes``; a new method brings its own default lift and stencil
-        unless they are given too."""
+        """A copy with ``changes``; a new method brings its own default lift, stencil and
+        element inset unless they are given too."""
         if changes.get('method', self.method) != self.method:
-            changes.setdefault('lift_vox', None)
-            changes.setdefault('stencil', None)
+            for name in ('lift_vox', 'stencil', 'element_inset_vox'):
+                changes.setdefault(name, None)
         return dataclasses.replace(self, **changes)
