@@ -77,7 +77,7 @@ inline real3 voxao_dn_normal(float4 n, real3 dir) {
 }
 
 /* c^VOXAO_NORMAL_POWER: by VOXAO_NORMAL_SQUARINGS squarings when the power is 2^squarings
- * (the default 256: 8 multiplications where pow took about a fifth of the denoise), else pow. */
+ * (the default 64: 6 multiplications where pow took about a fifth of the denoise), else pow. */
 inline real voxao_dn_normal_weight(real c) {
 #ifdef VOXAO_NORMAL_SQUARINGS
     for (int k = 0; k < VOXAO_NORMAL_SQUARINGS; ++k) c *= c;

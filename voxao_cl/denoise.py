@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-#: a neighbour whose normal is rotated by theta weighs cos(theta)^NORMAL_POWER (0.37 at 5
-#: degrees, 0.004 at 10): measured on demo, spot, bunny and suzanne at 512x512, 256 beats 16
-#: and 64 on RMSE and SSIM on every one (bunny RMSE 0.0130 -> 0.0119, SSIM 0.963 -> 0.971)
-NORMAL_POWER = 256.0
+#: a neighbour whose normal is rotated by theta weighs cos(theta)^NORMAL_POWER (0.78 at 5
+#: degrees, 0.37 at 10, 0.02 at 20). Measured on the nine scenes at 512x512 (rays of 6 voxels,
+#: the Sobel gradient, elements inset 0.2): 64 gives mean RMSE 0.0102 and foreground SSIM 0.984
+#: against 0.0106 and 0.980 with 256, better on seven scenes and within 0.0001 on the demo and
+#: fandisk (the first sessions' rays of 4 voxels had measured 256 best on four scenes)
+NORMAL_POWER = 64.0
 #: ... and exp(-(off-plane distance / (PLANE_FOOTPRINTS pixel footprints))^2)
 PLANE_FOOTPRINTS = 0.5
 
