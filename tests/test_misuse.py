@@ -107,6 +107,8 @@ def test_scene_device_must_be_a_spec_not_an_int():
     (dict(rings=2.5), 'whole number'), (dict(sectors='8'), 'whole number'),
     (dict(group_size=64.0), 'whole number'), (dict(lift_vox='1'), 'number'),
     (dict(far_field=np.nan), 'finite'), (dict(skip='no'), 'True or False'),
+    (dict(element_inset_vox='0.2'), 'number'), (dict(element_inset_vox=0.7), 'from 0 to 0.5'),
+    (dict(element_inset_vox=-0.1), 'from 0 to 0.5'),
 ])
 def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern):
     with pytest.raises(VoxaoError, match=pattern):

@@ -120,6 +120,10 @@ class AOSettings:
                 raise VoxaoError(f'{name} must be finite and at most {MAX_SETTING:g}, got '
                                  f'{value!r}' + (' (0 gives the exact sum)'
                                                  if name == 'far_field' else ''))
+        if not 0.0 <= self.element_inset_vox <= 0.5:  # elements stay within a voxel of
+            # their voxel centres, as the traversal's node tests assume (cl/ao.h)
+            raise VoxaoError(f'element_inset_vox must be from 0 to 0.5 voxels, got '
+                             f'{self.element_inset_vox!r}')
         if not isinstance(self.skip, (bool, np.bool_)):
             raise VoxaoError(f'skip must be True or False, got {self.skip!r}')
         if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:
