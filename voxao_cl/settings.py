@@ -39,8 +39,8 @@ class AOSettings:
     lifted receiver over-darkens creases, measured). tangent_slab_vox:
     elements closer than this to the lifted receiver's tangent plane are ignored.
     face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
-    element_inset_vox: ... and then this far back along their normal, into the solid, where
-    the true surface lies on average (default 0.5 for the hybrid, 0 for the voxel methods; see
+    element_inset_vox: ... and then this far back along their normal, into the solid, towards
+    the true surface (0 to 0.5; default 0.2 for the hybrid, 0 for the voxel methods; see
     :data:`voxao_cl.constants.HYBRID_ELEMENT_INSET_VOX`). The pyramid is built once per value.
     stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume;
     default 'central' for the voxel methods and 'sobel' for the hybrid: its receivers on the
