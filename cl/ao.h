@@ -599,10 +599,10 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
 #if VOXAO_ELEMENT_LANES
                 work.x += voxao_sum_brick4(elem_first, elem, idx, box_lo, x, n, t, b, lift,
                                            radius, sum, comp);
-                continue;
-#endif
+#else
                 work.x += voxao_sum_brick(elem_first, elem, idx, box_lo, x, n, t, b, lift,
                                           radius, sum, comp);
+#endif
                 continue;
             }
             const int4 ci = levels[level - 1];

@@ -37,7 +37,8 @@ class ElementPyramid:
         t0 = time.perf_counter()
         self.runtime = runtime
         # where the elements sit (cl/common.h, voxao_element_position): the brick sums and the
-        # element lists build with it; the coarser levels only add up the bricks
+        # element lists place them so; every kernel here builds with it, so that one program
+        # serves the whole pyramid (the coarser levels only add up the bricks)
         self.placement = dict(VOXAO_FACE_OFFSET=float(face_offset_vox),
                               VOXAO_ELEMENT_INSET=float(inset_vox))
         queue = runtime.queue
@@ -101,7 +102,7 @@ class ElementPyramid:
         """Enqueue the brick sums and then each coarser level; returns the events."""
         rt = self.runtime
         bricks = rt.kernel('pyramid.cl', 'voxao_pyramid_bricks', **self.placement)
-        parents = rt.kernel('pyramid.cl', 'voxao_pyramid_parents')
+        parents = rt.kernel('pyramid.cl', 'voxao_pyramid_parents', **self.placement)
         self.local = (rt.local_shape(self.LOCAL, bricks), rt.local_shape(self.LOCAL, parents))
         bufs = (self.oct_vec.data, self.oct_pos.data, self.count.data)
         events = [rt.launch(bricks, self.levels[0][:3], self.local[0],
