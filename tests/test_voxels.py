@@ -115,6 +115,23 @@ def test_surface_identical_on_random_soups(runtime, seed, res):
     assert np.array_equal(grid.occupancy, ref), f'{(grid.occupancy != ref).sum()} voxels differ'
 
 
+@pytest.mark.parametrize('name', ['icosphere', 'torus'])
+def test_solid_grid_keeps_the_surface_pass_shell(runtime, name):
+    # the shell read back before the fill is the surface-only voxelization, bit for bit, also
+    # on a cropped region and with faces left out
+    m = _mesh(_small_meshes()[name], name)
+    lo, hi = m.bounds
+    cases = [{}, {'region': np.stack([lo, 0.5 * (lo + hi)])},
+             {'casts': np.arange(len(m.faces)) % 3 != 0}]
+    for kw in cases:
+        solid = voxelize(m, 29, solid=True, runtime=runtime, keep_surface=True, **kw)
+        shell = voxelize(m, 29, solid=False, runtime=runtime, **kw)
+        assert solid.surface is not None and solid.surface.shape == solid.occupancy.shape
+        assert np.array_equal(solid.surface, shell.occupancy), kw
+        assert solid.count > shell.count  # the fill added voxels to the solid grid only
+    assert voxelize(m, 29, solid=True, runtime=runtime).surface is None
+
+
 def test_surface_degenerate_and_far_from_origin(runtime):
     tm = trimesh.creation.icosphere(subdivisions=2)
     v = np.vstack([tm.vertices, [[0.2, 0.1, 0.3], [0.9, -0.4, 0.1]]])

@@ -223,7 +223,8 @@ def bounding_radii(tri_vertices) -> np.ndarray:
     float32."""
     v = np.asarray(tri_vertices, np.float32)
     centroid = ((v[:, 0] + v[:, 1] + v[:, 2]) * np.float32(1.0 / 3.0)).astype(np.float64)
-    reach = np.linalg.norm(v.astype(np.float64) - centroid[:, None], axis=2).max(axis=1)
+    d = v - centroid[:, None]  # float64
+    reach = np.sqrt(np.einsum('fij,fij->fi', d, d).max(axis=1))
     scale = np.abs(v).max(axis=(1, 2)).astype(np.float64)
     padded = reach * (1.0 + 1e-6) + 8.0 * np.finfo(np.float32).eps * scale
     return np.maximum(padded, 1e-30).astype(np.float32)

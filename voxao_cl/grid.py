@@ -179,6 +179,9 @@ class VoxelGrid:
     voxel_size: edge of the cubic voxels, world units.
     solid: True when the interior is filled, False for a surface shell.
     stats: timings (ms, from OpenCL profiling events) and counts of the voxelization.
+    surface: None, or (nz, ny, nx) uint8 the surface shell of a solid grid, as
+    ``voxelize(..., solid=False)`` gives it (``voxelize(keep_surface=True)`` keeps the
+    surface pass's own result, so the shell costs no second voxelization).
     """
 
     occupancy: np.ndarray
@@ -186,6 +189,7 @@ class VoxelGrid:
     voxel_size: float
     solid: bool = True
     stats: dict = field(default_factory=dict)
+    surface: np.ndarray | None = None
 
     def __post_init__(self):
         occ = np.asarray(self.occupancy)

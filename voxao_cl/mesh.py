@@ -83,7 +83,9 @@ class Mesh:
     @property
     def bounds(self) -> np.ndarray:
         """(2, 3) float64 min and max corner of the used vertices."""
-        used = self.vertices[np.unique(self.faces)]
+        used = np.zeros(len(self.vertices), bool)
+        used[self.faces.ravel()] = True  # a mask, not np.unique: no sort of every index
+        used = self.vertices[used]
         return np.stack([used.min(axis=0), used.max(axis=0)])
 
     @property

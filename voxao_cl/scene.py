@@ -52,11 +52,14 @@ class Scene:
         from .voxels import check_memory, grid_for_bounds, voxelize
         self.runtime = get_runtime(device)
         self.mesh = as_mesh(mesh)
-        self.radius = (DEFAULT_RADIUS_FRACTION * self.mesh.diagonal if radius is None
+        # (2, 3) world box of the mesh as voxelized (once: Mesh.bounds scans every face)
+        self.bounds_world = self.mesh.bounds
+        diagonal = float(np.linalg.norm(self.bounds_world[1] - self.bounds_world[0]))
+        self.radius = (DEFAULT_RADIUS_FRACTION * diagonal if radius is None
                        else radius)
         self.settings = AOSettings(radius_world=self.radius, **settings)
         # everything the scene will hold, estimated before the BVH or the grid exist
-        check_memory(grid_for_bounds(self.mesh.bounds, resolution)[2], solid,
+        check_memory(grid_for_bounds(self.bounds_world, resolution)[2], solid,
                      len(self.mesh.faces), self.runtime, elements=True,
                      pyramid=self.settings.skip)
         t0 = time.perf_counter()
@@ -69,19 +72,23 @@ class Scene:
         if fill not in FILLS:
             raise VoxaoError(f'unknown fill {fill!r}; use one of {", ".join(FILLS)}')
         self.fill = 'surface' if solid is False else fill
-        self._region, self._storage, self._surface = region, storage, None
-        self._casts = self.mesh.casting_faces(receive_only) if receive_only else None
+        self._storage = storage
+        casts = self.mesh.casting_faces(receive_only) if receive_only else None
+        # fill 'auto' tells fill from surface when a view sees into the fill: the voxelizer's
+        # own surface pass gives the shell, read back before the fill
         self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
-                             runtime=self.runtime, region=region, casts=self._casts)
+                             runtime=self.runtime, region=region, casts=casts,
+                             keep_surface=self.fill == 'auto')
+        self._surface = self.grid.surface
         t2 = time.perf_counter()
         self.volume = self._gradient_volume(storage)
         t3 = time.perf_counter()
         self.estimator = self._make_estimator(self.settings)
         self._stale_volumes = []
         self.air_carved_voxels = 0
-        # seen-air seeds are tested on the device against the occupancy, then (once the
-        # surface shell is known) against the fill voxels: uploaded with the scene
-        self._seed_grid_dev, self._seed_grid_is_fill = None, False
+        # seen-air seeds are tested on the device against the fill voxels (occupied, not
+        # surface): uploaded with the scene
+        self._seed_grid_dev = None
         if self.fill == 'auto':
             self._seed_grid()
         self.unprojector = Unprojector(self.runtime)
@@ -109,10 +116,10 @@ class Scene:
             points.append(gbuf.pos_world[gbuf.mask])
         points = np.concatenate(points)
         from .voxels import grid_for_bounds
-        voxel = grid_for_bounds(self.mesh.bounds, resolution)[1]
+        voxel = grid_for_bounds(self.bounds_world, resolution)[1]
         grow = self.radius + (self.settings.lift_vox + 2.0) * voxel
         if not len(points):  # nothing visible: a small corner of the grid, never shaded
-            points = self.mesh.bounds[:1]
+            points = self.bounds_world[:1]
         return np.stack([points.min(axis=0) - grow, points.max(axis=0) + grow])
 
     def device_bytes(self) -> int:
@@ -131,7 +138,7 @@ class Scene:
         return int(sum(m.size for m in held))
 
     def default_camera(self, width=512, height=512) -> Camera:
-        return Camera.default_for_bounds(self.mesh.bounds, width, height)
+        return Camera.default_for_bounds(self.bounds_world, width, height)
 
     def with_settings(self, **changes):
         """An estimator with other settings (``method`` any registry name) over the same
@@ -277,7 +284,6 @@ class Scene:
         seeds = self.grid.voxel_index(seeds[self.grid.occupied(seeds)])
         if not len(seeds):
             return 0
-        self._surface_occupancy()
         carve = fill_regions_seen(self.grid.occupancy, self._surface, seeds)
         carved = int(carve.sum())
         if carved:
@@ -293,22 +299,11 @@ class Scene:
                 self.setup_stats.update(self.volume.pyramid.stats)
         return carved
 
-    def _surface_occupancy(self) -> np.ndarray:
-        """(nz, ny, nx) the surface shell's occupancy (voxelized on first use)."""
-        from .voxels import voxelize
-        if self._surface is None:
-            self._surface = voxelize(self.mesh, self.setup_stats['resolution'], solid=False,
-                                     runtime=self.runtime, region=self._region,
-                                     casts=self._casts).occupancy
-        return self._surface
-
     def _seed_grid(self):
-        """The uchar grid the device tests seeds against: the fill voxels once the surface is
-        known, else every occupied voxel (a superset)."""
+        """The uchar grid the device tests seeds against: the fill voxels (occupied, not on
+        the surface shell)."""
         if self._seed_grid_dev is None:
-            voxels = self.grid.occupancy != 0
-            if self._seed_grid_is_fill:
-                voxels &= self._surface_occupancy() == 0
+            voxels = (self.grid.occupancy != 0) & (self._surface == 0)
             self._seed_grid_dev = self.runtime.to_device(voxels.astype(np.uint8).ravel())
         return self._seed_grid_dev
 
@@ -317,17 +312,12 @@ class Scene:
         voxel, decided on the device (one count comes back; conservative)."""
         from .freespace import SEED_BACKOFF_VOX
         from .unproject import count_fill_seeds
-        eye = self.grid.voxel_index(camera.eye[None, :])[0]
-        while True:
-            eye_in = bool(self.grid.occupied(camera.eye[None, :])[0])
-            if eye_in and self._seed_grid_is_fill:
-                eye_in = self._surface_occupancy()[eye[2], eye[1], eye[0]] == 0
-            hits = eye_in or count_fill_seeds(self.runtime, gbuffer, self.grid,
-                                              self._seed_grid(), SEED_BACKOFF_VOX) > 0
-            if not hits or self._seed_grid_is_fill:
-                return hits
-            # seeds in occupied voxels: test them against the fill itself from now on
-            self._seed_grid_is_fill, self._seed_grid_dev = True, None
+        if self.grid.occupied(camera.eye[None, :])[0]:
+            x, y, z = self.grid.voxel_index(camera.eye[None, :])[0]
+            if self._surface[z, y, x] == 0:
+                return True  # the eye itself is in the fill
+        return count_fill_seeds(self.runtime, gbuffer, self.grid, self._seed_grid(),
+                                SEED_BACKOFF_VOX) > 0
 
     def _frame(self, gbuffer) -> Frame:
         """The :class:`voxao_cl.estimators.Frame` every estimator shades: the device
@@ -336,7 +326,7 @@ class Scene:
 
         def unproject():
             return Receivers(*self.unprojector.run_gbuffer(gbuffer, self.grid))
-        return Frame(camera, gbuffer, _max_eye_distance(camera, self.mesh), unproject,
+        return Frame(camera, gbuffer, _max_eye_distance(camera, self.bounds_world), unproject,
                      self.runtime)
 
     def _shade(self, frame: Frame, estimator) -> AOResult:
@@ -362,9 +352,9 @@ class Scene:
 EMPTY_VIEW_ZERO_STATS = ('voxel_lookups', 'far_terms', 'nodes_skipped_empty', 'nodes_visited',
                          'lookups_per_s')
 
-def _max_eye_distance(camera, mesh) -> float:
-    """The farthest the mesh's bounding box reaches from the eye (world units)."""
-    corners = np.array(np.meshgrid(*mesh.bounds.T)).reshape(3, -1).T
+def _max_eye_distance(camera, bounds_world) -> float:
+    """The farthest the (2, 3) bounding box reaches from the eye (world units)."""
+    corners = np.array(np.meshgrid(*bounds_world.T)).reshape(3, -1).T
     return float(np.linalg.norm(corners - camera.eye, axis=1).max())
 
 

@@ -260,7 +260,7 @@ def _surface_pass(rt, tri, ntri, dims):
 
 
 def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
-             region=None, casts=None, fill_rule='auto') -> VoxelGrid:
+             region=None, casts=None, fill_rule='auto', keep_surface=False) -> VoxelGrid:
     """Voxelize a triangle mesh on the OpenCL device.
 
     region: optional (2, 3) world box; only the part of the grid covering it is voxelized
@@ -270,7 +270,8 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     still covers the whole mesh, so its lattice does not depend on the choice.
     mesh: a :class:`voxao_cl.mesh.Mesh` or anything ``mesh.as_mesh`` accepts. resolution:
     voxels along the longest bbox side (1..2048); margin_world: padding in world units (see
-    :func:`grid_for_bounds`). solid=False keeps only the surface shell.
+    :func:`grid_for_bounds`). solid=False keeps only the surface shell. keep_surface: a solid
+    grid also keeps its surface shell (``VoxelGrid.surface``), read back before the fill.
 
     The surface pass and the fill rules: see the module docstring.
 
@@ -303,7 +304,10 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
              'dims': dims, 'resolution': int(resolution),
              'voxel_size': h, 'grid_bytes': int(np.prod(dims)), 'region_offset': offset.tolist(),
              'voxels_not_voxelized': full_voxels - int(np.prod(dims))}
-    fill_events, counts = [], None
+    fill_events, counts, surface = [], None, None
+    if solid and keep_surface:  # the in-order queue reads the shell back before the fill
+        surface = np.empty(tuple(reversed(dims)), np.uint8)
+        cl.enqueue_copy(rt.queue, surface, d_occ, is_blocking=False)
     if solid:
         fill_events, counts, bad = _solid_fill(rt, d_tri, len(tri) if rule == 'winding'
                                                else ntri, dims, d_occ, rule)
@@ -315,7 +319,8 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     ev_down = cl.enqueue_copy(rt.queue, occ, d_occ)
     stats.update(upload_ms=event_ms(ev_up), surface_ms=sum(event_ms(e) for e in surface_events),
                  fill_ms=sum(event_ms(e) for e in fill_events), download_ms=event_ms(ev_down))
-    return _finish(VoxelGrid(occ, origin, h, solid=bool(solid), stats=stats), counts, ntri)
+    return _finish(VoxelGrid(occ, origin, h, solid=bool(solid), stats=stats, surface=surface),
+                   counts, ntri)
 
 
 def _finish(grid, counts, ntri):
