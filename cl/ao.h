@@ -321,6 +321,35 @@ VOXAO_INLINE void voxao_sum_aggregate(__global const float4 *oct_vec, __global c
     }
 }
 
+/* Aggregates that fill their direction bin are opened (VOXAO_AGGREGATE_FILL > 0: the share of
+ * one bin above which a group aggregate's form factor opens its node; 0 keeps every aggregate
+ * the opening criterion accepts). Why: an aggregate lands in one bin and is capped at that
+ * bin's share however many bins its node spans, so a large occluder summed as aggregates is
+ * under-counted (the floating sphere's shadow, two parallel slabs: docs/accuracy.md). Its
+ * children, nearer the receiver's resolution of directions, spread over the bins they cover. */
+#ifndef VOXAO_AGGREGATE_FILL
+#define VOXAO_AGGREGATE_FILL 0.0f
+#endif
+
+/* Does one group aggregate of `node` reach VOXAO_AGGREGATE_FILL of its bin's share? The same
+ * form factor as voxao_add_element, of the aggregates voxao_sum_aggregate would sum. */
+VOXAO_INLINE int voxao_aggregate_fills_bin(__global const float4 *oct_vec,
+                                           __global const float4 *oct_pos, int node, float3 x,
+                                           float3 n, float radius) {
+    const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI / (float)VOXAO_BINS;
+    if (!(limit > 0.0f)) return 0; /* off: folded away at build time */
+    for (int o = 0; o < VOXAO_GROUPS; ++o) {
+        const float4 v = oct_vec[VOXAO_GROUPS * node + o];
+        if (v.w <= 0.0f) continue;
+        const float3 d = oct_pos[VOXAO_GROUPS * node + o].xyz - x;
+        const float r2 = voxao_dot(d, d);
+        const float n_d = voxao_dot(n, d), e_d = -voxao_dot(v.xyz, d);
+        if (r2 > radius * radius || n_d <= VOXAO_TANGENT_SLAB || !(e_d > 0.0f)) continue;
+        if (n_d * e_d > limit * r2 * r2) return 1;
+    }
+    return 0;
+}
+
 /* An exact speed-up, switchable only so benchmarks/levers.py can time it against the kernels
  * without it: no empty child pushed (sum_tree). */
 #ifndef VOXAO_PUSH_CHECK
@@ -588,12 +617,13 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
                                              n, lift, radius);
             }
             if (verdict == VOXAO_NODE_SKIP) continue;
-            if (verdict == VOXAO_NODE_AGGREGATE) {
+            if (verdict == VOXAO_NODE_AGGREGATE &&
+                !voxao_aggregate_fills_bin(oct_vec, oct_pos, info.w + idx, x, n, radius)) {
                 voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, lift, radius, sum,
                                     comp);
                 work.y++;
                 continue;
-            }
+            } /* else opened, as a node nearer than the criterion */
             if (level == 0) {
                 const int4 box_lo = c * size;
 #if VOXAO_ELEMENT_LANES

@@ -24,10 +24,11 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.037 at 60
-# degrees, 0.020 at 90, 0.018 at 120 (4 voxels: 0.043, 0.021, 0.024, too dark). The rest is
-# the far field seeing the walls' voxel staircases edge-on beyond the rays' reach (central
-# differences: -0.16).
+# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.036 at 60
+# degrees, 0.026 at 90, 0.013 at 120 (elements 0.5 voxel inside the solid, with the mesh's
+# normals; with the gradient's and 0.2 inside: 0.047, 0.021, 0.021; 0.064 at 60 degrees 0.5
+# inside). The rest is the far field seeing the walls' voxel staircases edge-on beyond the
+# rays' reach (central differences: -0.16).
 @pytest.mark.parametrize('opening_deg', [60.0, 90.0, 120.0])
 def test_v_groove_apex(runtime, opening_deg):
     """At the apex of a V-groove V = sin(beta/2): a crease no voxel resolves."""
@@ -49,8 +50,10 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (2 rays per bin, rays of 6 voxels): 0.038 at 64,
-# 0.022 at 128 (with rays of 4 voxels 0.041 and 0.049, at d = 0.1-0.15, where the gap under
+# Measured max error over d in [0.02, 0.7] (2 rays per bin, rays of 6 voxels): 0.053 at 64,
+# 0.021 at 128; beyond d = 0.25 0.020 and 0.013 (the elements 0.5 voxel inside the solid with
+# the mesh's normals; 0.2 inside with the gradient's: 0.038 and 0.022, beyond d = 0.25 0.029
+# and 0.022). With rays of 4 voxels 0.041 and 0.049, at d = 0.1-0.15, where the gap under
 # the sphere is 1-3 voxels: the near rays reach part of the sphere and the voxel far field,
 # whose elements there sit on the filled gap, the rest). The issue's target is 0.03 at the
 # default resolution (128): met since the rays reach 6 voxels.
@@ -70,10 +73,11 @@ def test_sphere_resting_on_a_plane_contact(runtime, resolution):
     assert err[:2].max() <= 0.02 and err[6:].max() <= 0.03, (resolution, err.round(3))
 
 
-# Measured max error over d in [0, 0.7] at resolution 128, R = 1: 0.047 at d = 0, the
-# centre of the shadow (too bright), 0.017 with kappa 3 at about 3x the far-field cost. The
-# far-field aggregates under-count the sphere's underside; the voxel method's 1.5-voxel lift
-# (receiver closer to the sphere) happens to cancel most of it there (0.022).
+# Measured max error over d in [0, 0.7] at resolution 128, R = 1: 0.023 at d = 0, the centre
+# of the shadow (too bright). An aggregate lands in one direction bin, capped at its share, so
+# the far-field aggregates under-counted the sphere's underside (0.048) until the aggregates
+# that fill their bin were opened (constants.HYBRID_AGGREGATE_FILL; 0.039 at a fill of 1);
+# kappa 3 gave 0.017 at about 3x the far-field cost. The issue's target is 0.03.
 def test_floating_sphere_over_a_plane(runtime):
     a, h = 0.3, 0.6
     mesh = sphere_over_plane(a, h, half_size=0.8, thickness=0.05, subdivisions=5)
@@ -82,8 +86,7 @@ def test_floating_sphere_over_a_plane(runtime):
     pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
     occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
     err = np.abs((1.0 - occ) - sphere_over_plane_visibility(d, a, h))
-    assert err.max() < 0.05, err.round(3)
-    assert err[3:].max() < 0.03, err.round(3)
+    assert err.max() < 0.03, err.round(3)
 
 
 def test_each_method_reads_its_own_element_placement(runtime):

@@ -206,6 +206,14 @@ class BVH:
             self._device[runtime] = bufs
         return bufs
 
+    def grid_frame(self, grid) -> np.ndarray:
+        """(4,) float32: a voxel grid's origin in the local frame, then its voxel size (what
+        the kernels that turn voxel coordinates into BVH positions take)."""
+        frame = np.zeros(4, np.float32)
+        frame[:3] = grid.origin_world - self.origin_world
+        frame[3] = grid.voxel_size
+        return frame
+
     def to_local(self, points_world) -> np.ndarray:
         """World points (..., 3) to the float32 local frame (subtracting in float64)."""
         return (np.asarray(points_world, np.float64) - self.origin_world).astype(np.float32)

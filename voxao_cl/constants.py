@@ -21,14 +21,31 @@ FACE_OFFSET_VOX = 0.5
 #: touches it, so the voxel solid's boundary stands in front of the true surface, by half a
 #: voxel on average for a plane at a random offset in its voxels (more for oblique planes), and
 #: elements on that boundary look nearer and larger than the surface they stand for: the far
-#: field over-darkened every mesh. Measured on the nine scenes (512x512, default view), mean
-#: RMSE 0.0114 -> 0.0106 at 0.2 (worst 0.0161 demo -> 0.0150 teapot) and -> 0.0099 at 0.5. But
-#: beyond 0.2 the closed-form scenes leave their bounds (tests/test_hybrid.py): at 0.25 the
-#: resting sphere's far error reaches 0.031 (bound 0.03) and at 0.5 the 60-degree V-groove's
-#: apex 0.064 (bound 0.05), where the Sobel normals' jitter on the staircase of an oblique wall
-#: through the receiver makes some elements face it once they sit on the true plane. The pure
-#: voxel methods keep 0: their receiver lift was tuned with the elements on the boundary.
-HYBRID_ELEMENT_INSET_VOX = 0.2
+#: field over-darkened every mesh. With the gradient's normals the inset stopped at 0.2: beyond
+#: it the closed-form scenes left their bounds (the 60-degree V-groove's apex 0.064 at 0.5,
+#: bound 0.05), where the Sobel normals' jitter on the staircase of an oblique wall through the
+#: receiver makes some elements face it once they sit on the true plane. With the mesh's
+#: normals (HYBRID_ELEMENT_NORMALS) and the filled aggregates opened (HYBRID_AGGREGATE_FILL)
+#: 0.5 holds every bound (apex 0.036) and gives the nine scenes (512x512, default views) mean
+#: RMSE 0.0091, worst 0.0137 (suzanne), against 0.0101 and 0.0144 at 0.2 (docs/accuracy.md).
+#: The pure voxel methods keep 0: their receiver lift was tuned with the elements on the
+#: boundary.
+HYBRID_ELEMENT_INSET_VOX = 0.5
+#: The hybrid's far-field elements take the normals of the mesh's triangles
+#: (``element_normals='mesh'``, cl/element_normals.cl) instead of the gradient's: the triangle
+#: nearest along the gradient normal, within ELEMENT_NORMAL_REACH_VOX either way (an element
+#: stands up to a voxel in front of the surface it stands for). The voxel methods keep
+#: 'gradient' (they have no BVH, and their lift was tuned with it).
+HYBRID_ELEMENT_NORMALS = 'mesh'
+ELEMENT_NORMAL_REACH_VOX = 1.5
+ELEMENT_NORMALS = ('gradient', 'mesh')
+#: The hybrid opens a far-field node when one of its group aggregates alone would fill this
+#: share of its direction bin (cl/ao.h, VOXAO_AGGREGATE_FILL): an aggregate lands in one bin,
+#: capped at its share, however many bins the node spans. The floating sphere's shadow went
+#: from 0.048 too bright to 0.020 (inset 0.2), for a far field about 1.05x (nine scenes).
+#: 1.0 left the sphere at 0.039. The voxel methods keep 0 (every aggregate the opening
+#: criterion accepts is summed).
+HYBRID_AGGREGATE_FILL = 0.5
 
 # -- the receiver lift of the voxel estimators (cl/ao.h voxao_receiver, numpy_ref) ---------------
 #: Default lift along n, out of the receiver's own band of elements (binned and formfactor).

@@ -38,12 +38,14 @@ class GradientVolume:
     then along the other), the same elements bit for bit. ``face_offset_vox`` and
     ``element_inset_vox``: where :attr:`pyramid` places the elements (the scene's estimator's
     settings); another estimator over the same volume asks :meth:`pyramid_for` its own.
+    ``normals_bvh``: with the BVH of the mesh, :attr:`pyramid`'s elements take the mesh's
+    normals (``element_normals='mesh'``, :meth:`ElementPyramid.take_mesh_normals`).
     """
 
     LOCAL = (8, 4, 2)
 
     def __init__(self, runtime, grid, storage='auto', stencil='central', direct=False,
-                 face_offset_vox=FACE_OFFSET_VOX, element_inset_vox=0.0):
+                 face_offset_vox=FACE_OFFSET_VOX, element_inset_vox=0.0, normals_bvh=None):
         from .grid import check_memory
         t0 = time.perf_counter()
         self.runtime = runtime
@@ -61,7 +63,7 @@ class GradientVolume:
         self.normals_ms = sum(event_ms(e) for e in events)
         self._elements_host = None
         self._pyramids = {}
-        self.placement = (float(face_offset_vox), float(element_inset_vox))
+        self.placement = (float(face_offset_vox), float(element_inset_vox), normals_bvh)
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
     def _run(self, storage, out, count, stencil_id, direct):
@@ -140,14 +142,17 @@ class GradientVolume:
     @property
     def pyramid(self) -> 'ElementPyramid':
         """The element pyramid with the volume's own element placement (``face_offset_vox``,
-        ``element_inset_vox`` given at construction), built on first use and kept."""
+        ``element_inset_vox``, ``normals_bvh`` given at construction), built on first use and
+        kept."""
         return self.pyramid_for(*self.placement)
 
-    def pyramid_for(self, face_offset_vox: float, inset_vox: float) -> 'ElementPyramid':
+    def pyramid_for(self, face_offset_vox: float, inset_vox: float,
+                    normals_bvh=None) -> 'ElementPyramid':
         """The element pyramid whose elements sit ``face_offset_vox`` from their voxel
         centres and ``inset_vox`` back along their normals (cl/common.h,
-        voxao_element_position), built on first use and kept: one per placement asked for."""
-        key = (float(face_offset_vox), float(inset_vox))
+        voxao_element_position), with the mesh's normals when ``normals_bvh`` is the mesh's
+        BVH; built on first use and kept: one per placement asked for."""
+        key = (float(face_offset_vox), float(inset_vox), normals_bvh)
         if key not in self._pyramids:
             self._pyramids[key] = ElementPyramid(self.runtime, self, *key)
         return self._pyramids[key]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .constants import HYBRID_AGGREGATE_FILL
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import denoise_device
 from .runtime import event_ms
@@ -83,9 +84,15 @@ class HybridEstimator(AOEstimator):
         #: count occluders the radius excludes)
         self.near_radius_vox = float(min(settings.near_radius_vox, self.radius_vox))
         self.near_world = self.near_radius_vox * float(grid.voxel_size)
-        self.grid_local = np.zeros(4, np.float32)
-        self.grid_local[:3] = grid.origin_world - bvh.origin_world
-        self.grid_local[3] = grid.voxel_size
+        self.grid_local = bvh.grid_frame(grid)
+
+    @property
+    def pyramid(self):
+        """The volume's element pyramid with this estimator's element placement, its
+        elements turned to the mesh's normals with ``element_normals='mesh'``."""
+        s = self.settings
+        return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox,
+                                       self.bvh if s.element_normals == 'mesh' else None)
 
     @property
     def kappa(self) -> float:
@@ -95,6 +102,7 @@ class HybridEstimator(AOEstimator):
     def _defines(self, local_size, start_level=0):
         d = super()._defines(local_size, start_level)
         d['VOXAO_FAR_KAPPA'] = self.kappa
+        d['VOXAO_AGGREGATE_FILL'] = float(HYBRID_AGGREGATE_FILL)
         far_start = max(0.0, self.near_radius_vox - self.settings.near_overlap_vox)
         if self.near_radius_vox >= self.radius_vox:  # the rays cover the whole radius: no
             far_start = self.radius_vox + 1.0        # voxel sum (every element is nearer)

@@ -26,6 +26,9 @@ class ElementPyramid:
     per group of similarly facing elements (summed area-weighted normal and weight; centroid
     in voxel coordinates); ``count`` the elements. The elements and centroids sit
     ``face_offset_vox`` from their voxel centres and ``inset_vox`` back along their normals.
+    With ``normals_bvh`` (the :class:`voxao_cl.bvh.BVH` of the voxelized mesh) the listed
+    elements take the mesh's normals (:meth:`take_mesh_normals`); the aggregates keep the
+    gradient's.
     """
 
     BRICK, GROUPING, GROUPS = constants.BRICK_VOX, constants.GROUPING, constants.GROUPS
@@ -33,7 +36,7 @@ class ElementPyramid:
     LOCAL = (4, 4, 4)
 
     def __init__(self, runtime, volume, face_offset_vox=constants.FACE_OFFSET_VOX,
-                 inset_vox=0.0):
+                 inset_vox=0.0, normals_bvh=None):
         t0 = time.perf_counter()
         self.runtime = runtime
         # where the elements sit (cl/common.h, voxao_element_position): the brick sums and the
@@ -61,6 +64,10 @@ class ElementPyramid:
         brick_counts = self.count[:self.bricks].get()
         self.empty_bricks = int((brick_counts == 0).sum())
         self.build_ms += self._build_lists(volume, brick_counts)
+        self.normals_from_mesh, self.mesh_normals_ms = None, 0.0
+        if normals_bvh is not None:
+            self.mesh_normals_ms = self.take_mesh_normals(normals_bvh, volume.grid)
+            self.build_ms += self.mesh_normals_ms
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
     def _build_lists(self, volume, brick_counts):
@@ -91,6 +98,26 @@ class ElementPyramid:
                                 np.array([*volume.grid.dims, 0], np.int32), level0,
                                 self.elem_first.data, self.elem.data, wait_for=events[-1:]))
         return sum(event_ms(e) for e in events)
+
+    def take_mesh_normals(self, bvh, grid) -> float:
+        """Turn every listed element to the geometric normal of the mesh triangle nearest
+        along its gradient normal, within :data:`voxao_cl.constants.ELEMENT_NORMAL_REACH_VOX`
+        either way, on the gradient's side (cl/element_normals.cl; area and position kept, an
+        element with no such triangle keeps its normal). ``bvh``: the BVH of the mesh
+        ``grid`` voxelizes. Sets ``normals_from_mesh`` (the elements turned); returns the
+        kernel's milliseconds."""
+        rt = self.runtime
+        taken = cla.zeros(rt.queue, 1, np.uint32)
+        ms = 0.0
+        if self.elements:
+            kern = rt.kernel('element_normals.cl', 'voxao_element_normals',
+                             VOXAO_NORMAL_REACH=float(constants.ELEMENT_NORMAL_REACH_VOX))
+            nodes, tris = bvh.to_device(rt)
+            ms = event_ms(rt.launch(kern, self.elements, rt.local_size(64, kern),
+                                    self.elem.data, np.uint32(self.elements), nodes, tris,
+                                    bvh.grid_frame(grid), taken.data))
+        self.normals_from_mesh = int(taken.get()[0])
+        return ms
 
     def kernel_args(self) -> list:
         """The buffers the AO kernels take after their own (``VOXAO_PYRAMID_PARAMS`` of
@@ -131,5 +158,7 @@ class ElementPyramid:
                 'pyramid_levels': len(self.levels),
                 'bricks': self.bricks, 'bricks_empty': self.empty_bricks,
                 'pyramid_elements': self.elements,
+                'elements_mesh_normals': self.normals_from_mesh,
+                'element_normals_ms': self.mesh_normals_ms,
                 'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes
                                      + self.elem_first.nbytes + self.elem.nbytes)}

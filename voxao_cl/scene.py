@@ -147,11 +147,12 @@ class Scene:
 
     def _gradient_volume(self, storage) -> GradientVolume:
         """The grid's elements, placed for the scene's own estimator (its stencil, face
-        offset and element inset)."""
+        offset, element inset and element normals)."""
         s = self.settings
         return GradientVolume(self.runtime, self.grid, storage, s.stencil,
                               face_offset_vox=s.face_offset_vox,
-                              element_inset_vox=s.element_inset_vox)
+                              element_inset_vox=s.element_inset_vox,
+                              normals_bvh=self.bvh if s.element_normals == 'mesh' else None)
 
     def _make_estimator(self, settings):
         """The registry's estimator for ``settings.method`` over this scene's device data."""

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import (BIN_RINGS, BIN_SECTORS, FACE_OFFSET_VOX, HYBRID_ELEMENT_INSET_VOX,
+from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
+                        HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
                         LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
@@ -42,6 +43,10 @@ class AOSettings:
     element_inset_vox: ... and then this far back along their normal, into the solid, towards
     the true surface (0 to 0.5; default 0.2 for the hybrid, 0 for the voxel methods; see
     :data:`voxao_cl.constants.HYBRID_ELEMENT_INSET_VOX`). The pyramid is built once per value.
+    element_normals: the far-field elements' directions: 'gradient' (the gradient volume's) or
+    'mesh' (the hybrid's default: each element takes the normal of the mesh triangle it
+    stands for, found by a short ray through the BVH; see
+    :data:`voxao_cl.constants.HYBRID_ELEMENT_NORMALS`). 'mesh' needs the hybrid.
     stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume;
     default 'central' for the voxel methods and 'sobel' for the hybrid: its receivers on the
     true surface see voxel staircases edge-on, where unsmoothed risers count and treads do not
@@ -79,6 +84,7 @@ class AOSettings:
     group_size: int = 64
     face_offset_vox: float = FACE_OFFSET_VOX
     element_inset_vox: float = None
+    element_normals: str = None
     skip: bool = True
     far_field: float = 2.0
     near_radius_vox: float = 6.0
@@ -97,13 +103,18 @@ class AOSettings:
                                HYBRID_ELEMENT_INSET_VOX if hybrid else 0.0)
         if self.stencil is None:
             object.__setattr__(self, 'stencil', 'sobel' if hybrid else 'central')
+        if self.element_normals is None:
+            object.__setattr__(self, 'element_normals',
+                               HYBRID_ELEMENT_NORMALS if hybrid else 'gradient')
         r = self.radius_world
         if not (isinstance(r, (int, float, np.floating, np.integer)) and not isinstance(r, bool)
                 and np.isfinite(r) and r > 0):
             raise VoxaoError(f'AO radius must be a positive number, got {r!r}')
         for name, value, allowed in (('method', self.method, tuple(REGISTRY)),
                                      ('schedule', self.schedule, SCHEDULES),
-                                     ('stencil', self.stencil, STENCILS)):
+                                     ('stencil', self.stencil, STENCILS),
+                                     ('element_normals', self.element_normals,
+                                      ELEMENT_NORMALS)):
             if value not in allowed:
                 raise VoxaoError(f'unknown {name} {value!r}; use one of {", ".join(allowed)}')
         for name in ('rings', 'sectors', 'group_size'):  # they become -D integer defines
@@ -124,6 +135,10 @@ class AOSettings:
             # their voxel centres, as the traversal's node tests assume (cl/ao.h)
             raise VoxaoError(f'element_inset_vox must be from 0 to 0.5 voxels, got '
                              f'{self.element_inset_vox!r}')
+        if self.element_normals == 'mesh' and not hybrid:
+            raise VoxaoError(f"element_normals='mesh' traces the mesh, which only the hybrid "
+                             f"holds; use element_normals='gradient' with method "
+                             f"{self.method!r}")
         if not isinstance(self.skip, (bool, np.bool_)):
             raise VoxaoError(f'skip must be True or False, got {self.skip!r}')
         if self.rings < 1 or self.sectors < 1 or self.rings * self.sectors > 256:
@@ -150,9 +165,9 @@ class AOSettings:
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
 
     def replace(self, **changes) -> 'AOSettings':
-        """A copy with ``changes``; a new method brings its own default lift, stencil and
-        element inset unless they are given too."""
+        """A copy with ``changes``; a new method brings its own default lift, stencil,
+        element inset and element normals unless they are given too."""
         if changes.get('method', self.method) != self.method:
-            for name in ('lift_vox', 'stencil', 'element_inset_vox'):
+            for name in ('lift_vox', 'stencil', 'element_inset_vox', 'element_normals'):
                 changes.setdefault(name, None)
         return dataclasses.replace(self, **changes)
