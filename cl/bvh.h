@@ -186,17 +186,19 @@ VOXAO_INLINE int voxao_leaf_any(__global const float4 *tris, const voxao_ray *r,
     return 0;
 }
 
-/* Closest hit with tmin < t < *t_inout. Returns the STORED triangle slot (or -1; see
- * voxao_bvh_closest for the original face index) and on a hit lowers *t_inout to the hit
- * distance; bary (may be 0) receives (u, v), the weights of v1 and v2 (v0's is 1 - u - v). */
-inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const float4 *tris,
-                             float3 org, float3 dir, float tmin, float *t_inout,
-                             float2 *bary) {
+/* Closest hit with tmin < t < *t_inout below inner node root (0: the whole tree; or
+ * voxao_bvh_start_node of a box holding the ray's segment). Returns the STORED triangle slot
+ * (or -1; see voxao_bvh_closest for the original face index) and on a hit lowers *t_inout to
+ * the hit distance; bary (may be 0) receives (u, v), the weights of v1 and v2 (v0's is
+ * 1 - u - v). */
+inline int voxao_bvh_closest_from(__global const float4 *nodes, __global const float4 *tris,
+                                  int root, float3 org, float3 dir, float tmin,
+                                  float *t_inout, float2 *bary) {
     voxao_ray r = voxao_make_ray(org, dir);
     int stack[VOXAO_BVH_STACK_SIZE];
     float stack_t[VOXAO_BVH_STACK_SIZE];
     int sp = 0;
-    int node = 0;
+    int node = root;
     float t = *t_inout;
     int hit = -1;
     float bu = 0.0f, bv = 0.0f;
@@ -237,6 +239,13 @@ inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const f
         if (bary) *bary = (float2)(bu, bv);
     }
     return hit;
+}
+
+/* As voxao_bvh_closest_from over the whole tree. */
+inline int voxao_bvh_closest_slot(__global const float4 *nodes, __global const float4 *tris,
+                                  float3 org, float3 dir, float tmin, float *t_inout,
+                                  float2 *bary) {
+    return voxao_bvh_closest_from(nodes, tris, 0, org, dir, tmin, t_inout, bary);
 }
 
 /* Original face index of a stored triangle slot. */

@@ -35,8 +35,12 @@ __kernel void voxao_element_normals(__global float4 *elem, const uint count,
     const float3 dir = e.xyz / area;
     const float3 org = grid_local.xyz + elem[2 * j].xyz * grid_local.w;
     float t_out = VOXAO_NORMAL_REACH * grid_local.w, t_in = t_out;
-    const int s_out = voxao_bvh_closest_slot(nodes, tris, org, dir, 0.0f, &t_out, 0);
-    const int s_in = voxao_bvh_closest_slot(nodes, tris, org, -dir, 0.0f, &t_in, 0);
+    /* both segments lie within the reach of org, padded for the rounding of the direction
+     * and the triangle test: they share one descent from the root */
+    const float3 pad = (float3)(1.001f * t_out) + 1e-6f * fabs(org);
+    const int root = voxao_bvh_start_node(nodes, org - pad, org + pad);
+    const int s_out = voxao_bvh_closest_from(nodes, tris, root, org, dir, 0.0f, &t_out, 0);
+    const int s_in = voxao_bvh_closest_from(nodes, tris, root, org, -dir, 0.0f, &t_in, 0);
     const int slot = s_in >= 0 && (s_out < 0 || t_in < t_out) ? s_in : s_out;
     if (slot < 0) return;
     const float3 n = voxao_bvh_normal(tris, slot);
