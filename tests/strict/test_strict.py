@@ -239,6 +239,19 @@ def test_hybrid_far_field_in_lanes(strict, reference):
         assert_rays_agree(res.visibility, want.visibility)
 
 
+def test_element_normals_kernel(strict, reference):
+    """The far-field elements turned to the mesh's normals (cl/element_normals.cl: two short
+    rays each through the BVH), within bounds and as the CPU driver turns them."""
+    from voxao_cl.scene import Scene
+    mesh = sphere(0.5, subdivisions=1)
+    pyramid = Scene(mesh, resolution=10, storage='buffer', device=strict).estimator.pyramid
+    assert pyramid.normals_from_mesh > 0.5 * pyramid.elements
+    if reference is not None:
+        want = Scene(mesh, resolution=10, storage='buffer', device=reference).estimator.pyramid
+        assert pyramid.normals_from_mesh == want.normals_from_mesh
+        np.testing.assert_allclose(pyramid.elem.get(), want.elem.get(), atol=1e-5)
+
+
 @pytest.mark.parametrize('radius_px', [1, 2])
 def test_denoise_and_scatter_kernels(strict, radius_px):
     """cl/denoise.cl: the device denoise against its host reference (voxao_cl/denoise.py)
