@@ -96,3 +96,30 @@ def test_receive_only_floor(two_objects, runtime):
     assert ball_underside(casting, runtime).mean() < 0.95
     assert receive.grid.occupancy.sum() < casting.grid.occupancy.sum()
     assert np.array_equal(receive.grid.dims, casting.grid.dims)   # same lattice
+
+
+def test_receive_only_object_is_not_traced_by_the_near_rays(runtime):
+    """A ball resting 2 voxels above a receive-only floor: the floor lies within the hybrid's
+    near rays (6 voxels), which must not hit it, nor may the ball's far-field elements take
+    its normals. The ball's underside stays unoccluded (measured: min 0.99998; 0.22 when the
+    near rays traced the whole mesh; mean 0.25 when the floor casts)."""
+    import trimesh
+    import trimesh.creation as tc
+    from voxao_cl.mesh import Mesh
+    slab = tc.box((2.0, 0.05, 2.0))
+    slab.apply_translation((0.0, -0.025, 0.0))
+    ball = tc.icosphere(subdivisions=4, radius=A)
+    ball.apply_translation((0.0, A + 0.03, 0.0))
+    both = trimesh.util.concatenate([slab, ball])
+    ids = np.r_[np.zeros(len(slab.faces), np.int32), np.ones(len(ball.faces), np.int32)]
+    mesh = Mesh(both.vertices, both.faces, object_ids=ids, object_names=('floor', 'ball'))
+    cam = Camera((2.0, 0.2, 0.4), (0.0, A, 0.0), fov_deg=30, width=64, height=64)
+    scene = Scene(mesh, resolution=128, radius=0.6, device=runtime, receive_only=['floor'])
+    assert scene.casting_bvh.triangle_count == len(ball.faces)
+    gb = render_gbuffer(scene.bvh, cam, runtime)
+    lower = (gb.object_id == 1) & (gb.pos_world[..., 1] < 0.5 * A)
+    assert lower.sum() > 100
+    v = scene.render(cam).visibility
+    assert v[lower].min() >= 0.99, v[lower].min()
+    casting = Scene(mesh, resolution=128, radius=0.6, device=runtime)
+    assert casting.render(cam).visibility[lower].mean() < 0.5

@@ -20,7 +20,7 @@ from .camera import Camera, check_near_far
 from .errors import VoxaoError
 from .estimators import EstimatorInputs, Frame, Receivers
 from .depthbuffer import depth_foreground, explain_empty_depth, points_inside
-from .mesh import as_mesh
+from .mesh import Mesh, as_mesh
 from .frame_memory import (FRAME_DEVICE_BYTES_PER_PIXEL, FRAME_HOST_BYTES_PER_PIXEL,  # noqa: F401
                            check_frame_memory)
 from .results import AOResult, FrameStats
@@ -80,6 +80,13 @@ class Scene:
                              runtime=self.runtime, region=region, casts=casts,
                              keep_surface=self.fill == 'auto')
         self._surface = self.grid.surface
+        voxelize_ms = 1e3 * (time.perf_counter() - t1)
+        t2 = time.perf_counter()
+        # what the estimators trace (the hybrid's near rays, its elements' normals): the
+        # casting faces only; the G-buffer's BVH keeps every face, receive-only ones are seen
+        self.casting_bvh = self.bvh if casts is None else BVH(Mesh(
+            self.mesh.vertices, self.mesh.faces[casts], name=f'{self.mesh.name} (casting)'))
+        bvh_ms = 1e3 * (t1 - t0 + time.perf_counter() - t2)
         t2 = time.perf_counter()
         self.volume = self._gradient_volume(storage)
         t3 = time.perf_counter()
@@ -98,8 +105,8 @@ class Scene:
             'voxel_size': float(self.grid.voxel_size), 'resolution': int(resolution),
             'occupied_voxels': int(self.grid.occupancy.sum()), 'view_limited': region is not None,
             'fill': self.fill,
-            'voxelize_wall_ms': 1e3 * (t2 - t1), 'normals_wall_ms': 1e3 * (t3 - t2),
-            'bvh_build_ms': 1e3 * (t1 - t0), **{f'voxelize_{k}': v for k, v in
+            'voxelize_wall_ms': voxelize_ms, 'normals_wall_ms': 1e3 * (t3 - t2),
+            'bvh_build_ms': bvh_ms, **{f'voxelize_{k}': v for k, v in
                                                  getattr(self.grid, 'stats', {}).items()},
             **self.volume.stats}
         if self.settings.skip:
@@ -127,6 +134,8 @@ class Scene:
         pyopencl buffers: the BVH, the voxel elements and their storage, the pyramid, and with
         fill 'auto' the uchar voxels the seen-air test reads)."""
         held = list(self.bvh.to_device(self.runtime))
+        if self.casting_bvh is not self.bvh:
+            held += self.casting_bvh.to_device(self.runtime)
         vol = self.volume
         held.append(vol.elements_buffer.data)
         if vol.storage.mem is not None and vol.storage.mem is not vol.elements_buffer.data:
@@ -152,11 +161,13 @@ class Scene:
         return GradientVolume(self.runtime, self.grid, storage, s.stencil,
                               face_offset_vox=s.face_offset_vox,
                               element_inset_vox=s.element_inset_vox,
-                              normals_bvh=self.bvh if s.element_normals == 'mesh' else None)
+                              normals_bvh=(self.casting_bvh if s.element_normals == 'mesh'
+                                           else None))
 
     def _make_estimator(self, settings):
         """The registry's estimator for ``settings.method`` over this scene's device data."""
-        return estimators.build(EstimatorInputs(self.runtime, self.volume, self.bvh), settings)
+        return estimators.build(EstimatorInputs(self.runtime, self.volume, self.casting_bvh),
+                                settings)
 
     def render(self, camera=None, estimator=None) -> AOResult:
         """AO of the mesh seen by ``camera``: ``shade(render_gbuffer(...))``, the G-buffer by
