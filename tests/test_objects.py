@@ -98,11 +98,9 @@ def test_receive_only_floor(two_objects, runtime):
     assert np.array_equal(receive.grid.dims, casting.grid.dims)   # same lattice
 
 
-def test_receive_only_object_is_not_traced_by_the_near_rays(runtime):
-    """A ball resting 2 voxels above a receive-only floor: the floor lies within the hybrid's
-    near rays (6 voxels), which must not hit it, nor may the ball's far-field elements take
-    its normals. The ball's underside stays unoccluded (measured: min 0.99998; 0.22 when the
-    near rays traced the whole mesh; mean 0.25 when the floor casts)."""
+def _ball_on_receive_only_floor():
+    """A ball resting 0.03 above a floor slab (2 voxels at resolution 128): object ids
+    'floor' (0) and 'ball' (1)."""
     import trimesh
     import trimesh.creation as tc
     from voxao_cl.mesh import Mesh
@@ -112,10 +110,35 @@ def test_receive_only_object_is_not_traced_by_the_near_rays(runtime):
     ball.apply_translation((0.0, A + 0.03, 0.0))
     both = trimesh.util.concatenate([slab, ball])
     ids = np.r_[np.zeros(len(slab.faces), np.int32), np.ones(len(ball.faces), np.int32)]
-    mesh = Mesh(both.vertices, both.faces, object_ids=ids, object_names=('floor', 'ball'))
+    return Mesh(both.vertices, both.faces, object_ids=ids, object_names=('floor', 'ball')), \
+        len(ball.faces)
+
+
+def test_bake_reference_of_a_scene_casts_only_its_casting_faces(runtime):
+    """The ray-traced bake of a Scene with a receive-only floor: the ball's lowest points
+    see nothing (the floor casts nothing), as the scene's own estimators."""
+    from voxao_cl.bake_estimators import make_estimator
+    mesh, _ = _ball_on_receive_only_floor()
+    scene = Scene(mesh, resolution=64, radius=0.6, device=runtime, receive_only=['floor'])
+    nrm = np.array([[0.0, -1.0, 0.0], [0.3, -1.0, 0.0]])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    pts = [0.0, A + 0.03, 0.0] + (A + 1e-4) * nrm  # on the ball's underside
+    occlusion = make_estimator(scene, method="reference", samples=256)[0](pts, nrm)
+    assert occlusion.max() == 0.0, occlusion
+    whole = make_estimator(mesh, method="reference", samples=256, radius=0.6,
+                           device=runtime)[0](pts, nrm)
+    assert whole.min() > 0.5, whole  # the same points with the floor casting
+
+
+def test_receive_only_object_is_not_traced_by_the_near_rays(runtime):
+    """A ball resting 2 voxels above a receive-only floor: the floor lies within the hybrid's
+    near rays (6 voxels), which must not hit it, nor may the ball's far-field elements take
+    its normals. The ball's underside stays unoccluded (measured: min 0.99998; 0.22 when the
+    near rays traced the whole mesh; mean 0.25 when the floor casts)."""
+    mesh, ball_faces = _ball_on_receive_only_floor()
     cam = Camera((2.0, 0.2, 0.4), (0.0, A, 0.0), fov_deg=30, width=64, height=64)
     scene = Scene(mesh, resolution=128, radius=0.6, device=runtime, receive_only=['floor'])
-    assert scene.casting_bvh.triangle_count == len(ball.faces)
+    assert scene.casting_bvh.triangle_count == ball_faces
     gb = render_gbuffer(scene.bvh, cam, runtime)
     lower = (gb.object_id == 1) & (gb.pos_world[..., 1] < 0.5 * A)
     assert lower.sum() > 100

@@ -53,7 +53,8 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
     info = dict(method=method, radius_world=float(radius))
     if method == REFERENCE:
         _check_reference_options(settings, resolution, buried_samples)
-        return _reference_estimator(scene.bvh if scene is not None else mesh, radius,
+        # a scene's receive-only objects cast nothing: its casting faces are the occluders
+        return _reference_estimator(scene.casting_bvh if scene is not None else mesh, radius,
                                     DEFAULT_SAMPLES if samples is None else samples, seed,
                                     device if scene is None else scene.runtime, info)
     _check_voxel_method(method, samples)
@@ -68,7 +69,7 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
     traced = None
     if buried_samples:
         # seeded apart from a reference bake at the same seed, so checks stay independent
-        traced, _ = _reference_estimator(scene.bvh, radius, buried_samples,
+        traced, _ = _reference_estimator(scene.casting_bvh, radius, buried_samples,
                                          seed + BURIED_SEED_OFFSET, scene.runtime, {})
         info.update(buried=0, buried_samples=int(buried_samples), buried_ms=0.0)
     reach_vox = est.near_radius_vox if method == 'hybrid' else BURIED_REACH_VOX
