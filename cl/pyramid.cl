@@ -58,6 +58,51 @@ inline int voxao_brick_voxel(int4 b, int slot, int4 dims, int4 *v) {
 }
 
 /* Level 0: one work-item per brick, summing its voxels' elements. */
+
+/* Elements of a brick's list below VOXAO_FOLD_AREA (|e|, in voxel faces) are folded into the
+ * brick's others: left out of the list, the others' areas scaled so that the list keeps the
+ * brick's total area. Why: the gradient spreads a surface over two or three voxel layers, and
+ * the inner layers' elements carry little area each (on the nine scenes a third of the
+ * elements held a tenth of the area), but every one of them costs the far field a read and a
+ * term. A brick with no element that large keeps all of its own. 0: every element listed.
+ * The aggregates (voxao_pyramid_bricks) are summed from every element either way. */
+#ifndef VOXAO_FOLD_AREA
+#define VOXAO_FOLD_AREA 0.0f
+#endif
+
+/* The listed elements of brick b (returned), the least area listed (*min_area: 0 when the
+ * brick keeps all of its elements) and the factor on the listed areas (*scale). */
+inline uint voxao_brick_fold(__global const half *elements, int4 b, int4 dims, float *min_area,
+                             float *scale) {
+    float total = 0.0f, kept_area = 0.0f;
+    uint all = 0u, kept = 0u;
+    for (int slot = 0; slot < VOXAO_BRICK * VOXAO_BRICK * VOXAO_BRICK; ++slot) {
+        int4 v;
+        float4 e4;
+        if (!voxao_brick_voxel(b, slot, dims, &v) || !voxao_holds_element(elements, v, dims, &e4))
+            continue;
+        const float w = length(e4.xyz);
+        total += w;
+        ++all;
+        if (w >= VOXAO_FOLD_AREA) {
+            kept_area += w;
+            ++kept;
+        }
+    }
+    *min_area = kept > 0u ? VOXAO_FOLD_AREA : 0.0f;
+    *scale = kept > 0u ? total / kept_area : 1.0f;
+    return kept > 0u ? kept : all;
+}
+
+/* With VOXAO_FOLD_AREA > 0: list_count[brick] = the elements its list keeps. */
+__kernel void voxao_pyramid_fold_counts(__global const half *elements, const int4 dims,
+                                        const int4 level0, __global uint *list_count) {
+    const int4 b = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (b.x >= level0.x || b.y >= level0.y || b.z >= level0.z) return;
+    float min_area, scale;
+    list_count[b.x + level0.x * (b.y + level0.y * b.z)] =
+        voxao_brick_fold(elements, b, dims, &min_area, &scale);
+}
 __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dims,
                                    const int4 level0, __global float4 *oct_vec,
                                    __global float4 *oct_pos, __global uint *count) {
@@ -152,21 +197,24 @@ __kernel void voxao_pyramid_offsets(__global const uint *count, const int4 level
 }
 
 /* Level 0 again, one work-item per brick: its elements' records at elem[2 elem_first[brick]]
- * (layout above; elem_first is the exclusive prefix sum of the bricks' counts). The same voxels
- * in the same order as voxao_pyramid_bricks. */
+ * (layout above; elem_first is the exclusive prefix sum of the bricks' list counts). The same
+ * voxels in the same order as voxao_pyramid_bricks, but for the folded ones. */
 __kernel void voxao_pyramid_lists(__global const half *elements, const int4 dims,
                                   const int4 level0, __global const uint *elem_first,
                                   __global float4 *elem) {
     const int4 b = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (b.x >= level0.x || b.y >= level0.y || b.z >= level0.z) return;
     uint j = elem_first[b.x + level0.x * (b.y + level0.y * b.z)];
+    float min_area = 0.0f, scale = 1.0f;
+    if (VOXAO_FOLD_AREA > 0.0f) voxao_brick_fold(elements, b, dims, &min_area, &scale);
     for (int slot = 0; slot < VOXAO_BRICK * VOXAO_BRICK * VOXAO_BRICK; ++slot) {
         int4 v;
         float4 e4;
         if (!voxao_brick_voxel(b, slot, dims, &v) || !voxao_holds_element(elements, v, dims, &e4))
             continue;
+        if (length(e4.xyz) < min_area) continue; /* folded */
         elem[2 * j] = (float4)(voxao_element_position(v, e4), as_float(slot ^ VOXAO_INT_TAG));
-        elem[2 * j + 1] = (float4)(e4.xyz, 0.0f);
+        elem[2 * j + 1] = (float4)(scale * e4.xyz, 0.0f);
         ++j;
     }
 }

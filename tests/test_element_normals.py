@@ -1,5 +1,6 @@
-"""The hybrid's far-field elements with the mesh's normals (cl/element_normals.cl) and the
-aggregates opened when they fill their direction bin (cl/ao.h, VOXAO_AGGREGATE_FILL)."""
+"""The hybrid's far-field elements: with the mesh's normals (cl/element_normals.cl), the small
+ones folded into their bricks' lists (cl/pyramid.cl, VOXAO_FOLD_AREA), and the aggregates
+opened when they fill their direction bin (cl/ao.h, VOXAO_AGGREGATE_FILL)."""
 import numpy as np
 import pytest
 import trimesh
@@ -17,7 +18,8 @@ def _lists(scene):
     """(mesh-normal elements, gradient-normal elements) of the scene's hybrid, (E, 2, 4)."""
     s = scene.settings
     turned = scene.estimator.pyramid
-    gradient = scene.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox)
+    gradient = scene.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox, None,
+                                        s.element_fold_area)
     assert turned is not gradient
     return (turned, turned.elem.get().reshape(-1, 2, 4),
             gradient.elem.get().reshape(-1, 2, 4))
@@ -100,3 +102,53 @@ def test_one_pyramid_per_normals_choice(runtime):
     assert len(scene.volume.pyramids) == 2
     assert est.pyramid.normals_from_mesh is None
     assert scene.device_bytes() > 0
+
+
+def _host_fold(elem, first, fold_area):
+    """numpy's fold of unfolded lists (E, 2, 4), (bricks + 1,): per brick, the elements of at
+    least ``fold_area`` (all of them when none is), their areas scaled to the brick's total."""
+    area = np.linalg.norm(elem[:, 1, :3].astype(np.float64), axis=1)
+    out, starts = [], [0]
+    for b in range(len(first) - 1):
+        lo, hi = int(first[b]), int(first[b + 1])
+        if hi == lo:
+            starts.append(starts[-1])
+            continue
+        keep = area[lo:hi] >= fold_area
+        if not keep.any():
+            keep[:] = True
+        part = elem[lo:hi][keep].copy()
+        part[:, 1, :3] *= area[lo:hi].sum() / area[lo:hi][keep].sum()
+        out.append(part)
+        starts.append(starts[-1] + len(part))
+    return np.concatenate(out), np.array(starts)
+
+
+def test_small_elements_fold_into_their_bricks(runtime):
+    scene = Scene(sphere(0.5, subdivisions=3), resolution=40, device=runtime,
+                  element_normals='gradient')
+    s = scene.settings
+    assert s.element_fold_area > 0
+    whole = scene.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox)
+    folded = scene.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox, None,
+                                      s.element_fold_area)
+    assert folded is scene.estimator.pyramid
+    elem, first = _host_fold(whole.elem.get().reshape(-1, 2, 4), whole.elem_first.get(),
+                             s.element_fold_area)
+    assert np.array_equal(folded.elem_first.get(), first)
+    got = folded.elem.get().reshape(-1, 2, 4)
+    assert np.array_equal(got[:, 0], elem[:, 0])  # the same elements, in the same order
+    np.testing.assert_allclose(got[:, 1], elem[:, 1], rtol=2e-6, atol=1e-7)
+    assert folded.stats['elements_folded'] == whole.elements - folded.elements > 0.2 * whole.elements
+    # the aggregates and counts keep every element
+    assert np.array_equal(folded.count.get(), whole.count.get())
+    assert np.array_equal(folded.oct_vec.get(), whole.oct_vec.get())
+
+
+def test_fold_area_is_the_hybrids():
+    assert AOSettings(1.0).element_fold_area > 0
+    assert AOSettings(1.0, method='binned').element_fold_area == 0.0
+    assert AOSettings(1.0).replace(method='binned').element_fold_area == 0.0
+    for bad in (-0.1, 1.5, 'x'):
+        with pytest.raises(VoxaoError, match='element_fold_area'):
+            AOSettings(1.0, element_fold_area=bad)

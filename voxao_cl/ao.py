@@ -108,7 +108,8 @@ class AOEstimator:
     def pyramid(self) -> ElementPyramid:
         """The volume's element pyramid with this estimator's element placement."""
         s = self.settings
-        return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox)
+        return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox, None,
+                                       s.element_fold_area)
 
     def check_storage(self):
         """VoxaoError when the voxel storage was released: the kernels would read freed

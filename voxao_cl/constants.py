@@ -46,6 +46,11 @@ ELEMENT_NORMALS = ('gradient', 'mesh')
 #: 1.0 left the sphere at 0.039. The voxel methods keep 0 (every aggregate the opening
 #: criterion accepts is summed).
 HYBRID_AGGREGATE_FILL = 0.5
+#: The hybrid lists a brick's far-field elements of at least this area (|e|, voxel faces) and
+#: folds the smaller ones into them (``element_fold_area``; cl/pyramid.cl VOXAO_FOLD_AREA): the
+#: gradient spreads a surface over two or three voxel layers, and the inner layers' elements
+#: carry little area but cost a read and a term each. The voxel methods list every element.
+HYBRID_ELEMENT_FOLD_AREA = 0.3
 
 # -- the receiver lift of the voxel estimators (cl/ao.h voxao_receiver, numpy_ref) ---------------
 #: Default lift along n, out of the receiver's own band of elements (binned and formfactor).

@@ -39,13 +39,15 @@ class GradientVolume:
     ``element_inset_vox``: where :attr:`pyramid` places the elements (the scene's estimator's
     settings); another estimator over the same volume asks :meth:`pyramid_for` its own.
     ``normals_bvh``: with the BVH of the mesh, :attr:`pyramid`'s elements take the mesh's
-    normals (``element_normals='mesh'``, :meth:`ElementPyramid.take_mesh_normals`).
+    normals (``element_normals='mesh'``, :meth:`ElementPyramid.take_mesh_normals`);
+    ``fold_area``: its lists fold the smaller elements into their bricks' others.
     """
 
     LOCAL = (8, 4, 2)
 
     def __init__(self, runtime, grid, storage='auto', stencil='central', direct=False,
-                 face_offset_vox=FACE_OFFSET_VOX, element_inset_vox=0.0, normals_bvh=None):
+                 face_offset_vox=FACE_OFFSET_VOX, element_inset_vox=0.0, normals_bvh=None,
+                 fold_area=0.0):
         from .grid import check_memory
         t0 = time.perf_counter()
         self.runtime = runtime
@@ -63,7 +65,8 @@ class GradientVolume:
         self.normals_ms = sum(event_ms(e) for e in events)
         self._elements_host = None
         self._pyramids = {}
-        self.placement = (float(face_offset_vox), float(element_inset_vox), normals_bvh)
+        self.placement = (float(face_offset_vox), float(element_inset_vox), normals_bvh,
+                          float(fold_area))
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
     def _run(self, storage, out, count, stencil_id, direct):
@@ -142,17 +145,18 @@ class GradientVolume:
     @property
     def pyramid(self) -> 'ElementPyramid':
         """The element pyramid with the volume's own element placement (``face_offset_vox``,
-        ``element_inset_vox``, ``normals_bvh`` given at construction), built on first use and
-        kept."""
+        ``element_inset_vox``, ``normals_bvh``, ``fold_area`` given at construction), built on
+        first use and kept."""
         return self.pyramid_for(*self.placement)
 
-    def pyramid_for(self, face_offset_vox: float, inset_vox: float,
-                    normals_bvh=None) -> 'ElementPyramid':
+    def pyramid_for(self, face_offset_vox: float, inset_vox: float, normals_bvh=None,
+                    fold_area: float = 0.0) -> 'ElementPyramid':
         """The element pyramid whose elements sit ``face_offset_vox`` from their voxel
         centres and ``inset_vox`` back along their normals (cl/common.h,
         voxao_element_position), with the mesh's normals when ``normals_bvh`` is the mesh's
-        BVH; built on first use and kept: one per placement asked for."""
-        key = (float(face_offset_vox), float(inset_vox), normals_bvh)
+        BVH and the elements below ``fold_area`` folded into their bricks' lists; built on
+        first use and kept: one per placement asked for."""
+        key = (float(face_offset_vox), float(inset_vox), normals_bvh, float(fold_area))
         if key not in self._pyramids:
             self._pyramids[key] = ElementPyramid(self.runtime, self, *key)
         return self._pyramids[key]

@@ -92,7 +92,8 @@ class HybridEstimator(AOEstimator):
         elements turned to the mesh's normals with ``element_normals='mesh'``."""
         s = self.settings
         return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox,
-                                       self.bvh if s.element_normals == 'mesh' else None)
+                                       self.bvh if s.element_normals == 'mesh' else None,
+                                       s.element_fold_area)
 
     @property
     def kappa(self) -> float:

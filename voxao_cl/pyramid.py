@@ -28,7 +28,9 @@ class ElementPyramid:
     ``face_offset_vox`` from their voxel centres and ``inset_vox`` back along their normals.
     With ``normals_bvh`` (the :class:`voxao_cl.bvh.BVH` of the voxelized mesh) the listed
     elements take the mesh's normals (:meth:`take_mesh_normals`); the aggregates keep the
-    gradient's.
+    gradient's. ``fold_area``: elements smaller than this (|e|, voxel faces) are left out of
+    their brick's list and the brick's others carry their area (cl/pyramid.cl,
+    VOXAO_FOLD_AREA); the aggregates and ``count`` keep every element.
     """
 
     BRICK, GROUPING, GROUPS = constants.BRICK_VOX, constants.GROUPING, constants.GROUPS
@@ -36,14 +38,15 @@ class ElementPyramid:
     LOCAL = (4, 4, 4)
 
     def __init__(self, runtime, volume, face_offset_vox=constants.FACE_OFFSET_VOX,
-                 inset_vox=0.0, normals_bvh=None):
+                 inset_vox=0.0, normals_bvh=None, fold_area=0.0):
         t0 = time.perf_counter()
         self.runtime = runtime
         # where the elements sit (cl/common.h, voxao_element_position): the brick sums and the
         # element lists place them so; every kernel here builds with it, so that one program
         # serves the whole pyramid (the coarser levels only add up the bricks)
         self.placement = dict(VOXAO_FACE_OFFSET=float(face_offset_vox),
-                              VOXAO_ELEMENT_INSET=float(inset_vox))
+                              VOXAO_ELEMENT_INSET=float(inset_vox),
+                              VOXAO_FOLD_AREA=float(fold_area))
         queue = runtime.queue
         dims = np.array(volume.grid.dims)
         level_dims = [-(-dims // self.BRICK)]
@@ -63,20 +66,38 @@ class ElementPyramid:
         self.bricks = int(np.prod(level_dims[0]))
         brick_counts = self.count[:self.bricks].get()
         self.empty_bricks = int((brick_counts == 0).sum())
-        self.build_ms += self._build_lists(volume, brick_counts)
+        list_counts, ms = self._fold_counts(volume, brick_counts)
+        self.build_ms += ms + self._build_lists(volume, list_counts)
+        self.elements_folded = int(brick_counts.sum(dtype=np.int64)) - self.elements
         self.normals_from_mesh, self.mesh_normals_ms = None, 0.0
         if normals_bvh is not None:
             self.mesh_normals_ms = self.take_mesh_normals(normals_bvh, volume.grid)
             self.build_ms += self.mesh_normals_ms
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
-    def _build_lists(self, volume, brick_counts):
+    def _fold_counts(self, volume, brick_counts):
+        """(the device array of each brick's listed elements, its host copy) and the
+        kernel's milliseconds: ``count``'s bricks when nothing is folded, else
+        cl/pyramid.cl voxao_pyramid_fold_counts."""
+        if not self.placement['VOXAO_FOLD_AREA'] > 0.0:
+            return (self.count, brick_counts), 0.0
+        rt, level0 = self.runtime, self.levels[0]
+        listed = cla.empty(rt.queue, max(self.bricks, 1), np.uint32)
+        kern = rt.kernel('pyramid.cl', 'voxao_pyramid_fold_counts', **self.placement)
+        ms = event_ms(rt.launch(kern, level0[:3], rt.local_shape(self.LOCAL, kern),
+                                volume.elements_buffer.data,
+                                np.array([*volume.grid.dims, 0], np.int32), level0, listed.data))
+        return (listed, listed.get()[:self.bricks]), ms
+
+    def _build_lists(self, volume, list_counts):
         """The bricks' element lists (cl/pyramid.cl voxao_pyramid_lists): ``elem_first``
-        (bricks + 1,) uint32 offsets, the exclusive prefix sum of the bricks' counts (made on
-        the device), and ``elem`` (2 float4 per element; ``brick_counts`` sizes it). Returns
-        the kernels' milliseconds."""
+        (bricks + 1,) uint32 offsets, the exclusive prefix sum of the bricks' list counts (made
+        on the device), and ``elem`` (2 float4 per element). ``list_counts``: (the device
+        array of the bricks' counts, from index 0 as level 0's nodes are; their host copy,
+        which sizes ``elem``). Returns the kernels' milliseconds."""
         rt, queue, level0 = self.runtime, self.runtime.queue, self.levels[0]
-        self.elements = int(np.asarray(brick_counts, np.int64).sum())
+        counts_dev, counts_host = list_counts
+        self.elements = int(np.asarray(counts_host, np.int64).sum())
         n_rows = int(level0[1] * level0[2])
         row_first = cla.empty(queue, n_rows + 1, np.uint32)
         self.elem_first = cla.empty(queue, self.bricks + 1, np.uint32)
@@ -86,12 +107,12 @@ class ElementPyramid:
             rt.kernel('pyramid.cl', name, **self.placement) for name in
             ('voxao_pyramid_row_totals', 'voxao_pyramid_scan_rows', 'voxao_pyramid_offsets',
              'voxao_pyramid_lists'))
-        events = [rt.launch(k_rows, n_rows, rt.local_size(64, k_rows), self.count.data,
+        events = [rt.launch(k_rows, n_rows, rt.local_size(64, k_rows), counts_dev.data,
                             level0, row_first.data)]
         events.append(rt.launch(k_scan, 1, 1, row_first.data, np.int32(n_rows),
                                 wait_for=events[-1:]))
         events.append(rt.launch(k_offsets, n_rows + 1, rt.local_size(64, k_offsets),
-                                self.count.data, level0, row_first.data, self.elem_first.data,
+                                counts_dev.data, level0, row_first.data, self.elem_first.data,
                                 wait_for=events[-1:]))
         events.append(rt.launch(k_lists, level0[:3], rt.local_shape(self.LOCAL, k_lists),
                                 volume.elements_buffer.data,
@@ -157,7 +178,7 @@ class ElementPyramid:
         return {'pyramid_ms': self.build_ms, 'pyramid_wall_ms': self.wall_ms,
                 'pyramid_levels': len(self.levels),
                 'bricks': self.bricks, 'bricks_empty': self.empty_bricks,
-                'pyramid_elements': self.elements,
+                'pyramid_elements': self.elements, 'elements_folded': self.elements_folded,
                 'elements_mesh_normals': self.normals_from_mesh,
                 'element_normals_ms': self.mesh_normals_ms,
                 'pyramid_bytes': int(self.oct_vec.nbytes * 2 + self.count.nbytes

@@ -162,7 +162,8 @@ class Scene:
                               face_offset_vox=s.face_offset_vox,
                               element_inset_vox=s.element_inset_vox,
                               normals_bvh=(self.casting_bvh if s.element_normals == 'mesh'
-                                           else None))
+                                           else None),
+                              fold_area=s.element_fold_area)
 
     def _make_estimator(self, settings):
         """The registry's estimator for ``settings.method`` over this scene's device data."""

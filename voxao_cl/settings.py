@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
-                        HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
+                        HYBRID_ELEMENT_FOLD_AREA, HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
                         LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
@@ -47,6 +47,10 @@ class AOSettings:
     'mesh' (the hybrid's default: each element takes the normal of the mesh triangle it
     stands for, found by a short ray through the BVH; see
     :data:`voxao_cl.constants.HYBRID_ELEMENT_NORMALS`). 'mesh' needs the hybrid.
+    element_fold_area: far-field elements of a brick smaller than this (voxel faces, 0 to 1)
+    are left out of its list, the brick's others carrying their area (default
+    :data:`voxao_cl.constants.HYBRID_ELEMENT_FOLD_AREA` for the hybrid, 0 for the voxel
+    methods).
     stencil: 'central' differences or 'sobel' (smoothed across) for the gradient volume;
     default 'central' for the voxel methods and 'sobel' for the hybrid: its receivers on the
     true surface see voxel staircases edge-on, where unsmoothed risers count and treads do not
@@ -85,6 +89,7 @@ class AOSettings:
     face_offset_vox: float = FACE_OFFSET_VOX
     element_inset_vox: float = None
     element_normals: str = None
+    element_fold_area: float = None
     skip: bool = True
     far_field: float = 2.0
     near_radius_vox: float = 6.0
@@ -103,6 +108,9 @@ class AOSettings:
                                HYBRID_ELEMENT_INSET_VOX if hybrid else 0.0)
         if self.stencil is None:
             object.__setattr__(self, 'stencil', 'sobel' if hybrid else 'central')
+        if self.element_fold_area is None:
+            object.__setattr__(self, 'element_fold_area',
+                               HYBRID_ELEMENT_FOLD_AREA if hybrid else 0.0)
         if self.element_normals is None:
             object.__setattr__(self, 'element_normals',
                                HYBRID_ELEMENT_NORMALS if hybrid else 'gradient')
@@ -122,7 +130,7 @@ class AOSettings:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise VoxaoError(f'{name} must be a whole number, got {value!r}')
         for name in ('lift_vox', 'tangent_slab_vox', 'face_offset_vox', 'element_inset_vox',
-                     'far_field'):
+                     'element_fold_area', 'far_field'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
                                                                  np.floating)):
@@ -135,6 +143,9 @@ class AOSettings:
             # their voxel centres, as the traversal's node tests assume (cl/ao.h)
             raise VoxaoError(f'element_inset_vox must be from 0 to 0.5 voxels, got '
                              f'{self.element_inset_vox!r}')
+        if not 0.0 <= self.element_fold_area <= 1.0:
+            raise VoxaoError(f'element_fold_area must be from 0 to 1 voxel faces, got '
+                             f'{self.element_fold_area!r}')
         if self.element_normals == 'mesh' and not hybrid:
             raise VoxaoError(f"element_normals='mesh' traces the mesh, which only the hybrid "
                              f"holds; use element_normals='gradient' with method "
@@ -166,8 +177,9 @@ class AOSettings:
 
     def replace(self, **changes) -> 'AOSettings':
         """A copy with ``changes``; a new method brings its own default lift, stencil,
-        element inset and element normals unless they are given too."""
+        element inset, normals and fold area unless they are given too."""
         if changes.get('method', self.method) != self.method:
-            for name in ('lift_vox', 'stencil', 'element_inset_vox', 'element_normals'):
+            for name in ('lift_vox', 'stencil', 'element_inset_vox', 'element_normals',
+                         'element_fold_area'):
                 changes.setdefault(name, None)
         return dataclasses.replace(self, **changes)
