@@ -24,8 +24,8 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.036 at 60
-# degrees, 0.026 at 90, 0.013 at 120 (elements 0.5 voxel inside the solid, with the mesh's
+# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.034 at 60
+# degrees, 0.024 at 90, 0.015 at 120 (elements 0.5 voxel inside the solid, with the mesh's
 # normals; with the gradient's and 0.2 inside: 0.047, 0.021, 0.021; 0.064 at 60 degrees 0.5
 # inside). The rest is the far field seeing the walls' voxel staircases edge-on beyond the
 # rays' reach (central differences: -0.16).
@@ -50,8 +50,8 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (2 rays per bin, rays of 6 voxels): 0.053 at 64,
-# 0.021 at 128; beyond d = 0.25 0.020 and 0.013 (the elements 0.5 voxel inside the solid with
+# Measured max error over d in [0.02, 0.7] (2 rays per bin, rays of 6 voxels): 0.052 at 64,
+# 0.023 at 128; beyond d = 0.25 0.018 and 0.013 (the elements 0.5 voxel inside the solid with
 # the mesh's normals; 0.2 inside with the gradient's: 0.038 and 0.022, beyond d = 0.25 0.029
 # and 0.022). With rays of 4 voxels 0.041 and 0.049, at d = 0.1-0.15, where the gap under
 # the sphere is 1-3 voxels: the near rays reach part of the sphere and the voxel far field,
