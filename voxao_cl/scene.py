@@ -58,10 +58,12 @@ class Scene:
         self.radius = (DEFAULT_RADIUS_FRACTION * diagonal if radius is None
                        else radius)
         self.settings = AOSettings(radius_world=self.radius, **settings)
-        # everything the scene will hold, estimated before the BVH or the grid exist
+        casts = self.mesh.casting_faces(receive_only) if receive_only else None
+        # everything the scene will hold, estimated before the BVH or the grid exist (with
+        # receive-only objects, a second BVH of the casting faces)
         check_memory(grid_for_bounds(self.bounds_world, resolution)[2], solid,
-                     len(self.mesh.faces), self.runtime, elements=True,
-                     pyramid=self.settings.skip)
+                     len(self.mesh.faces) + (0 if casts is None else int(casts.sum())),
+                     self.runtime, elements=True, pyramid=self.settings.skip)
         t0 = time.perf_counter()
         self.bvh = BVH(self.mesh)
         t1 = time.perf_counter()
@@ -73,7 +75,6 @@ class Scene:
             raise VoxaoError(f'unknown fill {fill!r}; use one of {", ".join(FILLS)}')
         self.fill = 'surface' if solid is False else fill
         self._storage = storage
-        casts = self.mesh.casting_faces(receive_only) if receive_only else None
         # fill 'auto' tells fill from surface when a view sees into the fill: the voxelizer's
         # own surface pass gives the shell, read back before the fill
         self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
