@@ -57,8 +57,6 @@ inline int voxao_brick_voxel(int4 b, int slot, int4 dims, int4 *v) {
     return v->x < dims.x && v->y < dims.y && v->z < dims.z;
 }
 
-/* Level 0: one work-item per brick, summing its voxels' elements. */
-
 /* Elements of a brick's list below VOXAO_FOLD_AREA (|e|, in voxel faces) are folded into the
  * brick's others: left out of the list, the others' areas scaled so that the list keeps the
  * brick's total area. Why: the gradient spreads a surface over two or three voxel layers, and
@@ -103,6 +101,8 @@ __kernel void voxao_pyramid_fold_counts(__global const half *elements, const int
     list_count[b.x + level0.x * (b.y + level0.y * b.z)] =
         voxao_brick_fold(elements, b, dims, &min_area, &scale);
 }
+
+/* Level 0: one work-item per brick, summing its voxels' elements. */
 __kernel void voxao_pyramid_bricks(__global const half *elements, const int4 dims,
                                    const int4 level0, __global float4 *oct_vec,
                                    __global float4 *oct_pos, __global uint *count) {

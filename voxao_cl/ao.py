@@ -104,12 +104,14 @@ class AOEstimator:
         return frame.to_host(image, [event] if event else None), \
             {**receivers.stats, **stats}
 
+    #: the mesh's BVH, where the estimator holds one (the hybrid): its elements may take the
+    #: mesh's normals
+    bvh = None
+
     @property
     def pyramid(self) -> ElementPyramid:
         """The volume's element pyramid with this estimator's element placement."""
-        s = self.settings
-        return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox, None,
-                                       s.element_fold_area)
+        return self.volume.pyramid_for(*self.settings.pyramid_placement(self.bvh))
 
     def check_storage(self):
         """VoxaoError when the voxel storage was released: the kernels would read freed

@@ -35,19 +35,16 @@ class GradientVolume:
     checks (the Sobel stencil as 27 differences), kept for the tests that compare it with the
     default: the occupancy in a padded buffer, central differences in one pass and the Sobel
     stencil in three separable passes (steps, [1 2 1] along one axis across each component,
-    then along the other), the same elements bit for bit. ``face_offset_vox`` and
-    ``element_inset_vox``: where :attr:`pyramid` places the elements (the scene's estimator's
-    settings); another estimator over the same volume asks :meth:`pyramid_for` its own.
-    ``normals_bvh``: with the BVH of the mesh, :attr:`pyramid`'s elements take the mesh's
-    normals (``element_normals='mesh'``, :meth:`ElementPyramid.take_mesh_normals`);
-    ``fold_area``: its lists fold the smaller elements into their bricks' others.
+    then along the other), the same elements bit for bit. ``placement``: the
+    :meth:`pyramid_for` arguments of :attr:`pyramid` (the scene's estimator's,
+    :meth:`voxao_cl.settings.AOSettings.pyramid_placement`); another estimator over the same
+    volume asks :meth:`pyramid_for` its own.
     """
 
     LOCAL = (8, 4, 2)
 
     def __init__(self, runtime, grid, storage='auto', stencil='central', direct=False,
-                 face_offset_vox=FACE_OFFSET_VOX, element_inset_vox=0.0, normals_bvh=None,
-                 fold_area=0.0):
+                 placement=(FACE_OFFSET_VOX, 0.0, None, 0.0)):
         from .grid import check_memory
         t0 = time.perf_counter()
         self.runtime = runtime
@@ -65,8 +62,7 @@ class GradientVolume:
         self.normals_ms = sum(event_ms(e) for e in events)
         self._elements_host = None
         self._pyramids = {}
-        self.placement = (float(face_offset_vox), float(element_inset_vox), normals_bvh,
-                          float(fold_area))
+        self.placement = tuple(placement)
         self.wall_ms = 1e3 * (time.perf_counter() - t0)
 
     def _run(self, storage, out, count, stencil_id, direct):
@@ -144,9 +140,8 @@ class GradientVolume:
 
     @property
     def pyramid(self) -> 'ElementPyramid':
-        """The element pyramid with the volume's own element placement (``face_offset_vox``,
-        ``element_inset_vox``, ``normals_bvh``, ``fold_area`` given at construction), built on
-        first use and kept."""
+        """The element pyramid of the volume's own ``placement``, built on first use and
+        kept."""
         return self.pyramid_for(*self.placement)
 
     def pyramid_for(self, face_offset_vox: float, inset_vox: float, normals_bvh=None,

@@ -87,15 +87,6 @@ class HybridEstimator(AOEstimator):
         self.grid_local = bvh.grid_frame(grid)
 
     @property
-    def pyramid(self):
-        """The volume's element pyramid with this estimator's element placement, its
-        elements turned to the mesh's normals with ``element_normals='mesh'``."""
-        s = self.settings
-        return self.volume.pyramid_for(s.face_offset_vox, s.element_inset_vox,
-                                       self.bvh if s.element_normals == 'mesh' else None,
-                                       s.element_fold_area)
-
-    @property
     def kappa(self) -> float:
         """The far-field opening parameter in use (0 = exact, with ``skip=False``)."""
         return float(self.settings.far_field) if self.settings.skip else 0.0

@@ -160,11 +160,7 @@ class Scene:
         offset, element inset and element normals)."""
         s = self.settings
         return GradientVolume(self.runtime, self.grid, storage, s.stencil,
-                              face_offset_vox=s.face_offset_vox,
-                              element_inset_vox=s.element_inset_vox,
-                              normals_bvh=(self.casting_bvh if s.element_normals == 'mesh'
-                                           else None),
-                              fold_area=s.element_fold_area)
+                              placement=s.pyramid_placement(self.casting_bvh))
 
     def _make_estimator(self, settings):
         """The registry's estimator for ``settings.method`` over this scene's device data."""

@@ -41,7 +41,7 @@ class AOSettings:
     elements closer than this to the lifted receiver's tangent plane are ignored.
     face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
     element_inset_vox: ... and then this far back along their normal, into the solid, towards
-    the true surface (0 to 0.5; default 0.2 for the hybrid, 0 for the voxel methods; see
+    the true surface (0 to 0.5; default 0.5 for the hybrid, 0 for the voxel methods; see
     :data:`voxao_cl.constants.HYBRID_ELEMENT_INSET_VOX`). The pyramid is built once per value.
     element_normals: the far-field elements' directions: 'gradient' (the gradient volume's) or
     'mesh' (the hybrid's default: each element takes the normal of the mesh triangle it
@@ -174,6 +174,13 @@ class AOSettings:
                                  f'{self.near_rays!r}')
         if not (self.lift_vox >= 0 and self.tangent_slab_vox >= 0):
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
+
+    def pyramid_placement(self, bvh=None) -> tuple:
+        """The arguments of :meth:`voxao_cl.gradient.GradientVolume.pyramid_for` for the
+        element pyramid these settings read: face offset, inset, ``bvh`` (the mesh's BVH) when
+        the elements take the mesh's normals, else None, and the fold area."""
+        return (self.face_offset_vox, self.element_inset_vox,
+                bvh if self.element_normals == 'mesh' else None, self.element_fold_area)
 
     def replace(self, **changes) -> 'AOSettings':
         """A copy with ``changes``; a new method brings its own default lift, stencil,
