@@ -425,6 +425,68 @@ VOXAO_INLINE void voxao_add_lanes4(float4 dx, float4 dy, float4 dz, float4 nx, f
     voxao_add_lane(ok.w, cos2_x.w, u.w, v.w, ff.w, sum, comp);
 }
 
+/* voxao_aggregate_fills_bin, then voxao_sum_aggregate unless a group fills its bin, in one
+ * pass over the node's groups in the lanes of float8 (lane o: group o; lanes from
+ * VOXAO_GROUPS on repeat the last group and are masked off): returns 1, having summed
+ * nothing, when the node is to be opened, else adds the groups' form factors in group order,
+ * lane by lane the arithmetic of the two loops, and returns 0. Why: those loops worked out the
+ * same distances and products twice, one group at a time in scalar code, and were two fifths
+ * of the hybrid's far field on the bunny. The CPU build's (VOXAO_AGGREGATE_LANES, VOXAO_CPU
+ * by default); a GPU keeps the loops, its lanes being its work-items. */
+#ifndef VOXAO_AGGREGATE_LANES
+#define VOXAO_AGGREGATE_LANES VOXAO_CPU
+#endif
+#if VOXAO_GROUPS > 8
+#error "the aggregate lanes hold at most 8 groups"
+#endif
+#define VOXAO_GROUP_SLOT(o) (VOXAO_GROUPS * node + ((o) < VOXAO_GROUPS ? (o) : VOXAO_GROUPS - 1))
+VOXAO_INLINE int voxao_aggregate_lanes(__global const float4 *oct_vec,
+                                       __global const float4 *oct_pos, int node, float3 x,
+                                       float3 n, float3 t, float3 b, float3 lift, float radius,
+                                       float *sum, float *comp) {
+    float4 v[8], p[8];
+    for (int o = 0; o < 8; ++o) { /* unrolled: the slots are constants but for node */
+        v[o] = oct_vec[VOXAO_GROUP_SLOT(o)];
+        p[o] = oct_pos[VOXAO_GROUP_SLOT(o)];
+    }
+    const float8 dx = (float8)(p[0].x, p[1].x, p[2].x, p[3].x, p[4].x, p[5].x, p[6].x, p[7].x) - x.x;
+    const float8 dy = (float8)(p[0].y, p[1].y, p[2].y, p[3].y, p[4].y, p[5].y, p[6].y, p[7].y) - x.y;
+    const float8 dz = (float8)(p[0].z, p[1].z, p[2].z, p[3].z, p[4].z, p[5].z, p[6].z, p[7].z) - x.z;
+    const float8 ex = (float8)(v[0].x, v[1].x, v[2].x, v[3].x, v[4].x, v[5].x, v[6].x, v[7].x);
+    const float8 ey = (float8)(v[0].y, v[1].y, v[2].y, v[3].y, v[4].y, v[5].y, v[6].y, v[7].y);
+    const float8 ez = (float8)(v[0].z, v[1].z, v[2].z, v[3].z, v[4].z, v[5].z, v[6].z, v[7].z);
+    const float8 ew = (float8)(v[0].w, v[1].w, v[2].w, v[3].w, v[4].w, v[5].w, v[6].w, v[7].w);
+    const float8 r2 = dx * dx + dy * dy + dz * dz;
+    const float8 n_d = n.x * dx + n.y * dy + n.z * dz;
+    const float8 e_d = -(ex * dx + ey * dy + ez * dz);
+    /* the groups both loops consider: held, within the radius, above the tangent slab */
+    int8 ok = (int8)(0, 1, 2, 3, 4, 5, 6, 7) < (int8)(VOXAO_GROUPS);
+    ok &= !(ew <= 0.0f) & !(r2 > radius * radius) & !(n_d <= VOXAO_TANGENT_SLAB);
+    const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI / (float)VOXAO_BINS;
+    if (limit > 0.0f && any(ok & (e_d > 0.0f) & (n_d * e_d > limit * r2 * r2))) return 1;
+    /* voxao_add_element's tests, negated where it skips */
+    if (VOXAO_FAR_START > 0.0f) {
+        const float8 sx = dx + lift.x, sy = dy + lift.y, sz = dz + lift.z;
+        ok &= !(sx * sx + sy * sy + sz * sz < VOXAO_FAR_START * VOXAO_FAR_START);
+    }
+    ok &= (n_d > 0.0f) & (e_d > 0.0f);
+    if (!any(ok)) return 0;
+    const float8 inv_r2 = 1.0f / r2;
+    const float8 cos2_x = n_d * n_d * inv_r2;
+    const float8 ff = n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI);
+    const float8 u = dx * t.x + dy * t.y + dz * t.z, w = dx * b.x + dy * b.y + dz * b.z;
+    voxao_add_lane(ok.s0, cos2_x.s0, u.s0, w.s0, ff.s0, sum, comp);
+    voxao_add_lane(ok.s1, cos2_x.s1, u.s1, w.s1, ff.s1, sum, comp);
+    voxao_add_lane(ok.s2, cos2_x.s2, u.s2, w.s2, ff.s2, sum, comp);
+    voxao_add_lane(ok.s3, cos2_x.s3, u.s3, w.s3, ff.s3, sum, comp);
+    voxao_add_lane(ok.s4, cos2_x.s4, u.s4, w.s4, ff.s4, sum, comp);
+    voxao_add_lane(ok.s5, cos2_x.s5, u.s5, w.s5, ff.s5, sum, comp);
+    voxao_add_lane(ok.s6, cos2_x.s6, u.s6, w.s6, ff.s6, sum, comp);
+    voxao_add_lane(ok.s7, cos2_x.s7, u.s7, w.s7, ff.s7, sum, comp);
+    return 0;
+}
+#undef VOXAO_GROUP_SLOT
+
 VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global const float4 *elem,
                                    int brick, int4 origin, float3 x, float3 n, float3 t,
                                    float3 b, float3 lift, float radius, float *sum,
@@ -618,9 +680,14 @@ inline uint4 voxao_sum_tree(int4 dims, __global const int4 *levels,
             }
             if (verdict == VOXAO_NODE_SKIP) continue;
             if (verdict == VOXAO_NODE_AGGREGATE &&
+#if VOXAO_AGGREGATE_LANES
+                !voxao_aggregate_lanes(oct_vec, oct_pos, info.w + idx, x, n, t, b, lift, radius,
+                                       sum, comp)) {
+#else
                 !voxao_aggregate_fills_bin(oct_vec, oct_pos, info.w + idx, x, n, radius)) {
                 voxao_sum_aggregate(oct_vec, oct_pos, info.w + idx, x, n, t, b, lift, radius, sum,
                                     comp);
+#endif
                 work.y++;
                 continue;
             } /* else opened, as a node nearer than the criterion */

@@ -249,7 +249,8 @@ def test_near_rays_stop_at_the_ao_radius(runtime):
 
 
 @pytest.mark.parametrize('method', ['hybrid', 'binned'])
-@pytest.mark.parametrize('lanes', ['VOXAO_ELEMENT_LANES', 'VOXAO_CHILD_LANES'])
+@pytest.mark.parametrize('lanes', ['VOXAO_ELEMENT_LANES', 'VOXAO_CHILD_LANES',
+                                   'VOXAO_AGGREGATE_LANES'])
 def test_far_field_in_lanes_sums_as_one_at_a_time(runtime, method, lanes):
     """The CPU build's far field in vector lanes (cl/ao.h): four brick-list elements per step
     (voxao_sum_brick4, lanes past a list's end masked off), and an inner node's eight

@@ -219,8 +219,9 @@ def test_hybrid_kernels(strict, reference, far_stride):
 
 def test_hybrid_far_field_in_lanes(strict, reference):
     """The CPU build's far field in vector lanes (cl/ao.h: four brick-list elements per step,
-    an inner node's eight children judged together, the coordinate stack), built for this
-    device: within bounds (Oclgrind) and as the CPU driver renders."""
+    an inner node's eight children judged together, a node's group aggregates together, the
+    coordinate stack), built for this device: within bounds (Oclgrind) and as the CPU driver
+    renders."""
     from voxao_cl.scene import Scene
     # R of 10.6 voxels from rays of 1.5: inner nodes to open, aggregates and brick lists
     mesh = demo_scene()
@@ -229,7 +230,8 @@ def test_hybrid_far_field_in_lanes(strict, reference):
     scene = Scene(mesh, device=strict, **kw)
     est = scene.with_settings()
     own = est._defines
-    lanes = dict(VOXAO_ELEMENT_LANES=1, VOXAO_CHILD_LANES=1, VOXAO_STACK_COORDS=1)
+    lanes = dict(VOXAO_ELEMENT_LANES=1, VOXAO_CHILD_LANES=1, VOXAO_AGGREGATE_LANES=1,
+                 VOXAO_STACK_COORDS=1)
     est._defines = lambda *a, **k: {**own(*a, **k), **lanes}
     res = scene.render(small_camera(), estimator=est)
     assert np.isfinite(res.visibility).sum() > 10
