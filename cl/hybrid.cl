@@ -224,36 +224,122 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
     occlusion[k] = voxao_resolve_hybrid(near, far);
 }
 
-/* Sparse far field (voxao_cl/hybrid.py, far_stride > 1): the far field varies slowly across
- * the screen, so it is summed only for the receivers far_list names (one per block of
- * stride x stride pixels, plus those unlike their block's), into far_bins (VOXAO_BINS per
- * entry, already compensated); voxao_resolve_bins then combines every receiver's own near
- * hits with the far bins of its source far_src[k]. */
+/* Sparse far field (far_stride > 1; voxao_cl/hybrid.py far_sources is the same plan in
+ * numpy). The far field varies slowly across the screen: it is summed for the anchors (the
+ * receivers on every stride-th pixel of every stride-th row) and for the receivers that
+ * cannot borrow theirs; every other receiver blends the far bins of the (up to) four anchors
+ * around it, bilinearly, and combines them with its own near hits. Why bilinear: the far field
+ * moves across a block by a first-order amount (its nearest elements are a few voxels away),
+ * which one anchor per block left in the image; blended, what is left is second order.
+ *
+ * A receiver borrows only when every anchor with a weight lies on its surface: normals within
+ * VOXAO_FAR_SHARE_COS (on the same side of the tangent frame's seam, n.z = 0, so their
+ * direction bins match), within VOXAO_FAR_SHARE_PLANE_VOX voxels of the receiver's tangent
+ * plane and VOXAO_FAR_SHARE_DIST_VOX of the receiver; and when neither has more than
+ * VOXAO_FAR_OWN_HITS near hits (in a crease or contact the far field turns within a pixel).
+ * Silhouettes, creases and contacts so keep their own far field. */
+
+/* receiver_at[pixel_list[k]] = k: the receiver of each pixel (the rest of receiver_at is -1,
+ * filled by the host). */
+__kernel void voxao_receiver_map(const int n_list, __global const int *pixel_list,
+                                 __global int *receiver_at) {
+    const int k = get_global_id(0);
+    if (k < n_list) receiver_at[pixel_list[k]] = k;
+}
+
+inline int voxao_near_total(__global const uchar *near_hits, int k) {
+    int total = 0;
+    for (int q = 0; q < VOXAO_BINS; ++q) total += near_hits[(size_t)k * VOXAO_BINS + q];
+    return total;
+}
+
+/* May receiver k borrow the far bins of receiver a (a < 0: no receiver there)? */
+inline int voxao_far_shares(__global const float4 *pos_voxel, __global const float4 *normal,
+                            __global const uchar *near_hits, int k, int a) {
+    if (a < 0) return 0;
+    const float3 nk = normal[k].xyz, na = normal[a].xyz;
+    const float3 d = pos_voxel[k].xyz - pos_voxel[a].xyz;
+    return voxao_dot(nk, na) >= VOXAO_FAR_SHARE_COS && (nk.z >= 0.0f) == (na.z >= 0.0f) &&
+           fabs(voxao_dot(d, na)) <= VOXAO_FAR_SHARE_PLANE_VOX &&
+           voxao_dot(d, d) <= VOXAO_FAR_SHARE_DIST_VOX * VOXAO_FAR_SHARE_DIST_VOX &&
+           voxao_near_total(near_hits, a) <= VOXAO_FAR_OWN_HITS;
+}
+
+/* The plan, one item per receiver k (after the near rays): its four sources far_src[k]
+ * (receiver indices) and their weights far_weight[k] (summing to 1), and far_need[k]: is its
+ * own far field summed (an anchor, or a receiver that cannot borrow)? *far_count counts
+ * those. */
+__kernel void voxao_far_plan(const int n_list, __global const int *pixel_list,
+                             __global const float4 *pos_voxel, __global const float4 *normal,
+                             __global const uchar *near_hits, __global const int *receiver_at,
+                             const int width, const int height, const int stride,
+                             __global int4 *far_src, __global float4 *far_weight,
+                             __global uchar *far_need, volatile __global int *far_count) {
+    const int k = get_global_id(0);
+    if (k >= n_list) return;
+    const int px = pixel_list[k] % width, py = pixel_list[k] / width;
+    const int x0 = px / stride * stride, y0 = py / stride * stride;
+    const float fx = (float)(px - x0) / (float)stride, fy = (float)(py - y0) / (float)stride;
+    const int anchor = px == x0 && py == y0;
+    int borrow = !anchor && voxao_near_total(near_hits, k) <= VOXAO_FAR_OWN_HITS &&
+                 all(isfinite(pos_voxel[k].xyz)) && all(isfinite(normal[k].xyz));
+    /* corner c at (x0, y0) + stride (c & 1, c >> 1); corner 0 always has a weight (fx, fy <
+     * 1), and stands in for the corners of weight 0, whose bins may never be written */
+    int src[4] = {k, k, k, k};
+    const float w[4] = {(1.0f - fx) * (1.0f - fy), fx * (1.0f - fy), (1.0f - fx) * fy, fx * fy};
+    for (int c = 0; c < 4 && borrow; ++c) {
+        const int cx = x0 + (c & 1) * stride, cy = y0 + (c >> 1) * stride;
+        if (!(w[c] > 0.0f)) {
+            src[c] = src[0];
+            continue;
+        }
+        const int a = cx < width && cy < height ? receiver_at[cy * width + cx] : -1;
+        borrow = voxao_far_shares(pos_voxel, normal, near_hits, k, a);
+        src[c] = a;
+    }
+    if (borrow) {
+        far_src[k] = (int4)(src[0], src[1], src[2], src[3]);
+        far_weight[k] = (float4)(w[0], w[1], w[2], w[3]);
+    } else {
+        far_src[k] = (int4)(k);
+        far_weight[k] = (float4)(1.0f, 0.0f, 0.0f, 0.0f);
+    }
+    far_need[k] = !borrow;
+    if (!borrow) atomic_inc(far_count); /* the stats' count (core 32-bit atomics, OpenCL 1.1) */
+}
+
+/* The far bins (VOXAO_BINS per receiver, already compensated) of the receivers [0, n_list)
+ * that far_need marks; the others are left as they are. */
 __kernel void voxao_far_bins(__global const float4 *pos_voxel, __global const float4 *normal,
-                             __global const int *far_list, const int n_far,
+                             __global const uchar *far_need, const int n_list,
                              VOXAO_H4_VOLUME elements, const int4 dims, const float radius,
                              __global float *far_bins, __global uint4 *work,
                              __global const int4 *levels, __global const float4 *oct_vec,
                              __global const float4 *oct_pos, __global const uint *count,
                              __global const uint *elem_first, __global const float4 *elem) {
-    const int i = get_global_id(0);
-    if (i >= n_far) return;
-    const int k = far_list[i];
+    const int k = get_global_id(0);
+    if (k >= n_list || !far_need[k]) return;
     float far[VOXAO_BINS];
-    work[i] = voxao_far_field(elements, dims, radius, levels, oct_vec, oct_pos, count,
+    work[k] = voxao_far_field(elements, dims, radius, levels, oct_vec, oct_pos, count,
                               elem_first, elem, pos_voxel[k], normal[k], far);
-    for (int q = 0; q < VOXAO_BINS; ++q) far_bins[(size_t)i * VOXAO_BINS + q] = far[q];
+    for (int q = 0; q < VOXAO_BINS; ++q) far_bins[(size_t)k * VOXAO_BINS + q] = far[q];
 }
 
-__kernel void voxao_resolve_bins(const int n_list, __global const int *far_src,
+/* Every receiver's far bins blended from its sources, combined with its own near hits. */
+__kernel void voxao_resolve_bins(const int n_list, __global const int4 *far_src,
+                                 __global const float4 *far_weight,
                                  __global const float *far_bins,
                                  __global const uchar *near_hits, __global float *occlusion) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     float far[VOXAO_BINS], near[VOXAO_BINS];
-    const size_t f0 = (size_t)far_src[k] * VOXAO_BINS;
+    const int4 src = far_src[k];
+    const float4 w = far_weight[k];
+    const size_t f0 = (size_t)src.x * VOXAO_BINS, f1 = (size_t)src.y * VOXAO_BINS,
+                 f2 = (size_t)src.z * VOXAO_BINS, f3 = (size_t)src.w * VOXAO_BINS;
     for (int q = 0; q < VOXAO_BINS; ++q) {
-        far[q] = far_bins[f0 + q];
+        far[q] = w.x * far_bins[f0 + q] + w.y * far_bins[f1 + q] + w.z * far_bins[f2 + q] +
+                 w.w * far_bins[f3 + q];
         near[q] = (float)near_hits[(size_t)k * VOXAO_BINS + q] *
                   (1.0f / VOXAO_NEAR_RAYS_PER_BIN);
     }

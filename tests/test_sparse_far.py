@@ -10,52 +10,101 @@ def _plane_receivers(width, height):
     pix = np.arange(width * height)
     pos = np.stack([pix % width * 0.4, pix // width * 0.4, np.zeros(len(pix))], 1)
     nrm = np.tile([0.0, 0.0, 1.0], (len(pix), 1))
-    return pix, pos, nrm
+    return pix, pos, nrm, np.zeros(len(pix), np.int64)
 
 
-def test_far_sources_one_per_block_on_a_plane():
-    pix, pos, nrm = _plane_receivers(6, 4)
-    far_list, src = far_sources(pix, pos, nrm, 6, 2)
-    assert len(far_list) == 6  # 3 x 2 blocks
-    # every receiver's source is its block's top-left pixel
+def test_far_sources_blend_the_four_anchors_on_a_plane():
+    pix, pos, nrm, hits = _plane_receivers(6, 5)
+    need, src, weight = far_sources(pix, pos, nrm, hits, 6, 5, 2)
     x, y = pix % 6, pix // 6
-    assert np.array_equal(far_list[src], (y // 2 * 2) * 6 + x // 2 * 2)
+    # every anchor sums its own, and the last column, whose right-hand anchors lie off the
+    # image; on a plane, nothing else
+    assert np.array_equal(need, ((x % 2 == 0) & (y % 2 == 0)) | (x == 5))
+    assert np.allclose(weight.sum(1), 1.0)
+    # receiver (3, 1): halfway between the anchors (2, 0), (4, 0), (2, 2), (4, 2)
+    k = 1 * 6 + 3
+    assert list(src[k]) == [2, 4, 14, 16] and np.allclose(weight[k], 0.25)
+    # (2, 1): between (2, 0) and (2, 2) only; the corners of weight 0 repeat corner 0
+    k = 1 * 6 + 2
+    assert list(src[k]) == [2, 2, 14, 2] and np.allclose(weight[k], [0.5, 0, 0.5, 0])
+    # the blend reproduces a far field linear in the pixel coordinates exactly
+    field = 3.0 * x + 5.0 * y
+    assert np.allclose((weight * field[src]).sum(1), field)
 
 
-def test_far_sources_keeps_receivers_unlike_their_anchor():
-    pix, pos, nrm = _plane_receivers(4, 4)
-    nrm[5] = [0.0, 0.6, 0.8]     # another facing (cos 0.8)
-    pos[11, 2] = 1.0              # off the anchor's tangent plane (a step)
-    pos[15, :2] += 3.0            # far from the anchor (a depth gap across a silhouette)
-    far_list, src = far_sources(pix, pos, nrm, 4, 2)
-    for k in (5, 11, 15):
-        assert far_list[src[k]] == k
-    assert len(far_list) == 4 + 3
-    assert far_list[src[1]] == 0 and far_list[src[4]] == 0
+def test_far_sources_receivers_that_cannot_borrow_sum_their_own():
+    pix, pos, nrm, hits = _plane_receivers(7, 5)
+    nrm[8] = [0.0, 0.6, 0.8]      # (1, 1): another facing (cos 0.8)
+    pos[10, 2] = 1.0              # (3, 1): off the anchors' tangent plane (a step)
+    pos[22, :2] += 3.0            # (1, 3): far from its anchors (a depth gap)
+    hits[20] = 4                  # (6, 2), an anchor in a crease (more than 3 near hits)
+    keep = pix != 30              # (2, 4), an anchor, is background
+    pix, pos, nrm, hits = pix[keep], pos[keep], nrm[keep], hits[keep]
+    need, src, weight = far_sources(pix, pos, nrm, hits, 7, 5, 2)
+    x, y = pix % 7, pix // 7
+    anchors = set(pix[(x % 2 == 0) & (y % 2 == 0)])
+    unlike = {8, 10, 22}
+    by_crease = {12, 19, 26, 13, 27}     # (5, 1), (5, 2), (5, 3), (6, 1), (6, 3)
+    by_hole = {29, 23, 24, 31}           # (1, 4), (2, 3), (3, 3), (3, 4)
+    assert set(pix[need]) == anchors | unlike | by_crease | by_hole
+    for k in np.flatnonzero(~need):      # the others blend anchors only
+        assert set(pix[src[k]]) <= anchors
+    # (3, 2) blends the anchors (2, 2) and (4, 2)
+    k = int(np.flatnonzero(pix == 2 * 7 + 3)[0])
+    assert set(pix[src[k]]) == {16, 18} and np.allclose(weight[k], [0.5, 0.5, 0, 0])
 
 
 def test_far_sources_in_any_list_order():
-    pix, pos, nrm = _plane_receivers(6, 4)
+    pix, pos, nrm, hits = _plane_receivers(6, 4)
     perm = np.random.default_rng(1).permutation(len(pix))
-    far_list, src = far_sources(pix[perm], pos[perm], nrm[perm], 6, 2)
-    x, y = pix[perm] % 6, pix[perm] // 6
-    assert np.array_equal(pix[perm][far_list[src]], (y // 2 * 2) * 6 + x // 2 * 2)
+    need, src, weight = far_sources(pix[perm], pos[perm], nrm[perm], hits[perm], 6, 4, 2)
+    need0, src0, weight0 = far_sources(pix, pos, nrm, hits, 6, 4, 2)
+    assert np.array_equal(need, need0[perm])
+    assert np.array_equal(pix[perm][src], src0[perm])  # the same anchors, by pixel
+    assert np.array_equal(weight, weight0[perm])
+
+
+def test_device_plan_is_the_numpy_plan(runtime):
+    """cl/hybrid.cl voxao_far_plan makes the plan of far_sources, receiver for receiver, on a
+    frame with silhouettes, a contact and a floor (the plan a render makes, recorded)."""
+    mesh = sphere_over_plane(0.3, 0.3, half_size=0.8)
+    scene = Scene(mesh, resolution=64, device=runtime)
+    est = scene.estimator
+    calls = []
+    own = est.far_plan
+    est.far_plan = lambda *a, **k: calls.append((a, own(*a, **k))) or calls[-1][1]
+    scene.render(scene.default_camera(160, 120), est)
+    assert len(calls) == 1
+    (pos_voxel, normal_list, n, pixel_list, near_hits, size, *_), ((src, w, need, count), _) = \
+        calls[0]
+    rt, bins = scene.runtime, est.settings.rings * est.settings.sectors
+    assert size == (160, 120)
+    hits = rt.to_host(near_hits, n * bins).reshape(n, bins).sum(1)
+    pix = rt.to_host(pixel_list, n)
+    pos = rt.to_host(pos_voxel, 4 * n).reshape(n, 4)[:, :3]
+    nrm = rt.to_host(normal_list, 4 * n).reshape(n, 4)[:, :3]
+    need0, src0, w0 = far_sources(pix, pos, nrm, hits, 160, 120, 2)
+    need = rt.to_host(need, n).astype(bool)
+    assert 0.2 < need.mean() < 0.8 and (hits > 3).any()  # anchors, borrowers, creases
+    assert np.array_equal(need, need0) and rt.to_host(count)[0] == need.sum()
+    assert np.array_equal(rt.to_host(src, 4 * n).reshape(n, 4), src0)
+    assert np.allclose(rt.to_host(w, 4 * n).reshape(n, 4), w0, atol=1e-6)
 
 
 def test_sparse_far_field_close_to_dense(runtime):
     mesh = sphere_over_plane(0.3, 0.35, half_size=0.8)
     scene = Scene(mesh, resolution=64, device=runtime)
     cam = scene.default_camera(96, 96)
-    dense = scene.render(cam)  # the default, far_stride 1
-    assert scene.settings.far_stride == 1
-    sparse_est = scene.with_settings(far_stride=2)
-    sparse = scene.render(cam, sparse_est)
+    assert scene.settings.far_stride == 2  # the default
+    sparse = scene.render(cam)
+    dense = scene.render(cam, scene.with_settings(far_stride=1))
     assert 0 < sparse.stats['far_receivers'] < sparse.stats['pixels_shaded']
+    assert 'far_receivers' not in dense.stats
     a, b = dense.visibility, sparse.visibility
     assert np.array_equal(np.isfinite(a), np.isfinite(b))
     d = np.abs(a - b)[np.isfinite(a)]
-    assert d.mean() < 0.01 and d.max() < 0.1, (d.mean(), d.max())
-    again = scene.render(cam, sparse_est).visibility
+    assert d.mean() < 0.005 and d.max() < 0.05, (d.mean(), d.max())
+    again = scene.render(cam).visibility  # its buffers reused: nothing stale is read
     assert np.array_equal(b, again, equal_nan=True)
 
 

@@ -52,6 +52,24 @@ HYBRID_AGGREGATE_FILL = 0.5
 #: carry little area but cost a read and a term each. The voxel methods list every element.
 HYBRID_ELEMENT_FOLD_AREA = 0.3
 
+# -- the hybrid's sparse far field (cl/hybrid.cl voxao_far_plan; voxao_cl/hybrid.py) --------------
+#: The hybrid's default far_stride: the far field is summed on every 2nd pixel of every 2nd row
+#: (and where a receiver cannot borrow it) and blended bilinearly between. Nine scenes at
+#: 512x512 side by side: far field 0.50x, mean RMSE 0.0091 -> 0.0093, the largest rise +3%
+#: (docs/benchmarks.md). 3 and 4 gave more receivers that cannot borrow, and no gain.
+HYBRID_FAR_STRIDE = 2
+#: A receiver borrows its anchors' far bins only when every anchor's normal is within this
+#: cosine of its own (18 degrees at 0.95 left bands on the demo's torus, where the anchors' direction
+#: bins turned away from the receiver's)...
+FAR_SHARE_COS = 0.98
+#: ... every anchor lies within this many voxels of the receiver's tangent plane and of the
+#: receiver...
+FAR_SHARE_PLANE_VOX = 0.25
+FAR_SHARE_DIST_VOX = 1.5
+#: ... and neither has more than this many near hits (of its bins x near_rays rays): in a crease
+#: or a contact the far field turns within a pixel (the demo's creases came out bright).
+FAR_OWN_HITS = 3
+
 # -- the receiver lift of the voxel estimators (cl/ao.h voxao_receiver, numpy_ref) ---------------
 #: Default lift along n, out of the receiver's own band of elements (binned and formfactor).
 LIFT_VOX = 1.5
@@ -117,6 +135,8 @@ def kernel_defines() -> dict:
         'VOXAO_BRICK': BRICK_VOX, 'VOXAO_GROUPING': GROUPING, 'VOXAO_GROUPS': GROUPS,
         'VOXAO_BVH_STACK_SIZE': BVH_STACK_SIZE, 'VOXAO_BOX_HALF': BOX_HALF_VOX,
         'VOXAO_INT_TAG': INT_TAG,
+        'VOXAO_FAR_SHARE_COS': FAR_SHARE_COS, 'VOXAO_FAR_SHARE_PLANE_VOX': FAR_SHARE_PLANE_VOX,
+        'VOXAO_FAR_SHARE_DIST_VOX': FAR_SHARE_DIST_VOX, 'VOXAO_FAR_OWN_HITS': FAR_OWN_HITS,
         'NOISE_TILE': NOISE_TILE,
     }
     for prefix, ids in (('VOXAO_STORAGE_', STORAGE_IDS), ('VOXAO_DEPTH_', DEPTH_KIND_IDS),

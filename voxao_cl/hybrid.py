@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import HYBRID_AGGREGATE_FILL
+from .constants import (FAR_OWN_HITS, FAR_SHARE_COS, FAR_SHARE_DIST_VOX, FAR_SHARE_PLANE_VOX,
+                        HYBRID_AGGREGATE_FILL)
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import denoise_device
 from .runtime import event_ms
@@ -30,43 +31,51 @@ NEAR_BINS_PER_ITEM = True
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
 NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
-#: sparse far field: a receiver takes its block anchor's far bins only when their normals
-#: are within this cosine (and on the same side of the tangent frame's seam, n.z = 0)...
-FAR_SHARE_COS = 0.95
-#: ... and it lies within this many voxels of the anchor's tangent plane and of the anchor
-FAR_SHARE_PLANE_VOX = 0.25
-FAR_SHARE_DIST_VOX = 1.5
+def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride):
+    """The sparse far field's plan in numpy, as cl/hybrid.cl voxao_far_plan makes it on the
+    device (its reference in the tests): (need (n,) bool: is receiver k's own far field
+    summed?, src (n, 4) int64 receiver indices, weight (n, 4) float64), so that receiver k's
+    far bins are sum_c weight[k, c] bins[src[k, c]].
 
-
-def far_sources(pixels, pos_voxel, normals, width, stride):
-    """The sparse far field's plan for n receivers: (far_list (m,) int32 receiver indices to
-    sum the far field for, far_src (n,) int32 index into far_list of each receiver's source).
-
-    pixels (n,) pixel indices of an image ``width`` pixels wide; pos_voxel, normals (n, 3).
-    One anchor per block of stride x stride pixels (its lowest pixel index); a receiver
-    shares its anchor's far bins when it lies on the anchor's surface (same facing, near its
-    tangent plane), else it is summed itself, so silhouettes and creases keep their own."""
+    pixels (n,) pixel indices of a width x height image; pos_voxel, normals (n, 3);
+    near_total (n,) near hits per receiver. The anchors (every stride-th pixel of every
+    stride-th row) sum their own; a receiver between them borrows the bilinear blend of the
+    (up to) four around it when each one with a weight is like it (:func:`_shares`), else it
+    sums its own. See cl/hybrid.cl for why."""
     n = len(pixels)
+    pixels = np.asarray(pixels, np.int64)
     x, y = pixels % width, pixels // width
-    block = (y // stride) * (-(-width // stride)) + x // stride
-    order = np.lexsort((pixels, block))
-    first = np.ones(n, bool)
-    first[1:] = block[order][1:] != block[order][:-1]
-    anchor_of_block = np.empty(n, np.int64)
-    starts = np.flatnonzero(first)
-    anchor_of_block[order] = order[starts[np.cumsum(first) - 1]]
-    a = anchor_of_block
-    na, pa = normals[a], pos_voxel[a]
-    d = pos_voxel - pa
-    share = ((normals * na).sum(1) >= FAR_SHARE_COS) & ((normals[:, 2] >= 0) == (na[:, 2] >= 0))
-    share &= np.abs((d * na).sum(1)) <= FAR_SHARE_PLANE_VOX
-    share &= (d * d).sum(1) <= FAR_SHARE_DIST_VOX ** 2
-    share &= np.isfinite(d).all(1)
-    src = np.where(share, a, np.arange(n))
-    far_list = np.flatnonzero(src == np.arange(n)).astype(np.int32)
-    index = np.full(n, -1, np.int64)
-    index[far_list] = np.arange(len(far_list))
-    return far_list, index[src].astype(np.int32)
+    receiver_at = np.full(width * height + 1, -1, np.int64)  # the last entry: off the image
+    receiver_at[pixels] = np.arange(n)
+    x0, y0 = x // stride * stride, y // stride * stride
+    fx, fy = (x - x0) / stride, (y - y0) / stride
+    k = np.arange(n)
+    quiet = np.asarray(near_total) <= FAR_OWN_HITS
+    borrow = ~((x == x0) & (y == y0)) & quiet & np.isfinite(pos_voxel).all(1) & \
+        np.isfinite(normals).all(1)
+    src = np.tile(k[:, None], (1, 4))
+    weight = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
+    for c in range(4):
+        cx, cy = x0 + (c & 1) * stride, y0 + (c >> 1) * stride
+        inside = (cx < width) & (cy < height)
+        a = receiver_at[np.where(inside, cy * width + cx, width * height)]
+        used = weight[:, c] > 0
+        borrow &= ~used | (_shares(pos_voxel, normals, k, a) & quiet[np.maximum(a, 0)])
+        src[:, c] = np.where(used, a, src[:, 0])  # corner 0 always has a weight
+    src[~borrow] = k[~borrow, None]
+    weight[~borrow] = [1.0, 0.0, 0.0, 0.0]
+    return ~borrow, src, weight
+
+
+def _shares(pos_voxel, normals, k, a):
+    """(len(k),) bool: do receivers k and a (a < 0: none) lie on one surface? Normals within
+    FAR_SHARE_COS (on the same side of the tangent frame's seam, n.z = 0), k within
+    FAR_SHARE_PLANE_VOX of a's tangent plane and FAR_SHARE_DIST_VOX of a."""
+    a_ok = np.maximum(a, 0)
+    na, nk, d = normals[a_ok], normals[k], pos_voxel[k] - pos_voxel[a_ok]
+    ok = (a >= 0) & ((nk * na).sum(1) >= FAR_SHARE_COS) & ((nk[:, 2] >= 0) == (na[:, 2] >= 0))
+    ok &= np.abs((d * na).sum(1)) <= FAR_SHARE_PLANE_VOX
+    return ok & ((d * d).sum(1) <= FAR_SHARE_DIST_VOX ** 2)
 
 
 class HybridEstimator(AOEstimator):
@@ -114,11 +123,12 @@ class HybridEstimator(AOEstimator):
         return NEAR_OFFSET * self.bvh.diagonal + NEAR_OFFSET_ULPS * eye_distance_world
 
     def run(self, pos_voxel, normal_list, n, pixel_list=None, eye_distance_world=0.0,
-            image_width=None):
+            image_size=None):
         """Occlusion sums (n,) float32 (device array) and stats for n receivers on the true
         surface. pixel_list: (n,) int32 device array of pixel indices (the sample keys;
-        default 0..n-1). image_width: the image's width in pixels, when the receivers are
-        its pixels: then the far field is summed sparsely (``settings.far_stride``)."""
+        default 0..n-1). image_size: (width, height) of the image in pixels, when the
+        receivers are its pixels: then the far field is summed sparsely
+        (``settings.far_stride``)."""
         rt, queue = self.runtime, self.runtime.queue
         self.check_storage()
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
@@ -141,9 +151,10 @@ class HybridEstimator(AOEstimator):
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
             eye_distance_world, stats)
         stride = int(self.settings.far_stride)
-        if stride > 1 and image_width and not own_pixel_list:
-            self._run_sparse(pos_voxel, normal_list, n, pixel_list, int(image_width), stride,
-                             occlusion, work, stats, launch_near, near_hits, defines)
+        if stride > 1 and image_size and not own_pixel_list:
+            self._run_sparse(pos_voxel, normal_list, n, pixel_list,
+                             tuple(int(v) for v in image_size), stride, occlusion, work, stats,
+                             launch_near, near_hits, defines)
         else:
             run_in_chunks(rt, n, launch, stats)
         totals = work_totals(rt, work, n)
@@ -201,49 +212,73 @@ class HybridEstimator(AOEstimator):
             return ms_near + ms_far
         return launch_near, launch
 
-    def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, width, stride, occlusion,
-                    work, stats, launch_near, near_hits, defines):
+    def far_plan(self, pos_voxel, normal_list, n, pixel_list, near_hits, image_size,
+                 stride=None, defines=None):
+        """The sparse far field's plan for n receivers of an image (cl/hybrid.cl
+        voxao_far_plan; :func:`far_sources` is the same in numpy): ``((far_src, far_weight,
+        far_need, far_count), ms)``, device arrays (n * 4,) int32 receiver indices,
+        (n * 4,) float32 weights, (n,) uint8 flags (does receiver k sum its own far field?)
+        and (1,) int32 their count, and the kernels' milliseconds. near_hits: (n * bins,) uint8 device array of the near rays'
+        hits; image_size: (width, height) in pixels; stride: default ``settings.far_stride``."""
+        rt, queue = self.runtime, self.runtime.queue
+        width, height = image_size
+        stride = int(self.settings.far_stride if stride is None else stride)
+        defines = defines if defines is not None else self._defines(HYBRID_LOCAL_SIZE)
+        receiver_at = cla.empty(queue, width * height, np.int32)
+        plan = (cla.empty(queue, 4 * n, np.int32), cla.empty(queue, 4 * n, np.float32),
+                cla.empty(queue, n, np.uint8), cla.zeros(queue, 1, np.int32))
+        map_k, plan_k = (rt.kernel('hybrid.cl', name, **defines)
+                         for name in ('voxao_receiver_map', 'voxao_far_plan'))
+        e_map = rt.launch(map_k, n, rt.local_size(HYBRID_LOCAL_SIZE, map_k), np.int32(n),
+                          pixel_list.data, receiver_at.data,
+                          wait_for=receiver_at.fill(np.int32(-1)).events[-1:])
+        e_plan = rt.launch(plan_k, n, rt.local_size(HYBRID_LOCAL_SIZE, plan_k), np.int32(n),
+                           pixel_list.data, pos_voxel.data, normal_list.data, near_hits.data,
+                           receiver_at.data, np.int32(width), np.int32(height),
+                           np.int32(stride), *(a.data for a in plan), wait_for=[e_map])
+        return plan, event_ms(e_map) + event_ms(e_plan)
+
+    def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, image_size, stride,
+                    occlusion, work, stats, launch_near, near_hits, defines):
         """Near rays for every receiver (``launch_near(k0, m)``, as :meth:`run` launches
-        them), the far field for the sparse set, then the bins combined per receiver (see
-        :func:`far_sources`)."""
+        them), the plan (cl/hybrid.cl voxao_far_plan), the far field of the receivers it
+        marks, then the bins blended and combined per receiver. Every buffer stays on the
+        device (only the count of far-field receivers comes back, for the stats)."""
         rt, queue = self.runtime, self.runtime.queue
         storage, pyramid = self.volume.storage, self.pyramid
+        width, height = image_size
         bins = self.settings.rings * self.settings.sectors
-        # the plan is made on the host (lexsort per block): the receivers come down, the plan
-        # goes back up (the default far_stride 1 never takes this path)
-        pix = rt.to_host(pixel_list, n).astype(np.int64)
-        pos = rt.to_host(pos_voxel, 4 * n).reshape(-1, 4)[:, :3]
-        nrm = rt.to_host(normal_list, 4 * n).reshape(-1, 4)[:, :3]
-        far_list, far_src = far_sources(pix, pos, nrm, width, stride)
-        m_far = len(far_list)
-        far_list_dev = rt.to_device(far_list)
-        far_src_dev = rt.to_device(far_src)
-        far_bins = cla.empty(queue, max(m_far, 1) * bins, np.float32)
-        stats['device_bytes_ao'] += far_list_dev.nbytes + far_src_dev.nbytes + far_bins.nbytes
-        stats.update(far_receivers=int(m_far), far_stride=stride)
+        far_bins = cla.empty(queue, n * bins, np.float32)
+        run_in_chunks(rt, n, launch_near, stats)
+        launches = stats['ao_launches']
+        (far_src, far_weight, far_need, far_count), plan_ms = self.far_plan(
+            pos_voxel, normal_list, n, pixel_list, near_hits, image_size, stride, defines)
+        stats['plan_ms'] = plan_ms
+        stats['device_bytes_ao'] += far_bins.nbytes + far_src.nbytes + far_weight.nbytes + \
+            far_need.nbytes + 4 * width * height
+        far_kernel = rt.kernel('hybrid.cl', 'voxao_far_bins', **defines)
+        far_local = rt.local_size(HYBRID_LOCAL_SIZE, far_kernel)
 
-        far = rt.kernel('hybrid.cl', 'voxao_far_bins', **defines)
-        far_local = rt.local_size(HYBRID_LOCAL_SIZE, far)
-
-        def launch_far_chunk(i0, m):
-            lst, fb, wrk = (sub_region(buf, i0, m, width_b) for buf, width_b in
-                            ((far_list_dev.data, 4), (far_bins.data, 4 * bins),
-                             (work.data, 16)))
-            e = rt.launch(far, m, far_local, pos_voxel.data, normal_list.data, lst,
-                          np.int32(m), storage.mem, np.asarray(storage.dims4, np.int32),
+        def launch_far_chunk(k0, m):
+            pos, nrm, need, fb, wrk = (
+                sub_region(buf, k0, m, width_b) for buf, width_b in
+                ((pos_voxel.data, 16), (normal_list.data, 16), (far_need.data, 1),
+                 (far_bins.data, 4 * bins), (work.data, 16)))
+            e = rt.launch(far_kernel, m, far_local, pos, nrm,
+                          need, np.int32(m), storage.mem, np.asarray(storage.dims4, np.int32),
                           np.float32(self.radius_vox), fb, wrk, *pyramid.kernel_args())
             stats['far_ms'] += event_ms(e)
             return event_ms(e)
-        run_in_chunks(rt, n, launch_near, stats)
-        launches = stats['ao_launches']
-        run_in_chunks(rt, m_far, launch_far_chunk, stats)
+        run_in_chunks(rt, n, launch_far_chunk, stats)
+        launches += stats['ao_launches']
         resolve = rt.kernel('hybrid.cl', 'voxao_resolve_bins', **defines)
-        r_local = rt.local_size(HYBRID_LOCAL_SIZE, resolve)
-        e = rt.launch(resolve, n, r_local, np.int32(n), far_src_dev.data, far_bins.data,
-                      near_hits.data, occlusion.data)
+        e = rt.launch(resolve, n, rt.local_size(HYBRID_LOCAL_SIZE, resolve), np.int32(n),
+                      far_src.data, far_weight.data, far_bins.data, near_hits.data,
+                      occlusion.data)
         stats['resolve_ms'] = event_ms(e)
-        stats['ao_ms'] += stats['resolve_ms']
-        stats['ao_launches'] += launches + 1
+        stats['ao_ms'] += stats['plan_ms'] + stats['resolve_ms']
+        stats['ao_launches'] = launches + 3  # and the map, the plan and the blend
+        stats.update(far_receivers=int(rt.to_host(far_count)[0]), far_stride=stride)
 
     def occlusion_voxel(self, pos_voxel, normals):
         n = len(pos_voxel)
@@ -262,7 +297,7 @@ class HybridEstimator(AOEstimator):
     def run_receivers(self, receivers, frame):
         return self.run(receivers.pos_voxel, receivers.normal_list, receivers.count,
                         receivers.pixel_list, frame.max_eye_distance_world,
-                        image_width=frame.camera.width)
+                        image_size=(frame.camera.width, frame.camera.height))
 
     def shade(self, frame):
         """As :meth:`AOEstimator.shade`, then the edge-aware smoothing of the near-field

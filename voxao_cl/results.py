@@ -56,8 +56,9 @@ class FrameStats(MutableMapping):
     * ``near_radius_world`` (float), ``near_rays`` (int): the rays' reach and count.
     * ``near_ms``, ``far_ms`` (float): its two kernels; ``denoise_ms`` (float): the
       denoise kernel (cl/denoise.cl).
-    * ``far_receivers`` (int), ``far_stride`` (int), ``resolve_ms`` (float): the sparse far
-      field, when ``far_stride`` > 1.
+    * ``far_receivers`` (int), ``far_stride`` (int), ``plan_ms``, ``resolve_ms`` (float):
+      the sparse far field, when ``far_stride`` > 1 (the default): the receivers that sum
+      their own far field, and the kernels of its plan and of the blend.
 
     Device memory (bytes, the measured sizes of the buffers held):
 
@@ -104,6 +105,7 @@ class FrameStats(MutableMapping):
     denoise_ms: float = None
     far_receivers: int = None
     far_stride: int = None
+    plan_ms: float = None
     resolve_ms: float = None
     device_bytes_scene: int = None
     device_bytes_unproject: int = None

@@ -12,7 +12,7 @@ import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
                         HYBRID_ELEMENT_FOLD_AREA, HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
-                        LIFT_VOX)
+                        HYBRID_FAR_STRIDE, LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
 
@@ -68,11 +68,12 @@ class AOSettings:
     inside them (the per-bin cap keeps the overlap from counting twice).
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
-    far_stride: the hybrid's sparse far field in images: summed for one receiver per block
-    of far_stride x far_stride pixels (and for receivers unlike their block's anchor), the
-    others reuse its bins (1 = every pixel, the default: 2 halves the far-field time but
-    raised the bunny's RMSE at 256x256 from 0.0149 to 0.0175, measured; see
-    :func:`voxao_cl.hybrid.far_sources`).
+    far_stride: the hybrid's sparse far field in images: summed for the receivers on every
+    far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
+    others blend the bins of the four around them (1 = every pixel; the default
+    :data:`voxao_cl.constants.HYBRID_FAR_STRIDE`, 2, halves the far-field time for a 2%
+    higher mean RMSE on the nine benchmark scenes; see cl/hybrid.cl voxao_far_plan). Points
+    (``occlusion_at``) always sum their own.
     seed: the hybrid's per-pixel sample rotation. The hybrid always walks the pyramid (its
     empty-space skipping is exact); ``skip=False`` turns its far-field aggregates off.
     """
@@ -97,7 +98,7 @@ class AOSettings:
     near_rays: int = 1
     denoise_px: int = 1
     seed: int = 0
-    far_stride: int = 1
+    far_stride: int = HYBRID_FAR_STRIDE
 
     def __post_init__(self):
         hybrid = self.method == 'hybrid'
