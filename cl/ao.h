@@ -449,9 +449,12 @@ VOXAO_INLINE int voxao_aggregate_lanes(__global const float4 *oct_vec,
         v[o] = oct_vec[VOXAO_GROUP_SLOT(o)];
         p[o] = oct_pos[VOXAO_GROUP_SLOT(o)];
     }
-    const float8 dx = (float8)(p[0].x, p[1].x, p[2].x, p[3].x, p[4].x, p[5].x, p[6].x, p[7].x) - x.x;
-    const float8 dy = (float8)(p[0].y, p[1].y, p[2].y, p[3].y, p[4].y, p[5].y, p[6].y, p[7].y) - x.y;
-    const float8 dz = (float8)(p[0].z, p[1].z, p[2].z, p[3].z, p[4].z, p[5].z, p[6].z, p[7].z) - x.z;
+    const float8 dx = (float8)(p[0].x, p[1].x, p[2].x, p[3].x, p[4].x, p[5].x, p[6].x,
+                                 p[7].x) - x.x;
+    const float8 dy = (float8)(p[0].y, p[1].y, p[2].y, p[3].y, p[4].y, p[5].y, p[6].y,
+                                 p[7].y) - x.y;
+    const float8 dz = (float8)(p[0].z, p[1].z, p[2].z, p[3].z, p[4].z, p[5].z, p[6].z,
+                                 p[7].z) - x.z;
     const float8 ex = (float8)(v[0].x, v[1].x, v[2].x, v[3].x, v[4].x, v[5].x, v[6].x, v[7].x);
     const float8 ey = (float8)(v[0].y, v[1].y, v[2].y, v[3].y, v[4].y, v[5].y, v[6].y, v[7].y);
     const float8 ez = (float8)(v[0].z, v[1].z, v[2].z, v[3].z, v[4].z, v[5].z, v[6].z, v[7].z);

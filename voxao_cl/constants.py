@@ -59,8 +59,8 @@ HYBRID_ELEMENT_FOLD_AREA = 0.3
 #: (docs/benchmarks.md). 3 and 4 gave more receivers that cannot borrow, and no gain.
 HYBRID_FAR_STRIDE = 2
 #: A receiver borrows its anchors' far bins only when every anchor's normal is within this
-#: cosine of its own (18 degrees at 0.95 left bands on the demo's torus, where the anchors' direction
-#: bins turned away from the receiver's)...
+#: cosine of its own (18 degrees at 0.95 left bands on the demo's torus, where the anchors'
+#: direction bins turned away from the receiver's)...
 FAR_SHARE_COS = 0.98
 #: ... every anchor lies within this many voxels of the receiver's tangent plane and of the
 #: receiver...

@@ -31,6 +31,8 @@ NEAR_BINS_PER_ITEM = True
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
 NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
+
+
 def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride):
     """The sparse far field's plan in numpy, as cl/hybrid.cl voxao_far_plan makes it on the
     device (its reference in the tests): (need (n,) bool: is receiver k's own far field
@@ -218,8 +220,10 @@ class HybridEstimator(AOEstimator):
         voxao_far_plan; :func:`far_sources` is the same in numpy): ``((far_src, far_weight,
         far_need, far_count), ms)``, device arrays (n * 4,) int32 receiver indices,
         (n * 4,) float32 weights, (n,) uint8 flags (does receiver k sum its own far field?)
-        and (1,) int32 their count, and the kernels' milliseconds. near_hits: (n * bins,) uint8 device array of the near rays'
-        hits; image_size: (width, height) in pixels; stride: default ``settings.far_stride``."""
+        and (1,) int32 their count, and the kernels' milliseconds.
+
+        near_hits: (n * bins,) uint8 device array of the near rays' hits; image_size:
+        (width, height) in pixels; stride: default ``settings.far_stride``."""
         rt, queue = self.runtime, self.runtime.queue
         width, height = image_size
         stride = int(self.settings.far_stride if stride is None else stride)
@@ -264,8 +268,8 @@ class HybridEstimator(AOEstimator):
                 sub_region(buf, k0, m, width_b) for buf, width_b in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (far_need.data, 1),
                  (far_bins.data, 4 * bins), (work.data, 16)))
-            e = rt.launch(far_kernel, m, far_local, pos, nrm,
-                          need, np.int32(m), storage.mem, np.asarray(storage.dims4, np.int32),
+            e = rt.launch(far_kernel, m, far_local, pos, nrm, need, np.int32(m), storage.mem,
+                          np.asarray(storage.dims4, np.int32),
                           np.float32(self.radius_vox), fb, wrk, *pyramid.kernel_args())
             stats['far_ms'] += event_ms(e)
             return event_ms(e)
