@@ -429,10 +429,11 @@ VOXAO_INLINE void voxao_add_lanes4(float4 dx, float4 dy, float4 dz, float4 nx, f
  * pass over the node's groups in the lanes of float8 (lane o: group o; lanes from
  * VOXAO_GROUPS on repeat the last group and are masked off): returns 1, having summed
  * nothing, when the node is to be opened, else adds the groups' form factors in group order,
- * lane by lane the arithmetic of the two loops, and returns 0. Why: those loops worked out the
- * same distances and products twice, one group at a time in scalar code, and were two fifths
- * of the hybrid's far field on the bunny. The CPU build's (VOXAO_AGGREGATE_LANES, VOXAO_CPU
- * by default); a GPU keeps the loops, its lanes being its work-items. */
+ * lane by lane the arithmetic of the two loops (voxao_add_lanes4 on each half), and returns
+ * 0. Why: those loops worked out the same distances and products twice, one group at a time
+ * in scalar code (the aggregates were about 30% of the hybrid's far field on the bunny; in
+ * lanes the far field is 0.91x). The CPU build's (VOXAO_AGGREGATE_LANES, VOXAO_CPU by
+ * default); a GPU keeps the loops, its lanes being its work-items. */
 #ifndef VOXAO_AGGREGATE_LANES
 #define VOXAO_AGGREGATE_LANES VOXAO_CPU
 #endif
@@ -467,25 +468,10 @@ VOXAO_INLINE int voxao_aggregate_lanes(__global const float4 *oct_vec,
     ok &= !(ew <= 0.0f) & !(r2 > radius * radius) & !(n_d <= VOXAO_TANGENT_SLAB);
     const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI / (float)VOXAO_BINS;
     if (limit > 0.0f && any(ok & (e_d > 0.0f) & (n_d * e_d > limit * r2 * r2))) return 1;
-    /* voxao_add_element's tests, negated where it skips */
-    if (VOXAO_FAR_START > 0.0f) {
-        const float8 sx = dx + lift.x, sy = dy + lift.y, sz = dz + lift.z;
-        ok &= !(sx * sx + sy * sy + sz * sz < VOXAO_FAR_START * VOXAO_FAR_START);
-    }
-    ok &= (n_d > 0.0f) & (e_d > 0.0f);
-    if (!any(ok)) return 0;
-    const float8 inv_r2 = 1.0f / r2;
-    const float8 cos2_x = n_d * n_d * inv_r2;
-    const float8 ff = n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI);
-    const float8 u = dx * t.x + dy * t.y + dz * t.z, w = dx * b.x + dy * b.y + dz * b.z;
-    voxao_add_lane(ok.s0, cos2_x.s0, u.s0, w.s0, ff.s0, sum, comp);
-    voxao_add_lane(ok.s1, cos2_x.s1, u.s1, w.s1, ff.s1, sum, comp);
-    voxao_add_lane(ok.s2, cos2_x.s2, u.s2, w.s2, ff.s2, sum, comp);
-    voxao_add_lane(ok.s3, cos2_x.s3, u.s3, w.s3, ff.s3, sum, comp);
-    voxao_add_lane(ok.s4, cos2_x.s4, u.s4, w.s4, ff.s4, sum, comp);
-    voxao_add_lane(ok.s5, cos2_x.s5, u.s5, w.s5, ff.s5, sum, comp);
-    voxao_add_lane(ok.s6, cos2_x.s6, u.s6, w.s6, ff.s6, sum, comp);
-    voxao_add_lane(ok.s7, cos2_x.s7, u.s7, w.s7, ff.s7, sum, comp);
+    /* the rest is voxao_add_lanes4's (the near field's start, the facing tests, the terms),
+     * groups 0-3 then 4-7, so the groups are added in order */
+    voxao_add_lanes4(dx.lo, dy.lo, dz.lo, ex.lo, ey.lo, ez.lo, ok.lo, n, t, b, lift, sum, comp);
+    voxao_add_lanes4(dx.hi, dy.hi, dz.hi, ex.hi, ey.hi, ez.hi, ok.hi, n, t, b, lift, sum, comp);
     return 0;
 }
 #undef VOXAO_GROUP_SLOT

@@ -214,8 +214,8 @@ class HybridEstimator(AOEstimator):
             return ms_near + ms_far
         return launch_near, launch
 
-    def far_plan(self, pos_voxel, normal_list, n, pixel_list, near_hits, image_size,
-                 stride=None, defines=None):
+    def far_plan(self, pos_voxel, normal_list, n, pixel_list, near_hits, image_size, stride,
+                 defines):
         """The sparse far field's plan for n receivers of an image (cl/hybrid.cl
         voxao_far_plan; :func:`far_sources` is the same in numpy): ``((far_src, far_weight,
         far_need, far_count), ms)``, device arrays (n * 4,) int32 receiver indices,
@@ -223,11 +223,10 @@ class HybridEstimator(AOEstimator):
         and (1,) int32 their count, and the kernels' milliseconds.
 
         near_hits: (n * bins,) uint8 device array of the near rays' hits; image_size:
-        (width, height) in pixels; stride: default ``settings.far_stride``."""
+        (width, height) in pixels; stride: the anchors' spacing in pixels; defines: the
+        frame's kernel defines (:meth:`run`'s)."""
         rt, queue = self.runtime, self.runtime.queue
         width, height = image_size
-        stride = int(self.settings.far_stride if stride is None else stride)
-        defines = defines if defines is not None else self._defines(HYBRID_LOCAL_SIZE)
         receiver_at = cla.empty(queue, width * height, np.int32)
         plan = (cla.empty(queue, 4 * n, np.int32), cla.empty(queue, 4 * n, np.float32),
                 cla.empty(queue, n, np.uint8), cla.zeros(queue, 1, np.int32))
