@@ -342,6 +342,16 @@ VOXAO_INLINE int voxao_rays_reach(float top, float dist2, float below, float rea
            (top + below) * (top + below) >= rise * rise * dist2;
 }
 
+/* May the ray of unit direction (dx, dy, dz) and elevation `elevation` meet a triangle whose
+ * bounding sphere is centred oc from the origin (oc2 = |oc|^2; rad2_pad its squared radius,
+ * padded), and which no ray steeper than `steepest` can reach? Its line must pass within the
+ * sphere. */
+VOXAO_INLINE int voxao_ray_may_meet(float3 oc, float oc2, float rad2_pad, float steepest,
+                                    float dx, float dy, float dz, float elevation) {
+    const float along = oc.x * dx + oc.y * dy + oc.z * dz;
+    return !(elevation > steepest) && !(oc2 - along * along > rad2_pad);
+}
+
 /* Which of n_rays rays from one origin meet a triangle with 0 < t < tmax (bit j of the result
  * for ray j, n_rays <= 64): one traversal of the tree below root for all of them, where
  * voxao_bvh_any_from would descend once per ray. Every direction must lie in the closed
@@ -412,20 +422,24 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
                 const float oc2 = voxao_dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
                 /* the rays still open that are shallow enough for it and whose line passes
                  * within its bounding sphere (slack for the cancellation in oc2 - along^2
-                 * and for |dir| = 1 only to rounding): a mask made in one loop of plain
+                 * and for |dir| = 1 only to rounding): a mask made in loops of plain
                  * arithmetic over the rays' coordinates, which the compiler vectorises
-                 * (near rays 0.78-1.03x against testing ray by ray, same hits) */
-                ulong open = 0ul;
-                for (int j = 0; j < n_rays; ++j) {
-                    const float along = oc.x * dir_x[j] + oc.y * dir_y[j] + oc.z * dir_z[j];
-                    const int pass = !(elevation[j] > steepest) &&
-                                     !(oc2 - along * along > rad2_pad);
-                    open |= (ulong)pass << j;
-                }
-                open &= ~hit;
-                for (int j = 0; j < n_rays && open; ++j) {
-                    if (!((open >> j) & 1ul)) continue;
-                    open &= ~(1ul << j);
+                 * (near rays 0.78-1.03x against testing ray by ray, same hits), in two
+                 * 32-bit halves (the second is empty for 32 rays): twice the lanes of a
+                 * 64-bit mask's shifts */
+                uint open_lo = 0u, open_hi = 0u;
+                for (int j = 0; j < min(n_rays, 32); ++j)
+                    open_lo |= (uint)voxao_ray_may_meet(oc, oc2, rad2_pad, steepest, dir_x[j],
+                                                        dir_y[j], dir_z[j], elevation[j]) << j;
+                for (int j = 32; j < n_rays; ++j)
+                    open_hi |= (uint)voxao_ray_may_meet(oc, oc2, rad2_pad, steepest, dir_x[j],
+                                                        dir_y[j], dir_z[j], elevation[j])
+                               << (j - 32);
+                ulong open = ((ulong)open_hi << 32 | (ulong)open_lo) & ~hit;
+                while (open) { /* the open rays, lowest first: no step over the closed ones */
+                    const ulong lowest = open & (~open + 1ul);
+                    const int j = (int)popcount(lowest - 1ul);
+                    open ^= lowest;
                     float tt = tmax, bu, bv;
                     if (voxao_tri_hit(&rays[j], v0, v1, v2, 0.0f, &tt, &bu, &bv))
                         hit |= 1ul << j;
