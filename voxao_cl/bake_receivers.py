@@ -15,7 +15,7 @@ import numpy as np
 
 from .constants import MIN_ELEMENT_AREA
 from .errors import VoxaoError
-from .mesh import Mesh, as_mesh
+from .mesh import Mesh, as_mesh, import_trimesh
 
 #: a vertex normal shorter than this fraction of its faces' summed areas has cancelled
 CANCEL_FRACTION = 1e-6
@@ -115,7 +115,7 @@ def textured_mesh(obj, unwrap=False, uv=None):
     (``pip install 'voxao_cl[unwrap]'``); the unwrapped mesh has new (split) vertices.
     UVs follow the OBJ convention: v = 0 at the bottom of the image.
     """
-    import trimesh
+    trimesh = import_trimesh()
     if hasattr(obj, 'estimator'):  # a Scene
         obj = obj.mesh
     name = getattr(obj, 'name', 'mesh')
@@ -156,7 +156,7 @@ def _unwrap(tm, name):
     except ImportError:
         raise VoxaoError("unwrapping needs xatlas: pip install 'voxao_cl[unwrap]' (or "
                          'pip install xatlas), or give a mesh with UVs') from None
-    import trimesh
+    trimesh = import_trimesh()
     plain = trimesh.Trimesh(np.asarray(tm.vertices), np.asarray(tm.faces), process=False)
     return plain.unwrap()
 

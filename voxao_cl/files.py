@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import shutil
 import signal
 import stat
@@ -154,12 +155,10 @@ class OutputSet:
         folder = tempfile.gettempdir() if out.kind == 'through' else os.path.dirname(out.real)
         suffix = suffix or os.path.splitext(out.real)[1]
         try:
-            fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX, suffix=suffix, dir=folder)
+            tmp = _new_temporary(folder, suffix)
         except OSError as exc:
             raise VoxaoError(f'cannot write {out.label}: {_reason(exc)}; the old files were '
                              'left as they were') from None
-        _LIVE_TEMPS.add(tmp)
-        os.close(fd)
         self._current = out
         if out.tmp:
             _remove(out.tmp)
@@ -180,7 +179,7 @@ class OutputSet:
         # devices and FIFOs last, outside the hold: they cannot be undone, and a FIFO
         # without a reader blocks (Ctrl-C must still work)
         todo = [o for o in self.outputs if o.tmp and o.kind != 'through']
-        with _signals_held():
+        with signals_held():
             done = []
             try:
                 for out in todo:
@@ -264,6 +263,24 @@ def _reason(exc: OSError) -> str:
     return f'{exc} (is the disk full?)'  # numpy's short writes carry no errno
 
 
+def _new_temporary(folder, suffix) -> str:
+    """A new empty file ``.voxao-<random><suffix>`` in ``folder`` (mode 0600, as mkstemp
+    makes them), registered before it is made. Why: with mkstemp an interrupt that landed
+    between the file's creation and its registration left it behind, and no signal mask can
+    hold back a signal that another thread (an OpenCL driver's) takes."""
+    while True:
+        tmp = os.path.join(folder, f'{TEMP_PREFIX}{secrets.token_hex(8)}{suffix}')
+        _LIVE_TEMPS.add(tmp)
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+            return tmp
+        except FileExistsError:  # someone else's: not ours to remove; draw again
+            _LIVE_TEMPS.discard(tmp)
+        except OSError:
+            _LIVE_TEMPS.discard(tmp)
+            raise
+
+
 def _remove(tmp):
     with contextlib.suppress(FileNotFoundError):
         os.remove(tmp)
@@ -271,17 +288,34 @@ def _remove(tmp):
 
 
 @contextlib.contextmanager
-def _signals_held():
-    """Hold back interrupts (delivered right after) so a set of renames is never cut short."""
-    if threading.current_thread() is not threading.main_thread() \
-            or not hasattr(signal, 'pthread_sigmask'):
+def signals_held():
+    """Hold back interrupts (SIGINT, SIGTERM, SIGHUP) until the block is done, then act on the
+    first as its handler would have, so that a set of renames, or an import that would
+    swallow them (voxao_cl.mesh.import_trimesh), is never cut short. Why handlers that note
+    the signal, not a signal mask: a mask holds back only the signals sent to this thread,
+    and an OpenCL driver's threads take the rest (Python then runs the handler in the main
+    thread all the same)."""
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+    caught = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
+                for sig in _HELD_SIGNALS}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if caught:
+            _deliver(caught[0], previous[caught[0]])
+
+
+def _deliver(signum, handler):
+    """Act on signal ``signum`` as ``handler`` (a signal.signal value) would."""
+    if callable(handler):
+        handler(signum, None)
+    elif handler == signal.SIG_DFL:
+        signal.raise_signal(signum)  # the default action: end the process
 
 
 def _default_file_mode() -> int:

@@ -1,12 +1,27 @@
 """Load, flatten and validate triangle meshes (numpy in, numpy out, world units kept)."""
 from __future__ import annotations
 
+import importlib
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import VoxaoError
+from .files import signals_held
+
+
+def import_trimesh():
+    """The trimesh module, imported with interrupts held back (acted on right after it).
+    Why: trimesh's ``__init__`` wraps some of its imports in ``except BaseException``, so a
+    Ctrl-C or SIGTERM during the import (about 0.4 s) was swallowed: the run went on, or
+    failed later with a TypeError, instead of stopping at once and cleaning up."""
+    if 'trimesh' not in sys.modules:
+        with signals_held():
+            importlib.import_module('trimesh')
+    return sys.modules['trimesh']
+
 
 SUPPORTED = ('.obj', '.ply', '.stl', '.off', '.glb', '.gltf')
 #: The bounding-box diagonals (world units) every stage handles. Measured on the demo scene
@@ -101,13 +116,13 @@ class Mesh:
         return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
     def to_trimesh(self):
-        import trimesh
+        trimesh = import_trimesh()
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
     @classmethod
     def from_trimesh(cls, geometry, name='mesh') -> 'Mesh':
         """From a ``trimesh.Trimesh`` or a ``trimesh.Scene`` (flattened with its transforms)."""
-        import trimesh
+        trimesh = import_trimesh()
         if isinstance(geometry, trimesh.Scene):
             parts = geometry.dump()
             parts = [p for p in parts if isinstance(p, trimesh.Trimesh) and len(p.faces)]
@@ -183,7 +198,7 @@ def validate(mesh: Mesh) -> None:
 
 def load_mesh(path) -> Mesh:
     """Read OBJ, PLY, STL, OFF, GLB/GLTF through trimesh; scenes are flattened."""
-    import trimesh
+    trimesh = import_trimesh()
     path = os.fspath(path)
     name = os.path.basename(path)
     if not os.path.exists(path):

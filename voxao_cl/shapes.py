@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import Mesh
+from .mesh import Mesh, import_trimesh
 
 
 def _concat(parts, name) -> Mesh:
-    import trimesh
+    trimesh = import_trimesh()
     merged = trimesh.util.concatenate(parts)
     return Mesh(np.asarray(merged.vertices), np.asarray(merged.faces), name=name)
 
@@ -21,7 +21,7 @@ def _at(geometry, offset):
 def demo_scene() -> Mesh:
     """Objects resting on a floor in an inner corner: contact shadows, a concave corner,
     a torus hole and a box edge, the places where AO shows."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     floor = _at(tc.box((2.4, 0.05, 2.4)), (0.0, -0.025, 0.0))
     wall_back = _at(tc.box((2.4, 1.0, 0.05)), (0.0, 0.5, -1.225))
     wall_left = _at(tc.box((0.05, 1.0, 2.4)), (-1.225, 0.5, 0.0))
@@ -45,7 +45,7 @@ def _rot_x(angle):
 
 def plane(half_size=1.0, thickness=0.0) -> Mesh:
     """A square in y = 0 (two triangles) or, with thickness, a slab whose top is y = 0."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     if thickness > 0:
         return _concat([_at(tc.box((2 * half_size, thickness, 2 * half_size)),
                             (0.0, -thickness / 2, 0.0))], 'plane')
@@ -55,7 +55,7 @@ def plane(half_size=1.0, thickness=0.0) -> Mesh:
 
 
 def sphere(radius=1.0, subdivisions=5, centre=(0.0, 0.0, 0.0)) -> Mesh:
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     return _concat([_at(tc.icosphere(subdivisions=subdivisions, radius=radius), centre)],
                    'sphere')
 
@@ -66,7 +66,7 @@ def sphere_over_plane(a=0.3, h=0.6, half_size=3.0, thickness=0.05, subdivisions=
     A point on the plane at horizontal distance d from the foot of the centre has
     V = 1 - a^2 h / (h^2 + d^2)^(3/2) (see :func:`sphere_over_plane_visibility`).
     """
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     slab = _at(tc.box((2 * half_size, thickness, 2 * half_size)), (0.0, -thickness / 2, 0.0))
     ball = _at(tc.icosphere(subdivisions=subdivisions, radius=a), (0.0, h, 0.0))
     return _concat([slab, ball], 'sphere_over_plane')
@@ -81,7 +81,7 @@ def sphere_over_plane_visibility(d, a=0.3, h=0.6):
 def field_scene(count=8, spacing=1.5, seed=0) -> Mesh:
     """A large floor holding count x count objects (spheres, boxes, tori) on a grid: a scene
     much larger than what a close camera sees (:func:`field_camera`)."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     rng = np.random.default_rng(seed)
     half = count * spacing / 2.0
     parts = [_at(tc.box((2 * half + 1.0, 0.1, 2 * half + 1.0)), (0.0, -0.05, 0.0))]
@@ -132,7 +132,7 @@ def room(size=(10.0, 3.0, 10.0), inward=True, ceiling=True, table=True) -> Mesh:
 
     inward: the walls' normals face into the room (False: out, as a box's would). ceiling:
     False leaves the top open. The table is a 2 x 0.1 x 1 top at height 0.75 on four legs."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     sx, sy, sz = size
     shell = tc.box((sx, sy, sz))
     shell.apply_translation((0.0, sy / 2, 0.0))

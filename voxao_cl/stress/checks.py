@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..mesh import import_trimesh
 from .core import Row, row
 
 
@@ -72,7 +73,7 @@ def transformed(mesh, scale, shift):
 
 
 def box_part(size=(1.0, 1.0, 1.0), at=(0.0, 0.0, 0.0)):
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     b = tc.box(size)
     b.apply_translation(at)
     return np.asarray(b.vertices), np.asarray(b.faces)

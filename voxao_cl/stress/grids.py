@@ -7,6 +7,7 @@ import numpy as np
 from ..errors import VoxaoError
 from .checks import (blob_occupancy, device_sums, invariant_row, numpy_sums, runtime_for,
                      surface_receivers)
+from ..mesh import import_trimesh
 from .core import case, expect_error, row
 
 
@@ -93,7 +94,7 @@ def odd_shape_row(rt, shape):
 def largest_grid_rows(rt, full):
     """A flat quad reaches MAX_RESOLUTION and one more is refused; a cube one voxel beyond
     what fits in memory is refused."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     from ..camera import Camera
     from ..mesh import Mesh
     from ..scene import Scene

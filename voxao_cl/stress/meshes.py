@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from .checks import box_part, invariant_row, merge_parts, render_checked, runtime_for
+from ..mesh import import_trimesh
 from .core import case, row, skipped_row
 
 BUNNY = 'stanford-bunny.obj'
@@ -40,7 +41,7 @@ def edited_demo_rows(demo, res, cam, rt):
 
 def odd_meshes():
     """(label, Mesh): non-manifold edges, self-intersecting parts, a single triangle."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     from ..mesh import Mesh
     # non-manifold: a fin on a box edge (three faces on one edge), two boxes sharing an edge
     fin_v = np.array([[0.5, 0.5, -0.5], [0.5, 0.5, 0.5], [1.2, 1.2, 0.5], [1.2, 1.2, -0.5]])
@@ -93,7 +94,7 @@ def bunny_row(mesh_dir, res, px, rt):
 
 def many_triangles_row(res, px, full, rt):
     """A field of icospheres on a floor: 20 k triangles, 1.3 M with ``full``."""
-    import trimesh.creation as tc
+    tc = import_trimesh().creation
     from ..scene import Scene
     sub, copies = (6, 16) if full else (4, 8)
     sph = tc.icosphere(subdivisions=sub, radius=0.4)
