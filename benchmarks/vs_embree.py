@@ -231,8 +231,10 @@ def run_mesh(name, mesh, pool, args, log):
     from voxao_cl.gbuffer import render_gbuffer
     from voxao_cl.metrics import compare
     from voxao_cl.reference import reference_ao
+    from voxao_cl.bvh import TRACE_LEAF_SIZE
     rt = vx.get_runtime()
-    bvh = vx.BVH(mesh)
+    # the ray-traced baselines' BVH: leaves of the size fastest for full-length rays
+    bvh = vx.BVH(mesh, leaf_size=TRACE_LEAF_SIZE)
     cam = vx.Camera.default_for_bounds(mesh.bounds, args.size, args.size)
     radius = 0.1 * bvh.diagonal
     gb = render_gbuffer(bvh, cam, runtime=rt)

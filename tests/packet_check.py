@@ -62,7 +62,7 @@ def hemisphere_rays(rng, normal, rays):
     return np.sqrt(1 - elev ** 2)[..., None] * d + elev[..., None] * normal[:, None]
 
 
-def packet_and_single(runtime, rays, receivers):
+def packet_and_single(runtime, rays, receivers, leaf_size=None):
     """(packet, single): int arrays (receivers * rays,) of the hits of voxao_bvh_any_rays and
     of voxao_bvh_any for the same rays, from points on the surfaces of
     two_spheres_over_a_bumpy_floor (offset 1e-5 diagonals, as the hybrid's) along
@@ -73,7 +73,7 @@ def packet_and_single(runtime, rays, receivers):
     from voxao_cl.runtime import spliced_source
     rng = np.random.default_rng(3)
     mesh = two_spheres_over_a_bumpy_floor(rng)
-    bvh = BVH(mesh)
+    bvh = BVH(mesh) if leaf_size is None else BVH(mesh, leaf_size=leaf_size)
     kern = cl.Kernel(runtime.build(spliced_source('packet_test.cl', source=NEAR_PACKET_KERNEL),
                                    'packet_test.cl', RAYS=rays), 'packet_vs_single')
     faces = rng.integers(0, len(mesh.faces), receivers)

@@ -221,13 +221,13 @@ def test_near_rays_below_their_shared_start_node_hit_as_from_the_root(runtime):
     assert (anywhere[:, 2] > 0).mean() > 0.5  # the descent is shared, not a no-op
 
 
-@pytest.mark.parametrize('rays', [32, 64])
-def test_near_rays_of_a_receiver_in_one_traversal_hit_as_one_by_one(runtime, rays):
+@pytest.mark.parametrize('rays,leaf_size', [(32, None), (64, None), (32, 1), (32, 4)])
+def test_near_rays_of_a_receiver_in_one_traversal_hit_as_one_by_one(runtime, rays, leaf_size):
     """cl/bvh.h voxao_bvh_any_rays (all near rays of a receiver in one traversal, passing over
     what no ray can reach) hits exactly what voxao_bvh_any hits ray by ray, from the root (see
-    packet_check.py for the scene and the rays)."""
+    packet_check.py for the scene and the rays), whatever the BVH's leaves hold."""
     from packet_check import packet_and_single
-    packet, single = packet_and_single(runtime, rays, 1500)
+    packet, single = packet_and_single(runtime, rays, 1500, leaf_size)
     assert 0.02 < single.mean() < 0.9  # hits and misses both
     assert np.array_equal(packet, single)
 

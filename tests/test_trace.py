@@ -121,8 +121,16 @@ def random_rays(mesh, n, seed):
 
 # -- BVH structure ------------------------------------------------------------------------
 @pytest.mark.parametrize('name', sorted(SMALL))
-def test_bvh_invariants_small(name):
-    check_invariants(BVH(SMALL[name]()))
+@pytest.mark.parametrize('leaf_size', [1, 4, LEAF_SIZE])
+def test_bvh_invariants_small(name, leaf_size):
+    bvh = BVH(SMALL[name](), leaf_size=leaf_size)
+    check_invariants(bvh)
+    assert bvh.leaves()[1].max() <= leaf_size
+
+
+def test_bvh_leaf_size_must_be_positive():
+    with pytest.raises(VoxaoError, match='leaf_size must be at least 1'):
+        BVH(SMALL[sorted(SMALL)[0]](), leaf_size=0)
 
 
 def test_bvh_invariants_bunny(bunny_bvh):
@@ -133,7 +141,7 @@ def test_bvh_invariants_bunny(bunny_bvh):
 def check_invariants(bvh):
     n = bvh.triangle_count
     first, count = bvh.leaves()
-    assert (count >= 1).all() and (count <= LEAF_SIZE).all()
+    assert (count >= 1).all() and (count <= bvh.leaf_size).all()
     seen = np.zeros(n, int)
     for f, c in zip(first, count):
         seen[f:f + c] += 1

@@ -37,7 +37,13 @@ from .errors import VoxaoError
 from .constants import BVH_STACK_SIZE, INT_TAG
 from .mesh import as_mesh
 
-LEAF_SIZE = 4
+#: Triangles per leaf at most. 8: the hybrid's near rays test all of a receiver's rays in one
+#: traversal (cl/bvh.h voxao_bvh_any_rays), for which a node costs more than a triangle seen
+#: (near rays 0.90-0.97x against 4 on bunny, teapot, homer and spot, the same hits; the
+#: G-buffer the same). Full-length rays (the reference tracer) are 1-3% faster at
+#: TRACE_LEAF_SIZE, which benchmarks/vs_embree.py gives its ray-traced baseline.
+LEAF_SIZE = 8
+TRACE_LEAF_SIZE = 4
 #: Depth of the private traversal stack in cl/bvh.h; the builder guarantees every root-to-leaf
 #: path has fewer inner nodes than this.
 STACK_SIZE = BVH_STACK_SIZE
@@ -71,7 +77,7 @@ def _range_reduce(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, ufunc) -> 
 
 
 class BVH:
-    """A binary BVH over a mesh, with leaves of at most ``LEAF_SIZE`` triangles.
+    """A binary BVH over a mesh, with leaves of at most ``leaf_size`` triangles.
 
     Host-side arrays (all in the local frame, i.e. world minus ``origin_world``):
 
@@ -84,8 +90,11 @@ class BVH:
     * ``build_ms``: host build time in milliseconds.
     """
 
-    def __init__(self, mesh, name: str = 'mesh'):
+    def __init__(self, mesh, name: str = 'mesh', leaf_size: int = LEAF_SIZE):
         t0 = time.perf_counter()
+        self.leaf_size = int(leaf_size)
+        if self.leaf_size < 1:
+            raise VoxaoError(f'leaf_size must be at least 1, got {leaf_size}')
         mesh = as_mesh(mesh, name=name)
         self.mesh = mesh
         self.bounds_world = mesh.bounds
@@ -136,7 +145,7 @@ class BVH:
             hi = np.stack([split, f_hi], axis=1)
             empty = lo >= hi                                      # only for a 1-triangle root
             size = hi - lo
-            inner = (size > LEAF_SIZE) & ~empty
+            inner = (size > self.leaf_size) & ~empty
             ref = np.where(inner, 0, lo)
             ids = next_id + np.cumsum(inner.ravel()) - 1
             ref = np.where(inner, ids.reshape(m, 2), ref)
