@@ -3,7 +3,8 @@
 Build (Karras 2012 style, vectorised level by level): triangles are sorted by the 30-bit Morton
 code of their centroid (10 bits per axis over the centroid box); a node covering the sorted
 range [lo, hi) splits where the highest differing Morton bit of its range changes (at the
-middle when all codes are equal); ranges of at most ``LEAF_SIZE`` triangles become leaves.
+middle when all codes are equal); ranges of at most ``leaf_size`` (default ``LEAF_SIZE``)
+triangles become leaves.
 
 Precision: vertices are stored relative to ``origin_world`` (float64 centre of the mesh box),
 subtracted in float64 and only then rounded to float32; rays are converted the same way, so
@@ -39,9 +40,10 @@ from .mesh import as_mesh
 
 #: Triangles per leaf at most. 8: the hybrid's near rays test all of a receiver's rays in one
 #: traversal (cl/bvh.h voxao_bvh_any_rays), for which a node costs more than a triangle seen
-#: (near rays 0.90-0.97x against 4 on bunny, teapot, homer and spot, the same hits; the
-#: G-buffer the same). Full-length rays (the reference tracer) are 1-3% faster at
-#: TRACE_LEAF_SIZE, which benchmarks/vs_embree.py gives its ray-traced baseline.
+#: (near rays against 4: median 0.96x on the nine benchmark scenes, the bunny 0.91x, the demo
+#: 1.04x; the same hits, the G-buffer the same). Full-length rays (the reference tracer) are
+#: 1-3% faster at TRACE_LEAF_SIZE, which benchmarks/vs_embree.py gives its ray-traced
+#: baseline.
 LEAF_SIZE = 8
 TRACE_LEAF_SIZE = 4
 #: Depth of the private traversal stack in cl/bvh.h; the builder guarantees every root-to-leaf
