@@ -109,6 +109,8 @@ def test_scene_device_must_be_a_spec_not_an_int():
     (dict(far_field=np.nan), 'finite'), (dict(skip='no'), 'True or False'),
     (dict(element_inset_vox='0.2'), 'number'), (dict(element_inset_vox=0.7), 'from 0 to 0.5'),
     (dict(element_inset_vox=-0.1), 'from 0 to 0.5'),
+    (dict(face_offset_vox=0.75), 'face_offset_vox must be from 0 to 0.5'),
+    (dict(face_offset_vox=-0.5), 'face_offset_vox must be from 0 to 0.5'),
 ])
 def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern):
     with pytest.raises(VoxaoError, match=pattern):

@@ -39,7 +39,8 @@ class AOSettings:
     methods and 0 for the hybrid, whose near field covers the receiver's own voxel band (a
     lifted receiver over-darkens creases, measured). tangent_slab_vox:
     elements closer than this to the lifted receiver's tangent plane are ignored.
-    face_offset_vox: elements sit this far from their voxel centre, on the voxel face.
+    face_offset_vox: elements sit this far from their voxel centre, on the voxel face (0 to
+    0.5).
     element_inset_vox: ... and then this far back along their normal, into the solid, towards
     the true surface (0 to 0.5; default 0.5 for the hybrid, 0 for the voxel methods; see
     :data:`voxao_cl.constants.HYBRID_ELEMENT_INSET_VOX`). The pyramid is built once per value.
@@ -140,10 +141,12 @@ class AOSettings:
                 raise VoxaoError(f'{name} must be finite and at most {MAX_SETTING:g}, got '
                                  f'{value!r}' + (' (0 gives the exact sum)'
                                                  if name == 'far_field' else ''))
-        if not 0.0 <= self.element_inset_vox <= 0.5:  # elements stay within a voxel of
-            # their voxel centres, as the traversal's node tests assume (cl/ao.h)
-            raise VoxaoError(f'element_inset_vox must be from 0 to 0.5 voxels, got '
-                             f'{self.element_inset_vox!r}')
+        # elements stay within a voxel of their voxel centres, as the traversal's node
+        # tests assume (cl/ao.h voxao_node_verdict): on the voxel face, then back by the inset
+        for name in ('face_offset_vox', 'element_inset_vox'):
+            if not 0.0 <= getattr(self, name) <= 0.5:
+                raise VoxaoError(f'{name} must be from 0 to 0.5 voxels, got '
+                                 f'{getattr(self, name)!r}')
         if not 0.0 <= self.element_fold_area <= 1.0:
             raise VoxaoError(f'element_fold_area must be from 0 to 1 voxel faces, got '
                              f'{self.element_fold_area!r}')
