@@ -354,9 +354,12 @@ VOXAO_INLINE int voxao_ray_may_meet(float3 oc, float oc2, float rad2_pad, float 
 
 /* Which of n_rays rays from one origin meet a triangle with 0 < t < tmax (bit j of the result
  * for ray j, n_rays <= 64): one traversal of the tree below root for all of them, where
- * voxao_bvh_any_from would descend once per ray. Every direction must lie in the closed
- * half-space dot(dir, up) >= 0 (a hemisphere of rays around `up`, unit); elevation[j] is
- * dot(dir_j, up) / |dir_j|; reach bounds every ray's segment (tmax |dir| plus rounding).
+ * voxao_bvh_any_from would descend once per ray. Ray j's direction is (dir_x[j], dir_y[j],
+ * dir_z[j]), each in the closed half-space dot(dir, up) >= 0 (a hemisphere of rays around
+ * `up`, unit); elevation[j] is dot(dir_j, up) / |dir_j|; reach bounds every ray's segment
+ * (tmax |dir| plus rounding). Ray j's voxao_make_shear is made when it first meets a
+ * triangle's tests, as most rays never do (near rays 0.94x on the nine benchmark scenes,
+ * the fandisk 0.60x, the teapot 0.88x, against making all of them first; the same hits).
  *
  * Why: from a receiver on the surface most short rays meet nothing (67-99% of the hybrid's
  * receivers on the nine benchmark scenes have no near hit at all), and whether anything can
@@ -369,19 +372,18 @@ VOXAO_INLINE int voxao_ray_may_meet(float3 oc, float oc2, float rad2_pad, float 
  * as voxao_bvh_any_from, so the hits are the same, ray for ray. */
 inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const float4 *tris,
                                 int root, float3 org, float3 up, float below, float reach,
-                                const voxao_ray *rays, const float *elevation, int n_rays,
-                                float tmax) {
+                                const float *dir_x, const float *dir_y, const float *dir_z,
+                                const float *elevation, int n_rays, float tmax) {
     const ulong all_rays = n_rays >= 64 ? ~0ul : ((1ul << n_rays) - 1ul);
     float min_elevation = 1.0f;
     for (int j = 0; j < n_rays; ++j) min_elevation = voxao_minf(min_elevation, elevation[j]);
     min_elevation = voxao_maxf(min_elevation, 0.0f);
-    ulong hit = 0ul;
-    float dir_x[64], dir_y[64], dir_z[64]; /* the directions by coordinate, for the masks */
-    for (int j = 0; j < n_rays; ++j) {
-        dir_x[j] = rays[j].dir.x;
-        dir_y[j] = rays[j].dir.y;
-        dir_z[j] = rays[j].dir.z;
-    }
+    ulong hit = 0ul, sheared = 0ul;
+    /* the shears of the rays tested so far (bits of sheared): the three factors and the
+     * axes kx | ky << 2 | kz << 4 (a byte, not a voxao_ray each: PoCL's launches with large
+     * work-groups ran out of stack with an array of 64 rays written here) */
+    float shear_x[64], shear_y[64], shear_z[64];
+    uchar shear_k[64];
     int stack[VOXAO_BVH_STACK_SIZE];
     int sp = 0;
     stack[sp++] = root;
@@ -440,8 +442,27 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
                     const ulong lowest = open & (~open + 1ul);
                     const int j = (int)popcount(lowest - 1ul);
                     open ^= lowest;
+                    voxao_ray ray;
+                    if (!(sheared & lowest)) { /* a ray's shear when it first meets a triangle */
+                        ray = voxao_make_shear(org, (float3)(dir_x[j], dir_y[j], dir_z[j]));
+                        shear_x[j] = ray.sx;
+                        shear_y[j] = ray.sy;
+                        shear_z[j] = ray.sz;
+                        shear_k[j] = (uchar)(ray.kx | ray.ky << 2 | ray.kz << 4);
+                        sheared |= lowest;
+                    } else {
+                        ray.org = org;
+                        ray.dir = (float3)(dir_x[j], dir_y[j], dir_z[j]);
+                        ray.inv = (float3)(0.0f);
+                        ray.sx = shear_x[j];
+                        ray.sy = shear_y[j];
+                        ray.sz = shear_z[j];
+                        ray.kx = shear_k[j] & 3;
+                        ray.ky = (shear_k[j] >> 2) & 3;
+                        ray.kz = shear_k[j] >> 4;
+                    }
                     float tt = tmax, bu, bv;
-                    if (voxao_tri_hit(&rays[j], v0, v1, v2, 0.0f, &tt, &bu, &bv))
+                    if (voxao_tri_hit(&ray, v0, v1, v2, 0.0f, &tt, &bu, &bv))
                         hit |= 1ul << j;
                 }
             }

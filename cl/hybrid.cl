@@ -137,19 +137,23 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
 #if VOXAO_NEAR_PACKET
     if (all_bins) { /* every ray of the receiver in one traversal (voxao_bvh_any_rays) */
-        voxao_ray rays[VOXAO_NEAR_RAYS];
+        float dir_x[VOXAO_NEAR_RAYS], dir_y[VOXAO_NEAR_RAYS], dir_z[VOXAO_NEAR_RAYS];
         float elevation[VOXAO_NEAR_RAYS];
         for (int q = 0; q < VOXAO_BINS; ++q)
             for (int j = 0; j < VOXAO_NEAR_RAYS_PER_BIN; ++j) {
+                const int i = q * VOXAO_NEAR_RAYS_PER_BIN + j;
                 const float3 d = voxao_near_direction(q, j, ru, rv, n, t, b);
-                rays[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_make_shear(org, d);
-                elevation[q * VOXAO_NEAR_RAYS_PER_BIN + j] = voxao_dot(d, n) / voxao_length(d);
+                dir_x[i] = d.x;
+                dir_y[i] = d.y;
+                dir_z[i] = d.z;
+                elevation[i] = voxao_dot(d, n) / voxao_length(d);
             }
         /* the rays start eps_world above the surface point: half of that is far above the
          * rounding of the coordinates, and the receiver's own triangle lies below it */
         const ulong hit = voxao_bvh_any_rays(nodes, tris, root, org, n, 0.5f * eps_world,
-                                             max(max(reach.x, reach.y), reach.z), rays,
-                                             elevation, VOXAO_NEAR_RAYS, near_world);
+                                             max(max(reach.x, reach.y), reach.z), dir_x,
+                                             dir_y, dir_z, elevation, VOXAO_NEAR_RAYS,
+                                             near_world);
         for (int q = 0; q < VOXAO_BINS; ++q) {
             const ulong bits = (hit >> (q * VOXAO_NEAR_RAYS_PER_BIN)) &
                                (VOXAO_NEAR_RAYS_PER_BIN >= 64 ? ~0ul :

@@ -15,16 +15,17 @@ __kernel void packet_vs_single(__global const float4 *nodes, __global const floa
     const float3 o = org[i].xyz, n = up[i].xyz;
     const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
     const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
-    voxao_ray rays[RAYS];
-    float elevation[RAYS];
+    float dx[RAYS], dy[RAYS], dz[RAYS], elevation[RAYS];
     for (int j = 0; j < RAYS; ++j) {
         const float3 d = dir[RAYS * i + j].xyz;
-        rays[j] = voxao_make_shear(o, d);
+        dx[j] = d.x;
+        dy[j] = d.y;
+        dz[j] = d.z;
         elevation[j] = dot(d, n) / length(d);
     }
     const ulong hit = voxao_bvh_any_rays(nodes, tris, root, o, n, below,
-                                         max(max(pad.x, pad.y), pad.z), rays, elevation, RAYS,
-                                         reach);
+                                         max(max(pad.x, pad.y), pad.z), dx, dy, dz, elevation,
+                                         RAYS, reach);
     for (int j = 0; j < RAYS; ++j) {
         out[2 * (RAYS * i + j)] = (int)((hit >> j) & 1ul);
         out[2 * (RAYS * i + j) + 1] = voxao_bvh_any(nodes, tris, o, dir[RAYS * i + j].xyz,
