@@ -285,3 +285,22 @@ def test_a_signal_during_the_trimesh_import_is_not_swallowed(sig, raised):
     assert done.returncode == 0, done.stderr
     assert done.stdout.split('\n')[:2] == [f'interrupted {raised}', 'path is a module True'], \
         done.stdout
+
+
+def test_signals_held_acts_on_a_held_signal_after_the_block_as_its_handler_would():
+    """files.signals_held notes SIGINT, SIGTERM and SIGHUP in the block and then acts on the
+    first as the handler before it would; the handlers are put back."""
+    from voxao_cl.files import signals_held
+    seen = []
+    before = signal.signal(signal.SIGTERM, lambda signum, frame: seen.append(signum))
+    try:
+        with signals_held():
+            signal.raise_signal(signal.SIGTERM)
+            assert seen == []  # held
+        assert seen == [signal.SIGTERM]
+        with pytest.raises(KeyboardInterrupt):
+            with signals_held():
+                signal.raise_signal(signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGTERM, before)

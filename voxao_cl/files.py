@@ -299,8 +299,12 @@ def signals_held():
         yield
         return
     caught = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
-                for sig in _HELD_SIGNALS}
+    # a handler installed outside Python (getsignal gives None) could not be put back: such
+    # a signal is left as it is
+    previous = {sig: signal.getsignal(sig) for sig in _HELD_SIGNALS}
+    previous = {sig: handler for sig, handler in previous.items() if handler is not None}
+    for sig in previous:
+        signal.signal(sig, lambda signum, frame: caught.append(signum))
     try:
         yield
     finally:
