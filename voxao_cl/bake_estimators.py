@@ -181,9 +181,9 @@ def buried_receivers(grid, points_world, normals_world, reach_vox) -> np.ndarray
 
 
 def _reference_estimator(bvh_or_mesh, radius, samples, seed, device, info):
-    from .bvh import as_bvh
+    from .bvh import TRACE_LEAF_SIZE, as_bvh
     from .reference import reference_points
-    bvh = as_bvh(bvh_or_mesh)
+    bvh = as_bvh(bvh_or_mesh, leaf_size=TRACE_LEAF_SIZE)  # it only traces reference rays
     info.update(samples=int(samples), seed=int(seed), rays=0, max_se=0.0)
 
     def occlusion(points_world, normals_world):

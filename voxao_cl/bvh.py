@@ -42,8 +42,8 @@ from .mesh import as_mesh
 #: traversal (cl/bvh.h voxao_bvh_any_rays), for which a node costs more than a triangle seen
 #: (near rays against 4: median 0.96x on the nine benchmark scenes, the bunny 0.91x, the demo
 #: 1.04x; the same hits, the G-buffer the same). Full-length rays (the reference tracer) are
-#: 1-3% faster at TRACE_LEAF_SIZE, which benchmarks/vs_embree.py gives its ray-traced
-#: baseline.
+#: 1-3% faster at TRACE_LEAF_SIZE: voxao_cl.reference builds its own BVHs so, and
+#: benchmarks/vs_embree.py gives one to its ray-traced baseline.
 LEAF_SIZE = 8
 TRACE_LEAF_SIZE = 4
 #: Depth of the private traversal stack in cl/bvh.h; the builder guarantees every root-to-leaf
@@ -249,9 +249,10 @@ def bounding_radii(tri_vertices) -> np.ndarray:
     return np.maximum(padded, 1e-30).astype(np.float32)
 
 
-def as_bvh(obj, name: str = 'mesh') -> BVH:
-    """A BVH as is, else a BVH built from anything :func:`voxao_cl.mesh.as_mesh` accepts."""
-    return obj if isinstance(obj, BVH) else BVH(obj, name=name)
+def as_bvh(obj, name: str = 'mesh', leaf_size: int = LEAF_SIZE) -> BVH:
+    """A BVH as is, else a BVH built from anything :func:`voxao_cl.mesh.as_mesh` accepts,
+    with leaves of at most ``leaf_size`` triangles."""
+    return obj if isinstance(obj, BVH) else BVH(obj, name=name, leaf_size=leaf_size)
 
 
 TRACE_FILE = 'trace.cl'

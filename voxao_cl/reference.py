@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bvh import as_bvh
+from .bvh import TRACE_LEAF_SIZE, as_bvh
 from .errors import VoxaoError
 
 REFERENCE_FILE = 'reference.cl'
@@ -253,7 +253,7 @@ def reference_points(mesh_or_bvh, points, normals, radius=None, samples=256, tar
     then passes run until the ``se_of`` ('mean' or 'max') standard error over the points is
     at most ``target_se``. ``offset``: eps = offset x diagonal along the normal.
     """
-    bvh = as_bvh(mesh_or_bvh)
+    bvh = as_bvh(mesh_or_bvh, leaf_size=TRACE_LEAF_SIZE)
     samples = _check_samples(samples, target_se)
     p = np.asarray(points, np.float64).reshape(-1, 3)
     nrm = np.asarray(normals, np.float64).reshape(-1, 3)
@@ -316,7 +316,7 @@ def reference_ao(mesh_or_bvh, camera, radius=None, samples=256, target_se=None, 
     A KeyboardInterrupt propagates and no partial result is returned.
     """
     from .gbuffer import render_gbuffer
-    bvh = as_bvh(mesh_or_bvh)
+    bvh = as_bvh(mesh_or_bvh, leaf_size=TRACE_LEAF_SIZE)
     samples = _check_samples(samples, target_se)
     if se_of not in ('mean', 'max'):
         raise VoxaoError(f"se_of must be 'mean' or 'max', got {se_of!r}")
