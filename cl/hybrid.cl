@@ -20,7 +20,8 @@
  *          only fill the part of the bin the near field left open: a direction closed below
  *          r0 adds nothing beyond it.
  * Rays are stratified per bin with a per-pixel Cranley-Patterson rotation from a hash of the
- * pixel index and the seed: deterministic per pixel, independent of the batching.
+ * pixel index and the seed, interleaved across the pixels of an image (voxao_near_rotation):
+ * deterministic per pixel, independent of the batching.
  */
 #include "bvh.h"
 #include "ao.h"
@@ -33,6 +34,9 @@
 #endif
 
 #define VOXAO_GOLDEN 0.61803398875f
+#ifndef VOXAO_NEAR_INTERLEAVE
+#define VOXAO_NEAR_INTERLEAVE 1
+#endif
 
 /* sin and cos of phi in [-pi, pi], to about 1e-7: the quadrant, then Taylor polynomials on
  * [-pi/4, pi/4] (their first omitted terms are below 3e-8 there). Why not sin and cos: the
@@ -85,6 +89,29 @@ VOXAO_INLINE float3 voxao_near_direction(int q, int j, float ru, float rv, float
     return voxao_bin_direction(q, u, v, n, t, b);
 }
 
+/* The rotation (ru, rv) in [0, 1)^2 of the rays of the receiver at `pixel`. Points
+ * (pattern_width 0) take a hash of the index and the seed. The pixels of an image
+ * (pattern_width: its width) are interleaved over VOXAO_NEAR_INTERLEAVE^2 cells, as wide as
+ * the denoise's window (voxao_cl/hybrid.py): pixel (x, y) takes the cell
+ * (x mod w, (x + y) mod w) of a w x w grid, jittered inside it by the same hash. Why: any
+ * w x w block of pixels holds each cell once, so the window the denoise averages holds, for
+ * every bin, rays stratified across the bin, where independent rotations leave it w^2 random
+ * ones. Each pixel's rotation is still uniform on its own. */
+VOXAO_INLINE void voxao_near_rotation(int pixel, int pattern_width, uint seed, float *ru,
+                                      float *rv) {
+    const uint h = voxao_hash((uint)pixel ^ voxao_hash(seed + 0x9e3779b9u));
+    float u = voxao_hash_unit(h), v = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
+#if VOXAO_NEAR_INTERLEAVE > 1
+    if (pattern_width > 0) {
+        const int x = pixel % pattern_width, y = pixel / pattern_width;
+        u = ((float)(x % VOXAO_NEAR_INTERLEAVE) + u) * (1.0f / VOXAO_NEAR_INTERLEAVE);
+        v = ((float)((x + y) % VOXAO_NEAR_INTERLEAVE) + v) * (1.0f / VOXAO_NEAR_INTERLEAVE);
+    }
+#endif
+    *ru = u;
+    *rv = v;
+}
+
 /* All rays of a receiver in one traversal (the CPU launch, one item per receiver) when they
  * fit the 64 bits of voxao_bvh_any_rays; 0 keeps one traversal per ray (the host builds GPU
  * launches so, where the array of rays would only cost private memory, and measurements). */
@@ -100,10 +127,11 @@ VOXAO_INLINE float3 voxao_near_direction(int q, int j, float ru, float rv, float
 /* Near field, one work-item per receiver k (launched (n, 1): every bin, the default) or per
  * (receiver k, bin q) (launched (n, bins)): VOXAO_NEAR_RAYS_PER_BIN rays of length
  * near_world from the true surface point (BVH local frame: grid_local.xyz + grid_local.w *
- * pos_voxel, offset eps_world along n), stratified in the bin; writes the hits to
- * near_hits[k * bins + q]. A kernel of its own, apart from the far-field sum: PoCL
- * vectorises the short loop of rays well and the long pyramid walk badly, and together they
- * ran several times slower than apart. */
+ * pos_voxel, offset eps_world along n), stratified in the bin and rotated as
+ * voxao_near_rotation of pixel_list[k] (pattern_width: the image's width, 0 for points);
+ * writes the hits to near_hits[k * bins + q]. A kernel of its own, apart from the far-field
+ * sum: PoCL vectorises the short loop of rays well and the long pyramid walk badly, and
+ * together they ran several times slower than apart. */
 #ifndef VOXAO_NEAR_START_NODE
 #define VOXAO_NEAR_START_NODE 1
 #endif
@@ -112,7 +140,7 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                               __global const float4 *tris, __global const int *pixel_list,
                               const float4 grid_local, const float near_world,
                               const float eps_world, const uint seed,
-                              __global uchar *near_hits) {
+                              const int pattern_width, __global uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     /* launched (n, bins): this item's bin; launched (n, 1): every bin of receiver k, so its
@@ -133,8 +161,8 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     /* one item per bin: each ray would repeat the descent (measured slower on PoCL) */
     const int root = VOXAO_NEAR_START_NODE && all_bins ?
                      voxao_bvh_start_node(nodes, org - reach, org + reach) : 0;
-    const uint h = voxao_hash((uint)pixel_list[k] ^ voxao_hash(seed + 0x9e3779b9u));
-    const float ru = voxao_hash_unit(h), rv = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
+    float ru, rv;
+    voxao_near_rotation(pixel_list[k], pattern_width, seed, &ru, &rv);
 #if VOXAO_NEAR_PACKET
     if (all_bins) { /* every ray of the receiver in one traversal (voxao_bvh_any_rays) */
         float dir_x[VOXAO_NEAR_RAYS], dir_y[VOXAO_NEAR_RAYS], dir_z[VOXAO_NEAR_RAYS];

@@ -281,3 +281,85 @@ def test_far_field_in_lanes_sums_as_one_at_a_time(runtime, method, lanes):
     assert work_one[1] > 0 and work_one[3] > 0
     assert 0.05 < float(np.mean(one > 0.01)) < 0.95  # occluded and open receivers both
     assert np.array_equal(one, lanes_on)  # the same terms in the same order, bit for bit
+
+
+ROTATION_KERNEL = r'''
+#include "hybrid.cl"
+__kernel void rotations(const int n, const int pattern_width, const uint seed,
+                        __global float2 *out) {
+    const int k = get_global_id(0);
+    if (k >= n) return;
+    float ru, rv;
+    voxao_near_rotation(k, pattern_width, seed, &ru, &rv);
+    out[k] = (float2)(ru, rv);
+}
+'''
+
+
+def _near_rotations(runtime, scene, n, pattern_width, seed=0, **settings):
+    """cl/hybrid.cl voxao_near_rotation of pixels 0..n-1, (n, 2) float32 (ru, rv), built with
+    the defines of the scene's hybrid estimator with ``settings``."""
+    import pyopencl as cl
+    import pyopencl.array as cla
+    from voxao_cl.runtime import spliced_source
+    defines = scene.with_settings(**settings)._defines(64)
+    prg = runtime.build(spliced_source('rotation_test.cl', source=ROTATION_KERNEL),
+                        'rotation_test.cl', **defines)
+    out = cla.empty(runtime.queue, 2 * n, np.float32)
+    cl.Kernel(prg, 'rotations')(runtime.queue, (n,), None, np.int32(n), np.int32(pattern_width),
+                                np.uint32(seed), out.data)
+    return out.get().reshape(n, 2)
+
+
+@pytest.mark.parametrize('denoise_px', [1, 2])
+def test_near_rotations_interleave_over_the_denoise_window(runtime, denoise_px):
+    """The pixels of an image take their near rays' rotations in a w x w grid of cells, w the
+    denoise's window (2 denoise_px + 1): every w x w block of pixels holds every cell once,
+    each jittered inside its cell by the hash that points (pattern width 0) take whole."""
+    scene = Scene(sphere(0.5), resolution=32, device=runtime)
+    width, height, w = 23, 17, 2 * denoise_px + 1
+    assert scene.with_settings(denoise_px=denoise_px).near_interleave() == w
+    image = _near_rotations(runtime, scene, width * height, width, denoise_px=denoise_px)
+    points = _near_rotations(runtime, scene, width * height, 0, denoise_px=denoise_px)
+    assert ((image >= 0.0) & (image < 1.0)).all() and ((points >= 0.0) & (points < 1.0)).all()
+    cells = np.floor(image * w).astype(int)
+    np.testing.assert_allclose(image * w - cells, points, atol=1e-5)  # the same jitter
+    cell_id = (cells[:, 0] * w + cells[:, 1]).reshape(height, width)
+    for y in range(height - w + 1):
+        for x in range(width - w + 1):
+            assert len(np.unique(cell_id[y:y + w, x:x + w])) == w * w, (x, y)
+    # a point is not interleaved, and the seed moves every rotation
+    assert len(np.unique(np.floor(points[:w * w] * w), axis=0)) < w * w
+    other = _near_rotations(runtime, scene, width * height, width, seed=5, denoise_px=denoise_px)
+    assert np.array_equal(np.floor(other * w), cells) and not np.allclose(other, image)
+
+
+# Measured, seeds 0-2, 96x96: RMSE 0.0121, 0.0121, 0.0112 with independent rotations against
+# 0.0106, 0.0102, 0.0096 interleaved (0.85-0.87x); 4 rays per bin, independent: 0.0047.
+def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch):
+    """Under a sphere floating over a plane, with near rays as long as the radius (so the
+    image is the rays and the denoise alone), the interleaved rotations leave a smaller error
+    against the closed form than one independent rotation per pixel, for every seed."""
+    import voxao_cl.hybrid as hybrid
+    a, h = 0.3, 0.45
+    mesh = sphere_over_plane(a, h, half_size=0.8, thickness=0.05, subdivisions=5)
+    cam = Camera((0.0, 1.6, 0.9), (0.0, 0.0, 0.0), fov_deg=40, width=96, height=96)
+    org, dirs = cam.ray_origins().reshape(-1, 3), cam.ray_directions().reshape(-1, 3)
+    on_plane = org + (-org[:, 1] / dirs[:, 1])[:, None] * dirs
+    to_centre = org - (0.0, h, 0.0)
+    b = (to_centre * dirs).sum(1)
+    sees_sphere = b * b - ((to_centre ** 2).sum(1) - (a + 0.01) ** 2) >= 0.0
+    d = np.hypot(on_plane[:, 0], on_plane[:, 2])
+    # within d = 0.35 every point of the sphere lies within R = 1 of the plane point
+    sel = ~sees_sphere & (d > 0.05) & (d < 0.35)
+    exact = sphere_over_plane_visibility(d[sel], a, h)
+    for seed in range(3):
+        errors = []
+        for interleave in (False, True):
+            monkeypatch.setattr(hybrid, 'NEAR_INTERLEAVE', interleave)
+            scene = Scene(mesh, resolution=64, radius=1.0, device=runtime, seed=seed,
+                          near_radius_vox=1e3)
+            assert scene.estimator.near_interleave() == (3 if interleave else 1)
+            v = scene.render(cam).visibility.reshape(-1)[sel]
+            errors.append(float(np.sqrt(np.mean((v - exact) ** 2))))
+        assert errors[1] < 0.93 * errors[0] and max(errors) < 0.02, (seed, errors)

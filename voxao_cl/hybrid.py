@@ -27,6 +27,11 @@ HYBRID_LOCAL_SIZE = 64  # wanted; Runtime.local_size clips it
 #: BVH descent, cl/hybrid.cl: near rays 0.80x, measured), rather than one per receiver and
 #: bin; GPUs keep the 32x wider launch (not measured there)
 NEAR_BINS_PER_ITEM = True
+#: the near rays' rotations of an image's pixels interleaved across the denoise's window
+#: (cl/hybrid.cl voxao_near_rotation: 2 denoise_px + 1 pixels square): nine scenes at
+#: 512x512, mean RMSE 0.0092 -> 0.0091, worst 0.0137 -> 0.0134 (suzanne), at no cost; False
+#: keeps one independent rotation per pixel (measurements)
+NEAR_INTERLEAVE = True
 #: ray origin offset along the normal, times the scene diagonal (as the reference's default)
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
@@ -113,8 +118,14 @@ class HybridEstimator(AOEstimator):
         # arrays of rays would otherwise weigh on every GPU work-item that never uses them)
         d.update(VOXAO_FAR_START=float(far_start),
                  VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
+                 VOXAO_NEAR_INTERLEAVE=self.near_interleave(),
                  VOXAO_NEAR_PACKET=int(self._near_per_item()))
         return d
+
+    def near_interleave(self) -> int:
+        """Width in pixels of the square over which the near rays' rotations of an image are
+        interleaved (cl/hybrid.cl voxao_near_rotation): the denoise's window, 1 = none."""
+        return 2 * int(self.settings.denoise_px) + 1 if NEAR_INTERLEAVE else 1
 
     def _near_per_item(self) -> bool:
         """Does one near-ray work-item trace all the bins of its receiver (CPU devices)?"""
@@ -151,7 +162,8 @@ class HybridEstimator(AOEstimator):
                                 self.pyramid.start_level(self.radius_vox, 1))
         launch_near, launch = self._launchers(
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
-            eye_distance_world, stats)
+            eye_distance_world, stats, int(image_size[0]) if image_size and not own_pixel_list
+            else 0)
         stride = int(self.settings.far_stride)
         if stride > 1 and image_size and not own_pixel_list:
             self._run_sparse(pos_voxel, normal_list, n, pixel_list,
@@ -166,9 +178,10 @@ class HybridEstimator(AOEstimator):
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
 
-    def _launchers(self, buffers, defines, eye_distance_world, stats):
+    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width=0):
         """``(launch_near, launch)`` over receivers [k0, k0 + m) of the device ``buffers``
-        (positions, normals, pixel list, near hits, occlusion, work counters): the near rays
+        (positions, normals, pixel list, near hits, occlusion, work counters; pattern_width:
+        the image's width when the pixel list indexes one, else 0): the near rays
         alone, or the near rays then the far field and combination, chained. Each waits for
         its chunk, adds its kernel times to ``stats`` and returns milliseconds."""
         rt = self.runtime
@@ -192,7 +205,7 @@ class HybridEstimator(AOEstimator):
             per_item = self._near_per_item()  # one item traces all its bins
             return rt.launch(near, (m, 1 if per_item else bins), (near_local, 1), pos, nrm,
                              np.int32(m), nodes, tris, pix, self.grid_local,
-                             np.float32(self.near_world), eps, seed, hits)
+                             np.float32(self.near_world), eps, seed, np.int32(pattern_width), hits)
 
         def launch_near(k0, m):
             e = enqueue_near(k0, m)
