@@ -264,12 +264,18 @@ __kernel void voxao_ao_hybrid(__global const float4 *pos_voxel, __global const f
  * moves across a block by a first-order amount (its nearest elements are a few voxels away),
  * which one anchor per block left in the image; blended, what is left is second order.
  *
- * A receiver borrows only when every anchor with a weight lies on its surface: normals within
+ * A receiver borrows from the anchors that lie on its surface: normals within
  * VOXAO_FAR_SHARE_COS (on the same side of the tangent frame's seam, n.z = 0, so their
  * direction bins match), within VOXAO_FAR_SHARE_PLANE_VOX voxels of the receiver's tangent
- * plane and VOXAO_FAR_SHARE_DIST_VOX of the receiver; and when neither has more than
- * VOXAO_FAR_OWN_HITS near hits (in a crease or contact the far field turns within a pixel).
- * Silhouettes, creases and contacts so keep their own far field. */
+ * plane and VOXAO_FAR_SHARE_DIST_VOX of the receiver, and with no more than
+ * VOXAO_FAR_OWN_HITS near hits (in a crease or contact the far field turns within a pixel);
+ * and only when it has no more than that itself, and those anchors carry at least
+ * VOXAO_FAR_BORROW_SHARE of its bilinear weight. Their weights are then scaled up to sum to 1.
+ * Silhouettes, creases and contacts so keep their own far field, and a receiver beside one
+ * blends the anchors on its own side. Why not all four or nothing: on the nine benchmark
+ * scenes half the receivers that could not borrow had an anchor or two on their surface
+ * (flat-shaded facets, silhouettes); borrowing from them took the far field to 0.76x and the
+ * frame to 0.93x, for a mean RMSE 0.0091 -> 0.0092 (docs/accuracy.md). */
 
 /* receiver_at[pixel_list[k]] = k: the receiver of each pixel (the rest of receiver_at is -1,
  * filled by the host). */
@@ -319,19 +325,32 @@ __kernel void voxao_far_plan(const int n_list, __global const int *pixel_list,
      * 1), and stands in for the corners of weight 0, whose bins may never be written */
     int src[4] = {k, k, k, k};
     const float w[4] = {(1.0f - fx) * (1.0f - fy), fx * (1.0f - fy), (1.0f - fx) * fy, fx * fy};
+    /* the corners that share, and their weight */
+    float w_share[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+    float w_ok = 0.0f;
+    int first = -1, all_share = 1;
     for (int c = 0; c < 4 && borrow; ++c) {
+        if (!(w[c] > 0.0f)) continue;
         const int cx = x0 + (c & 1) * stride, cy = y0 + (c >> 1) * stride;
-        if (!(w[c] > 0.0f)) {
-            src[c] = src[0];
-            continue;
-        }
         const int a = cx < width && cy < height ? receiver_at[cy * width + cx] : -1;
-        borrow = voxao_far_shares(pos_voxel, normal, near_hits, k, a);
-        src[c] = a;
+        if (voxao_far_shares(pos_voxel, normal, near_hits, k, a)) {
+            src[c] = a;
+            w_share[c] = w[c];
+            w_ok += w[c];
+            if (first < 0) first = a;
+        } else {
+            all_share = 0;
+        }
     }
+    borrow = borrow && first >= 0 && (all_share || w_ok >= VOXAO_FAR_BORROW_SHARE);
     if (borrow) {
+        /* a corner that does not share, or of weight 0, repeats the first that shares */
+        for (int c = 0; c < 4; ++c)
+            if (!(w_share[c] > 0.0f)) src[c] = first;
         far_src[k] = (int4)(src[0], src[1], src[2], src[3]);
-        far_weight[k] = (float4)(w[0], w[1], w[2], w[3]);
+        far_weight[k] = all_share ? (float4)(w[0], w[1], w[2], w[3])
+                                  : (float4)(w_share[0], w_share[1], w_share[2], w_share[3]) /
+                                    w_ok;
     } else {
         far_src[k] = (int4)(k);
         far_weight[k] = (float4)(1.0f, 0.0f, 0.0f, 0.0f);

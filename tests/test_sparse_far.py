@@ -1,5 +1,6 @@
 """The hybrid's sparse far field (far_stride) and the device-memory stats of a frame."""
 import numpy as np
+import pytest
 
 from voxao_cl.hybrid import far_sources
 from voxao_cl.scene import Scene
@@ -17,9 +18,14 @@ def test_far_sources_blend_the_four_anchors_on_a_plane():
     pix, pos, nrm, hits = _plane_receivers(6, 5)
     need, src, weight = far_sources(pix, pos, nrm, hits, 6, 5, 2)
     x, y = pix % 6, pix // 6
-    # every anchor sums its own, and the last column, whose right-hand anchors lie off the
-    # image; on a plane, nothing else
-    assert np.array_equal(need, ((x % 2 == 0) & (y % 2 == 0)) | (x == 5))
+    # on a plane only the anchors sum their own; the last column, whose right-hand anchors
+    # lie off the image, blends its left-hand ones (half its weight), or sums its own where
+    # all four must share
+    assert np.array_equal(need, (x % 2 == 0) & (y % 2 == 0))
+    assert np.array_equal(far_sources(pix, pos, nrm, hits, 6, 5, 2, share=1.0)[0],
+                          ((x % 2 == 0) & (y % 2 == 0)) | (x == 5))
+    k = 2 * 6 + 5  # (5, 2): the anchor (4, 2) alone
+    assert set(src[k]) == {16} and np.isclose(weight[k].sum(), 1.0)
     assert np.allclose(weight.sum(1), 1.0)
     # receiver (3, 1): halfway between the anchors (2, 0), (4, 0), (2, 2), (4, 2)
     k = 1 * 6 + 3
@@ -27,20 +33,30 @@ def test_far_sources_blend_the_four_anchors_on_a_plane():
     # (2, 1): between (2, 0) and (2, 2) only; the corners of weight 0 repeat corner 0
     k = 1 * 6 + 2
     assert list(src[k]) == [2, 2, 14, 2] and np.allclose(weight[k], [0.5, 0, 0.5, 0])
-    # the blend reproduces a far field linear in the pixel coordinates exactly
+    # between anchors the blend reproduces a far field linear in the pixel coordinates
+    # exactly (the last column takes its left-hand neighbours' value)
     field = 3.0 * x + 5.0 * y
-    assert np.allclose((weight * field[src]).sum(1), field)
+    blended = (weight * field[src]).sum(1)
+    assert np.allclose(blended[x < 5], field[x < 5])
+    assert np.allclose(blended[x == 5], field[x == 5] - 3.0)
 
 
-def test_far_sources_receivers_that_cannot_borrow_sum_their_own():
+def _unlike_receivers():
+    """A 7 x 5 plane of receivers, three unlike their anchors, one anchor in a crease and one
+    background."""
     pix, pos, nrm, hits = _plane_receivers(7, 5)
     nrm[8] = [0.0, 0.6, 0.8]      # (1, 1): another facing (cos 0.8)
     pos[10, 2] = 1.0              # (3, 1): off the anchors' tangent plane (a step)
     pos[22, :2] += 3.0            # (1, 3): far from its anchors (a depth gap)
     hits[20] = 4                  # (6, 2), an anchor in a crease (more than 3 near hits)
     keep = pix != 30              # (2, 4), an anchor, is background
-    pix, pos, nrm, hits = pix[keep], pos[keep], nrm[keep], hits[keep]
-    need, src, weight = far_sources(pix, pos, nrm, hits, 7, 5, 2)
+    return pix[keep], pos[keep], nrm[keep], hits[keep]
+
+
+def test_far_sources_receivers_that_cannot_borrow_sum_their_own():
+    """share=1: a receiver borrows only when every anchor with a weight is like it."""
+    pix, pos, nrm, hits = _unlike_receivers()
+    need, src, weight = far_sources(pix, pos, nrm, hits, 7, 5, 2, share=1.0)
     x, y = pix % 7, pix // 7
     anchors = set(pix[(x % 2 == 0) & (y % 2 == 0)])
     unlike = {8, 10, 22}
@@ -52,6 +68,41 @@ def test_far_sources_receivers_that_cannot_borrow_sum_their_own():
     # (3, 2) blends the anchors (2, 2) and (4, 2)
     k = int(np.flatnonzero(pix == 2 * 7 + 3)[0])
     assert set(pix[src[k]]) == {16, 18} and np.allclose(weight[k], [0.5, 0.5, 0, 0])
+
+
+def test_far_sources_borrow_from_the_anchors_like_them():
+    """The default share (0.5): a receiver beside an unlike anchor blends the others, their
+    weights scaled up to 1, when they carry half its weight or more; the receivers unlike
+    every anchor still sum their own."""
+    from voxao_cl.constants import FAR_BORROW_SHARE
+    assert FAR_BORROW_SHARE == 0.5
+    pix, pos, nrm, hits = _unlike_receivers()
+    need, src, weight = far_sources(pix, pos, nrm, hits, 7, 5, 2)
+    x, y = pix % 7, pix // 7
+    anchors = set(pix[(x % 2 == 0) & (y % 2 == 0)])
+    assert set(pix[need]) == anchors | {8, 10, 22}
+    assert np.allclose(weight.sum(1), 1.0)
+    at = {int(p): int(i) for i, p in enumerate(pix)}
+
+    def blend(p):  # {anchor pixel: weight} of pixel p
+        k = at[p]
+        out = {}
+        for s_, w in zip(src[k], weight[k]):
+            out[int(pix[s_])] = out.get(int(pix[s_]), 0.0) + float(w)
+        return {a: w for a, w in out.items() if w > 0}
+    # (5, 1): the anchors (4, 0), (6, 0), (4, 2); the crease's (6, 2) left out
+    assert blend(12) == pytest.approx({4: 1 / 3, 6: 1 / 3, 18: 1 / 3})
+    # (6, 1): halfway between (6, 0) and the crease's (6, 2): (6, 0) alone
+    assert blend(13) == pytest.approx({6: 1.0})
+    # (2, 3), beside the background anchor (2, 4): (2, 2) alone; (3, 3): three anchors
+    assert blend(23) == pytest.approx({16: 1.0})
+    assert blend(24) == pytest.approx({16: 1 / 3, 18: 1 / 3, 32: 1 / 3})
+    # a blend of like anchors only, and the corners left out repeat one of them
+    for k in np.flatnonzero(~need):
+        assert set(pix[src[k]]) <= anchors - {20, 30}
+    # a share above the like anchors' weight: (5, 1) sums its own again
+    need_more, _, _ = far_sources(pix, pos, nrm, hits, 7, 5, 2, share=0.8)
+    assert need_more[at[12]] and need_more[at[24]] and not need_more[at[11]]
 
 
 def test_far_sources_in_any_list_order():

@@ -69,6 +69,12 @@ FAR_SHARE_DIST_VOX = 1.5
 #: ... and neither has more than this many near hits (of its bins x near_rays rays): in a crease
 #: or a contact the far field turns within a pixel (the demo's creases came out bright).
 FAR_OWN_HITS = 3
+#: A receiver borrows from the anchors that pass these tests when they carry at least this share
+#: of its bilinear weight (their weights scaled up to sum to 1); else it sums its own. Nine
+#: scenes at 512x512 side by side: far field 0.76x, frame 0.93x, mean RMSE 0.0091 -> 0.0092,
+#: worst unchanged (suzanne 0.0134), the largest rise +2.1% (spot); 0.2 gave far field 0.73x
+#: for +2.5%; 1.0 is all four or nothing (docs/accuracy.md).
+FAR_BORROW_SHARE = 0.5
 
 # -- the receiver lift of the voxel estimators (cl/ao.h voxao_receiver, numpy_ref) ---------------
 #: Default lift along n, out of the receiver's own band of elements (binned and formfactor).
@@ -137,6 +143,7 @@ def kernel_defines() -> dict:
         'VOXAO_INT_TAG': INT_TAG,
         'VOXAO_FAR_SHARE_COS': FAR_SHARE_COS, 'VOXAO_FAR_SHARE_PLANE_VOX': FAR_SHARE_PLANE_VOX,
         'VOXAO_FAR_SHARE_DIST_VOX': FAR_SHARE_DIST_VOX, 'VOXAO_FAR_OWN_HITS': FAR_OWN_HITS,
+        'VOXAO_FAR_BORROW_SHARE': FAR_BORROW_SHARE,
         'NOISE_TILE': NOISE_TILE,
     }
     for prefix, ids in (('VOXAO_STORAGE_', STORAGE_IDS), ('VOXAO_DEPTH_', DEPTH_KIND_IDS),

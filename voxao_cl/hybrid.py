@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import (FAR_OWN_HITS, FAR_SHARE_COS, FAR_SHARE_DIST_VOX, FAR_SHARE_PLANE_VOX,
-                        HYBRID_AGGREGATE_FILL)
+from .constants import (FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS, FAR_SHARE_DIST_VOX,
+                        FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL)
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import denoise_device
 from .runtime import event_ms
@@ -38,7 +38,8 @@ NEAR_OFFSET = 1e-5
 NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
 
 
-def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride):
+def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
+                share=FAR_BORROW_SHARE):
     """The sparse far field's plan in numpy, as cl/hybrid.cl voxao_far_plan makes it on the
     device (its reference in the tests): (need (n,) bool: is receiver k's own far field
     summed?, src (n, 4) int64 receiver indices, weight (n, 4) float64), so that receiver k's
@@ -46,9 +47,10 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride):
 
     pixels (n,) pixel indices of a width x height image; pos_voxel, normals (n, 3);
     near_total (n,) near hits per receiver. The anchors (every stride-th pixel of every
-    stride-th row) sum their own; a receiver between them borrows the bilinear blend of the
-    (up to) four around it when each one with a weight is like it (:func:`_shares`), else it
-    sums its own. See cl/hybrid.cl for why."""
+    stride-th row) sum their own; a receiver between them blends the (up to) four around it
+    bilinearly, from those that are like it (:func:`_shares`) when they carry at least
+    ``share`` of the weight (scaled up to 1; ``share=1``: only when all are), else it sums
+    its own. See cl/hybrid.cl for why."""
     n = len(pixels)
     pixels = np.asarray(pixels, np.int64)
     x, y = pixels % width, pixels // width
@@ -60,15 +62,21 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride):
     quiet = np.asarray(near_total) <= FAR_OWN_HITS
     borrow = ~((x == x0) & (y == y0)) & quiet & np.isfinite(pos_voxel).all(1) & \
         np.isfinite(normals).all(1)
-    src = np.tile(k[:, None], (1, 4))
     weight = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
+    anchor, ok = np.zeros((n, 4), np.int64), np.zeros((n, 4), bool)
     for c in range(4):
         cx, cy = x0 + (c & 1) * stride, y0 + (c >> 1) * stride
         inside = (cx < width) & (cy < height)
-        a = receiver_at[np.where(inside, cy * width + cx, width * height)]
-        used = weight[:, c] > 0
-        borrow &= ~used | (_shares(pos_voxel, normals, k, a) & quiet[np.maximum(a, 0)])
-        src[:, c] = np.where(used, a, src[:, 0])  # corner 0 always has a weight
+        anchor[:, c] = receiver_at[np.where(inside, cy * width + cx, width * height)]
+        ok[:, c] = (weight[:, c] > 0) & _shares(pos_voxel, normals, k, anchor[:, c]) & \
+            quiet[np.maximum(anchor[:, c], 0)]
+    all_share = (ok | ~(weight > 0)).all(1)
+    w_ok = np.where(ok, weight, 0.0).sum(1)
+    borrow &= ok.any(1) & (all_share | (w_ok >= share))
+    first = anchor[k, np.argmax(ok, axis=1)]  # corners not sharing repeat the first that does
+    src = np.where(ok, anchor, first[:, None])
+    weight = np.where(all_share[:, None], weight,
+                      np.where(ok, weight, 0.0) / np.maximum(w_ok, 1e-30)[:, None])
     src[~borrow] = k[~borrow, None]
     weight[~borrow] = [1.0, 0.0, 0.0, 0.0]
     return ~borrow, src, weight
