@@ -71,11 +71,13 @@ class AOSettings:
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
     far_stride: the hybrid's sparse far field in images: summed for the receivers on every
     far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
-    others blend the bins of the four around them (1 = every pixel; the default
+    others blend the bins of those of the four around them on their surface
+    (:data:`voxao_cl.constants.FAR_BORROW_SHARE`; 1 = every pixel; the default
     :data:`voxao_cl.constants.HYBRID_FAR_STRIDE`, 2, halves the far-field time for a 2%
     higher mean RMSE on the nine benchmark scenes; see cl/hybrid.cl voxao_far_plan). Points
     (``occlusion_at``) always sum their own.
-    seed: the hybrid's per-pixel sample rotation. The hybrid always walks the pyramid (its
+    seed: the hybrid's per-pixel sample rotation (interleaved across the denoise's window in
+    images, see cl/hybrid.cl voxao_near_rotation). The hybrid always walks the pyramid (its
     empty-space skipping is exact); ``skip=False`` turns its far-field aggregates off.
     """
 
