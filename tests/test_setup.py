@@ -102,3 +102,32 @@ def test_face_order_matches_its_first_form():
     for a, b in zip(new, old):
         assert np.array_equal(a, b)
     assert (~new[0]).sum() >= 500 and new[1].sum() > 0 and (~new[2]).sum() > 0
+
+
+def test_bvh_built_beside_the_voxelizer(runtime, monkeypatch):
+    """Scene builds its BVH on a thread while the device voxelizes: the same BVH as one built
+    alone, the same grid, and an error of the build reaches the caller as itself (the
+    view-limited scene, which needs the BVH first, too)."""
+    import voxao_cl.bvh as bvh_module
+    from voxao_cl.bvh import BVH
+    from voxao_cl.errors import VoxaoError
+    from voxao_cl.scene import Scene
+    from voxao_cl.shapes import sphere_over_plane
+    mesh = sphere_over_plane(0.3, 0.35, half_size=0.8)
+    scene = Scene(mesh, resolution=32, device=runtime)
+    alone = BVH(mesh)
+    assert np.array_equal(scene.bvh.child_bounds, alone.child_bounds)
+    assert np.array_equal(scene.bvh.tri_order, alone.tri_order)
+    grid = voxelize(mesh, 32, runtime=runtime, keep_surface=True)
+    assert np.array_equal(scene.grid.occupancy, grid.occupancy)
+    assert scene.setup_stats['bvh_build_ms'] >= scene.bvh.build_ms > 0
+    view = scene.default_camera(24, 24)
+    limited = Scene(mesh, resolution=32, device=runtime, view=view)
+    assert limited.setup_stats['view_limited']
+
+    def broken(self, *a, **k):
+        raise VoxaoError('mesh: the BVH build failed (test)')
+    monkeypatch.setattr(bvh_module.BVH, '__init__', broken)
+    for kw in ({}, {'view': view}):
+        with pytest.raises(VoxaoError, match='the BVH build failed'):
+            Scene(mesh, resolution=32, device=runtime, **kw)

@@ -9,6 +9,7 @@ A new camera costs only the per-pixel work (G-buffer, compaction, unprojection, 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -64,30 +65,36 @@ class Scene:
         check_memory(grid_for_bounds(self.bounds_world, resolution)[2], solid,
                      len(self.mesh.faces) + (0 if casts is None else int(casts.sum())),
                      self.runtime, elements=True, pyramid=self.settings.skip)
-        t0 = time.perf_counter()
-        self.bvh = BVH(self.mesh)
-        t1 = time.perf_counter()
-        # The grid covers the whole mesh, so no occluder lies outside it: no margin is needed
-        # beyond the one-voxel border central differences read. A view-limited grid covers
-        # what the given cameras see, grown by the AO radius.
-        region = None if view is None else self.view_region(view, resolution)
         if fill not in FILLS:
             raise VoxaoError(f'unknown fill {fill!r}; use one of {", ".join(FILLS)}')
         self.fill = 'surface' if solid is False else fill
         self._storage = storage
-        # fill 'auto' tells fill from surface when a view sees into the fill: the voxelizer's
-        # own surface pass gives the shell, read back before the fill
-        self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
-                             runtime=self.runtime, region=region, casts=casts,
-                             keep_surface=self.fill == 'auto')
+        # The BVH (numpy, on the host) is built on a thread while the device voxelizes:
+        # the bunny's 80 ms build then hides behind the voxelizer, setup about 70 ms
+        # shorter on this machine's 2 cores (both together 230 -> 155 ms). A view-limited
+        # grid needs the BVH first: it covers what the given cameras see, grown by the AO
+        # radius. The whole-mesh grid needs no margin beyond the one-voxel border central
+        # differences read, as no occluder lies outside it.
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            building = pool.submit(BVH, self.mesh)
+            region = None if view is None else self.view_region(view, resolution,
+                                                                bvh=building.result())
+            t1 = time.perf_counter()
+            # fill 'auto' tells fill from surface when a view sees into the fill: the
+            # voxelizer's own surface pass gives the shell, read back before the fill
+            self.grid = voxelize(self.mesh, resolution, solid=self.fill != 'surface',
+                                 runtime=self.runtime, region=region, casts=casts,
+                                 keep_surface=self.fill == 'auto')
+            voxelize_ms = 1e3 * (time.perf_counter() - t1)
+            self.bvh = building.result()
         self._surface = self.grid.surface
-        voxelize_ms = 1e3 * (time.perf_counter() - t1)
         t2 = time.perf_counter()
         # what the estimators trace (the hybrid's near rays, its elements' normals): the
         # casting faces only; the G-buffer's BVH keeps every face, receive-only ones are seen
         self.casting_bvh = self.bvh if casts is None else BVH(Mesh(
             self.mesh.vertices, self.mesh.faces[casts], name=f'{self.mesh.name} (casting)'))
-        bvh_ms = 1e3 * (t1 - t0 + time.perf_counter() - t2)
+        # the builds' own time (the first overlaps the voxelizer)
+        bvh_ms = self.bvh.build_ms + 1e3 * (time.perf_counter() - t2)
         t2 = time.perf_counter()
         self.volume = self._gradient_volume(storage)
         t3 = time.perf_counter()
@@ -113,14 +120,16 @@ class Scene:
         if self.settings.skip:
             self.setup_stats.update(self.volume.pyramid.stats)
 
-    def view_region(self, view, resolution) -> np.ndarray:
+    def view_region(self, view, resolution, bvh=None) -> np.ndarray:
         """The world box (2, 3) that can influence the pixels of ``view`` (a Camera or a list):
-        the visible surface points grown by the AO radius plus the receivers' lift."""
+        the visible surface points grown by the AO radius plus the receivers' lift (seen
+        through ``bvh``, default the scene's)."""
         from .gbuffer import render_gbuffer
+        bvh = self.bvh if bvh is None else bvh
         cameras = [view] if isinstance(view, Camera) else list(view)
         points = []
         for cam in cameras:
-            gbuf = render_gbuffer(self.bvh, cam, runtime=self.runtime)
+            gbuf = render_gbuffer(bvh, cam, runtime=self.runtime)
             points.append(gbuf.pos_world[gbuf.mask])
         points = np.concatenate(points)
         from .voxels import grid_for_bounds
