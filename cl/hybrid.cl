@@ -322,7 +322,8 @@ __kernel void voxao_far_plan(const int n_list, __global const int *pixel_list,
     int borrow = !anchor && voxao_near_total(near_hits, k) <= VOXAO_FAR_OWN_HITS &&
                  all(isfinite(pos_voxel[k].xyz)) && all(isfinite(normal[k].xyz));
     /* corner c at (x0, y0) + stride (c & 1, c >> 1); corner 0 always has a weight (fx, fy <
-     * 1), and stands in for the corners of weight 0, whose bins may never be written */
+     * 1). The first corner that shares stands in for the others, whose bins may never be
+     * written (a corner of weight 0 may lie off the image or on the background) */
     int src[4] = {k, k, k, k};
     const float w[4] = {(1.0f - fx) * (1.0f - fy), fx * (1.0f - fy), (1.0f - fx) * fy, fx * fy};
     /* the corners that share, and their weight */

@@ -168,12 +168,12 @@ class HybridEstimator(AOEstimator):
             pixel_list.nbytes if own_pixel_list else 0)
         defines = self._defines(HYBRID_LOCAL_SIZE,
                                 self.pyramid.start_level(self.radius_vox, 1))
+        in_image = bool(image_size) and not own_pixel_list  # the pixel list indexes an image
         launch_near, launch = self._launchers(
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
-            eye_distance_world, stats, int(image_size[0]) if image_size and not own_pixel_list
-            else 0)
+            eye_distance_world, stats, int(image_size[0]) if in_image else 0)
         stride = int(self.settings.far_stride)
-        if stride > 1 and image_size and not own_pixel_list:
+        if stride > 1 and in_image:
             self._run_sparse(pos_voxel, normal_list, n, pixel_list,
                              tuple(int(v) for v in image_size), stride, occlusion, work, stats,
                              launch_near, near_hits, defines)

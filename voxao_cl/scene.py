@@ -70,11 +70,11 @@ class Scene:
         self.fill = 'surface' if solid is False else fill
         self._storage = storage
         # The BVH (numpy, on the host) is built on a thread while the device voxelizes:
-        # the bunny's 80 ms build then hides behind the voxelizer, setup about 70 ms
-        # shorter on this machine's 2 cores (both together 230 -> 155 ms). A view-limited
-        # grid needs the BVH first: it covers what the given cameras see, grown by the AO
-        # radius. The whole-mesh grid needs no margin beyond the one-voxel border central
-        # differences read, as no occluder lies outside it.
+        # on this machine's 2 cores the bunny's setup went 281 -> 239 ms
+        # (benchmarks/results/setup_cost_bvh_thread.json; the two steps alone 230 -> 155
+        # ms). A view-limited grid needs the BVH first: it covers what the given cameras
+        # see, grown by the AO radius. The whole-mesh grid needs no margin beyond the
+        # one-voxel border central differences read, as no occluder lies outside it.
         with ThreadPoolExecutor(max_workers=1) as pool:
             building = pool.submit(BVH, self.mesh)
             region = None if view is None else self.view_region(view, resolution,
