@@ -30,6 +30,9 @@ typedef float3 real3;
 #ifndef VOXAO_DENOISE_RADIUS
 #define VOXAO_DENOISE_RADIUS 1
 #endif
+/* A receiver's pixel that holds no estimate of its own (cl/hybrid.cl's checkerboard): the
+ * denoise fills it from its neighbours. Negative, so no visibility is ever taken for it. */
+#define VOXAO_HOLE (-1.0f)
 
 /* One work-item per receiver: visibility = 1 - clamp(occlusion) at its pixel (the image is
  * filled with NaN first: background). */
@@ -38,7 +41,16 @@ __kernel void voxao_scatter_visibility(__global const int *pixel_list,
                                        __global float *visibility) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
-    visibility[pixel_list[k]] = 1.0f - clamp(occlusion[k], 0.0f, 1.0f);
+    const float occ = occlusion[k];
+#ifdef VOXAO_SCATTER_HOLES
+    /* a receiver with no estimate of its own (NaN: the hybrid's checkerboard leaves it to
+     * the denoise, voxao_denoise): VOXAO_HOLE, no sample and no background */
+    if (isnan(occ)) {
+        visibility[pixel_list[k]] = VOXAO_HOLE;
+        return;
+    }
+#endif
+    visibility[pixel_list[k]] = 1.0f - clamp(occ, 0.0f, 1.0f);
 }
 
 #ifdef VOXAO_NORMAL_POWER  /* the denoise build (voxao_cl/denoise.py gives its constants) */
@@ -87,7 +99,22 @@ inline real voxao_dn_normal_weight(real c) {
 #endif
 }
 
-/* Weight of the neighbour (i2, j2) for the pixel at p with normal n, and its value. */
+/* The geometric weight of the neighbour q = (i2, j2) (inside the image) for the pixel at p
+ * with normal n. */
+inline real voxao_dn_geometry(int i2, int j2, int q, real3 p, real3 n, real sigma,
+                              __global const float *depth, __global const float4 *normal,
+                              float4 right_s, float4 up_s, float4 forward, float near,
+                              float far) {
+    real3 dir2;
+    const real3 p2 = voxao_dn_point(i2, j2, depth[q], right_s, up_s, forward, near, far, &dir2);
+    const real3 n2 = voxao_dn_normal(normal[q], dir2);
+    const real c = clamp(dot(n, n2), (real)0.0, (real)1.0);
+    const real off = dot(p2 - p, n) / sigma;
+    return voxao_dn_normal_weight(c) * exp(-off * off);
+}
+
+/* Weight of the neighbour (i2, j2) for the pixel at p with normal n, and its value: 0 off
+ * the image, on the background (NaN) and on a hole (VOXAO_HOLE: no sample). */
 inline real voxao_dn_weight(int i2, int j2, int width, int height, real3 p, real3 n,
                             real sigma, __global const float *vis, __global const float *depth,
                             __global const float4 *normal, float4 right_s, float4 up_s,
@@ -96,18 +123,31 @@ inline real voxao_dn_weight(int i2, int j2, int width, int height, real3 p, real
     if (i2 < 0 || j2 < 0 || i2 >= width || j2 >= height) return 0.0;
     const int q = j2 * width + i2;
     const float v = vis[q];
-    if (!isfinite(v)) return 0.0;
-    real3 dir2;
-    const real3 p2 = voxao_dn_point(i2, j2, depth[q], right_s, up_s, forward, near, far, &dir2);
-    const real3 n2 = voxao_dn_normal(normal[q], dir2);
-    const real c = clamp(dot(n, n2), (real)0.0, (real)1.0);
-    const real off = dot(p2 - p, n) / sigma;
+    if (!(v >= 0.0f) || !isfinite(v)) return 0.0;
     *value = (real)v;
-    return voxao_dn_normal_weight(c) * exp(-off * off);
+    return voxao_dn_geometry(i2, j2, q, p, n, sigma, depth, normal, right_s, up_s, forward,
+                             near, far);
+}
+
+/* The pixel (i, j)'s surface point relative to the eye, its normal and the width sigma of
+ * its plane weight (fx: focal length in pixels). */
+inline real3 voxao_dn_pixel(int i, int j, __global const float *depth,
+                            __global const float4 *normal, int width, float4 right_s,
+                            float4 up_s, float4 forward, float near, float far, float fx,
+                            real3 *n, real *sigma) {
+    real3 dir;
+    const int pixel = j * width + i;
+    const real3 p = voxao_dn_point(i, j, depth[pixel], right_s, up_s, forward, near, far, &dir);
+    *n = voxao_dn_normal(normal[pixel], dir);
+    const real footprint = forward.w > 0.5f ? (real)1.0 / (real)fx
+                                            : fabs(dot(p, VOXAO_REAL3(forward.xyz))) / (real)fx;
+    *sigma = (real)VOXAO_PLANE_FOOTPRINTS * footprint;
+    return p;
 }
 
 /* One work-item per pixel: the symmetric joint bilateral average of voxao_cl/denoise.py
- * (neighbours at +d and -d share the smaller of their weights). fx: focal length in pixels. */
+ * (neighbours at +d and -d share the smaller of their weights). fx: focal length in pixels.
+ * A hole (VOXAO_HOLE) takes the average of its neighbours alone. */
 __kernel void voxao_denoise(__global const float *vis, __global const float *depth,
                             __global const float4 *normal, const int width, const int height,
                             const float4 right_s, const float4 up_s, const float4 forward,
@@ -121,13 +161,12 @@ __kernel void voxao_denoise(__global const float *vis, __global const float *dep
         out[pixel] = v;
         return;
     }
-    real3 dir;
-    const real3 p = voxao_dn_point(i, j, depth[pixel], right_s, up_s, forward, near, far, &dir);
-    const real3 n = voxao_dn_normal(normal[pixel], dir);
-    const real footprint = forward.w > 0.5f ? (real)1.0 / (real)fx
-                                            : fabs(dot(p, VOXAO_REAL3(forward.xyz))) / (real)fx;
-    const real sigma = (real)VOXAO_PLANE_FOOTPRINTS * footprint;
-    real total = (real)v, weight = 1.0;
+    real3 n;
+    real sigma;
+    const real3 p = voxao_dn_pixel(i, j, depth, normal, width, right_s, up_s, forward, near,
+                                   far, fx, &n, &sigma);
+    const int hole = v < 0.0f;
+    real total = hole ? (real)0.0 : (real)v, weight = hole ? (real)0.0 : (real)1.0;
     const int r = VOXAO_DENOISE_RADIUS;
     for (int dy = 0; dy <= r; ++dy) {
         for (int dx = -r; dx <= r; ++dx) {
@@ -144,7 +183,65 @@ __kernel void voxao_denoise(__global const float *vis, __global const float *dep
             weight += 2.0 * wt;
         }
     }
-    out[pixel] = (float)(total / weight);
+    /* a hole's weight is at least VOXAO_CHECKER_MIN_WEIGHT (voxao_checker_plan traces every
+     * receiver with less), so it is never 0 here */
+    out[pixel] = weight > (real)0.0 ? (float)(total / weight) : NAN;
+}
+
+/* The hybrid's checkerboard (cl/hybrid.cl): which receivers trace near rays. One item per
+ * receiver k (pixel_list[k]; receiver_at: the receiver of each pixel, -1 for none). Those on
+ * the even squares, (i + j) even, always do; one on an odd square only when its neighbours
+ * on the even squares weigh less than VOXAO_CHECKER_MIN_WEIGHT in voxao_denoise (with the
+ * same pair rule and weights), since the denoise then fills it from them. traced[k]: 1 or 0;
+ * *traced_count counts the 1s. */
+#ifndef VOXAO_CHECKER_MIN_WEIGHT
+#define VOXAO_CHECKER_MIN_WEIGHT 0.05f
+#endif
+inline real voxao_dn_even_weight(int i2, int j2, int width, int height, real3 p, real3 n,
+                                 real sigma, __global const int *receiver_at,
+                                 __global const float *depth, __global const float4 *normal,
+                                 float4 right_s, float4 up_s, float4 forward, float near,
+                                 float far) {
+    if (i2 < 0 || j2 < 0 || i2 >= width || j2 >= height || ((i2 + j2) & 1)) return 0.0;
+    const int q = j2 * width + i2;
+    if (receiver_at[q] < 0) return 0.0;
+    return voxao_dn_geometry(i2, j2, q, p, n, sigma, depth, normal, right_s, up_s, forward,
+                             near, far);
+}
+
+__kernel void voxao_checker_plan(__global const int *pixel_list, const int n_list,
+                                 __global const int *receiver_at, __global const float *depth,
+                                 __global const float4 *normal, const int width,
+                                 const int height, const float4 right_s, const float4 up_s,
+                                 const float4 forward, const float near, const float far,
+                                 const float fx, __global uchar *traced,
+                                 volatile __global int *traced_count) {
+    const int k = get_global_id(0);
+    if (k >= n_list) return;
+    const int i = pixel_list[k] % width, j = pixel_list[k] / width;
+    if (((i + j) & 1) == 0) {
+        traced[k] = 1;
+        atomic_inc(traced_count); /* the stats' count (core 32-bit atomics, OpenCL 1.1) */
+        return;
+    }
+    real3 n;
+    real sigma;
+    const real3 p = voxao_dn_pixel(i, j, depth, normal, width, right_s, up_s, forward, near,
+                                   far, fx, &n, &sigma);
+    real weight = 0.0;
+    const int r = VOXAO_DENOISE_RADIUS;
+    for (int dy = 0; dy <= r; ++dy)
+        for (int dx = -r; dx <= r; ++dx) {
+            if (dy == 0 && dx <= 0) continue;
+            weight += 2.0 * fmin(voxao_dn_even_weight(i + dx, j + dy, width, height, p, n,
+                                                      sigma, receiver_at, depth, normal,
+                                                      right_s, up_s, forward, near, far),
+                                 voxao_dn_even_weight(i - dx, j - dy, width, height, p, n,
+                                                      sigma, receiver_at, depth, normal,
+                                                      right_s, up_s, forward, near, far));
+        }
+    traced[k] = !(weight >= (real)VOXAO_CHECKER_MIN_WEIGHT);
+    if (traced[k]) atomic_inc(traced_count);
 }
 #endif
 

@@ -37,6 +37,27 @@
 #ifndef VOXAO_NEAR_INTERLEAVE
 #define VOXAO_NEAR_INTERLEAVE 1
 #endif
+/* The checkerboard (voxao_cl/hybrid.py, NEAR_CHECKER): in an image only the receivers that
+ * voxao_checker_plan (cl/denoise.cl) marks trace near rays (those on the even squares, and
+ * those on the odd squares with no neighbour on their surface there), and only they are
+ * shaded; the denoise fills the others from their neighbours. Why: the denoise already
+ * averages the 3 x 3 pixels around each one, and each receiver shaded costs its near rays and
+ * (unless it borrows) its far field. Their rotations come from 5 cells: the 4 traced pixels
+ * beside a hole and the 5 of a traced pixel's 3 x 3 window each hold distinct cells
+ * (voxao_near_rotation). */
+#ifndef VOXAO_NEAR_CHECKER
+#define VOXAO_NEAR_CHECKER 0
+#endif
+#define VOXAO_CHECKER_CELLS 5
+
+/* Is receiver k a hole of the checkerboard (traced: its plan; never read without it)? */
+inline int voxao_hole(__global const uchar *traced, int k) {
+#if VOXAO_NEAR_CHECKER
+    return !traced[k];
+#else
+    return 0;
+#endif
+}
 
 /* sin and cos of phi in [-pi, pi], to about 1e-7: the quadrant, then Taylor polynomials on
  * [-pi/4, pi/4] (their first omitted terms are below 3e-8 there). Why not sin and cos: the
@@ -101,7 +122,18 @@ VOXAO_INLINE void voxao_near_rotation(int pixel, int pattern_width, uint seed, f
                                       float *rv) {
     const uint h = voxao_hash((uint)pixel ^ voxao_hash(seed + 0x9e3779b9u));
     float u = voxao_hash_unit(h), v = voxao_hash_unit(voxao_hash(h ^ 0x85ebca6bu));
-#if VOXAO_NEAR_INTERLEAVE > 1
+#if VOXAO_NEAR_CHECKER && VOXAO_NEAR_INTERLEAVE > 1
+    if (pattern_width > 0) { /* the checkerboard's pattern */
+        const int x = pixel % pattern_width, y = pixel / pattern_width;
+        /* the squares (x + y even) as a lattice turned by 45 degrees, a = (x + y) / 2,
+         * b = (x - y) / 2 (offset by an even 2^20 to stay positive: it only renumbers the
+         * cells), and cell (a + 2 b) mod 5 of the rank-1 lattice (c, 2 c) / 5 */
+        const int a = (x + y) >> 1, b = (x - y + (1 << 20)) >> 1;
+        const int c = (a + 2 * b) % VOXAO_CHECKER_CELLS;
+        u = ((float)c + u) * (1.0f / VOXAO_CHECKER_CELLS);
+        v = ((float)((2 * c) % VOXAO_CHECKER_CELLS) + v) * (1.0f / VOXAO_CHECKER_CELLS);
+    }
+#elif VOXAO_NEAR_INTERLEAVE > 1
     if (pattern_width > 0) {
         const int x = pixel % pattern_width, y = pixel / pattern_width;
         u = ((float)(x % VOXAO_NEAR_INTERLEAVE) + u) * (1.0f / VOXAO_NEAR_INTERLEAVE);
@@ -140,7 +172,8 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                               __global const float4 *tris, __global const int *pixel_list,
                               const float4 grid_local, const float near_world,
                               const float eps_world, const uint seed,
-                              const int pattern_width, __global uchar *near_hits) {
+                              const int pattern_width, __global const uchar *traced,
+                              __global uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     /* launched (n, bins): this item's bin; launched (n, 1): every bin of receiver k, so its
@@ -148,7 +181,9 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     const int all_bins = get_global_size(1) == 1;
     const int q0 = all_bins ? 0 : (int)get_global_id(1), q1 = all_bins ? VOXAO_BINS : q0 + 1;
     const float3 p = pos_voxel[k].xyz, n = normal[k].xyz;
-    if (!(all(isfinite(p)) && all(isfinite(n)))) {
+    /* traced: the checkerboard's plan in images (VOXAO_NEAR_CHECKER), else not read */
+    if (!(all(isfinite(p)) && all(isfinite(n))) ||
+        (pattern_width > 0 && voxao_hole(traced, k))) {
         for (int q = q0; q < q1; ++q) near_hits[(size_t)k * VOXAO_BINS + q] = 0;
         return;
     }
@@ -291,10 +326,12 @@ inline int voxao_near_total(__global const uchar *near_hits, int k) {
     return total;
 }
 
-/* May receiver k borrow the far bins of receiver a (a < 0: no receiver there)? */
+/* May receiver k borrow the far bins of receiver a (a < 0: no receiver there; a hole of the
+ * checkerboard sums none)? */
 inline int voxao_far_shares(__global const float4 *pos_voxel, __global const float4 *normal,
-                            __global const uchar *near_hits, int k, int a) {
-    if (a < 0) return 0;
+                            __global const uchar *near_hits, __global const uchar *traced,
+                            int k, int a) {
+    if (a < 0 || voxao_hole(traced, a)) return 0;
     const float3 nk = normal[k].xyz, na = normal[a].xyz;
     const float3 d = pos_voxel[k].xyz - pos_voxel[a].xyz;
     return voxao_dot(nk, na) >= VOXAO_FAR_SHARE_COS && (nk.z >= 0.0f) == (na.z >= 0.0f) &&
@@ -311,10 +348,17 @@ __kernel void voxao_far_plan(const int n_list, __global const int *pixel_list,
                              __global const float4 *pos_voxel, __global const float4 *normal,
                              __global const uchar *near_hits, __global const int *receiver_at,
                              const int width, const int height, const int stride,
-                             __global int4 *far_src, __global float4 *far_weight,
-                             __global uchar *far_need, volatile __global int *far_count) {
+                             __global const uchar *traced, __global int4 *far_src,
+                             __global float4 *far_weight, __global uchar *far_need,
+                             volatile __global int *far_count) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
+    if (voxao_hole(traced, k)) { /* not shaded */
+        far_src[k] = (int4)(k);
+        far_weight[k] = (float4)(1.0f, 0.0f, 0.0f, 0.0f);
+        far_need[k] = 0;
+        return;
+    }
     const int px = pixel_list[k] % width, py = pixel_list[k] / width;
     const int x0 = px / stride * stride, y0 = py / stride * stride;
     const float fx = (float)(px - x0) / (float)stride, fy = (float)(py - y0) / (float)stride;
@@ -334,7 +378,7 @@ __kernel void voxao_far_plan(const int n_list, __global const int *pixel_list,
         if (!(w[c] > 0.0f)) continue;
         const int cx = x0 + (c & 1) * stride, cy = y0 + (c >> 1) * stride;
         const int a = cx < width && cy < height ? receiver_at[cy * width + cx] : -1;
-        if (voxao_far_shares(pos_voxel, normal, near_hits, k, a)) {
+        if (voxao_far_shares(pos_voxel, normal, near_hits, traced, k, a)) {
             src[c] = a;
             w_share[c] = w[c];
             w_ok += w[c];
@@ -381,9 +425,14 @@ __kernel void voxao_far_bins(__global const float4 *pos_voxel, __global const fl
 __kernel void voxao_resolve_bins(const int n_list, __global const int4 *far_src,
                                  __global const float4 *far_weight,
                                  __global const float *far_bins,
-                                 __global const uchar *near_hits, __global float *occlusion) {
+                                 __global const uchar *near_hits,
+                                 __global const uchar *traced, __global float *occlusion) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
+    if (voxao_hole(traced, k)) { /* the denoise fills it */
+        occlusion[k] = NAN;
+        return;
+    }
     float far[VOXAO_BINS], near[VOXAO_BINS];
     const int4 src = far_src[k];
     const float4 w = far_weight[k];

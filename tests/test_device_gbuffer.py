@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from voxao_cl import Camera, Scene
-from voxao_cl.denoise import denoise, denoise_device, pixel_footprint
+from voxao_cl.denoise import HOLE, denoise, denoise_device, pixel_footprint
 from voxao_cl.freespace import SEED_BACKOFF_VOX, seed_points
 from voxao_cl.gbuffer import gbuffer_from_depth, render_gbuffer
 from voxao_cl.shapes import demo_scene, room, room_camera
@@ -85,6 +85,70 @@ def test_device_denoise_matches_the_host_reference(demo, radius_px, ortho):
     assert np.isfinite(want).sum() > 100
     np.testing.assert_allclose(got, want, atol=1e-5, equal_nan=True)
     assert np.nanmax(np.abs(got - v)) > 1e-3  # the filter did something
+
+
+@pytest.mark.parametrize('radius_px', [1, 2])
+def test_device_denoise_fills_the_holes_as_the_host_reference(demo, radius_px):
+    """The checkerboard's holes (HOLE) take the average of their neighbours alone, on the
+    device as in numpy; a hole is no sample for its neighbours; the output holds no HOLE."""
+    cam = demo.default_camera(W, H)
+    gb = render_gbuffer(demo.bvh, cam, runtime=demo.runtime)
+    v = _noisy_visibility(gb)
+    jj, ii = np.mgrid[0:H, 0:W]
+    v[((ii + jj) % 2 == 1) & np.isfinite(v)] = HOLE
+    normals = gb.facing_normals()
+    want = denoise(v, gb.pos_world, normals, pixel_footprint(cam, gb.pos_world), radius_px)
+    out, event = denoise_device(demo.runtime, demo.runtime.to_device(v.ravel()), gb, radius_px)
+    got = demo.runtime.to_host(out, wait_for=[event]).reshape(gb.shape)
+    np.testing.assert_allclose(got, want, atol=1e-5, equal_nan=True)
+    holes = v == HOLE
+    filled = holes & np.isfinite(want)
+    assert filled.sum() > 0.8 * holes.sum() and not (got < 0).any()  # (the rest: silhouettes)
+    # a hole on a plane is the mean of its neighbours there; a traced pixel ignores the holes
+    flat = denoise(np.where(holes, HOLE, 0.5).astype(np.float32), gb.pos_world, normals,
+                   pixel_footprint(cam, gb.pos_world), radius_px)
+    np.testing.assert_allclose(flat[np.isfinite(flat)], 0.5, atol=1e-6)
+
+
+def test_device_checker_plan_is_the_numpy_plan(demo):
+    """cl/denoise.cl voxao_checker_plan marks the receivers denoise.checker_traced marks: the
+    even squares, and the odd ones whose even neighbours weigh too little (silhouettes,
+    creases); the rest are holes the denoise fills from their own surface."""
+    from voxao_cl.denoise import checker_plan_device, checker_traced
+    cam = demo.default_camera(W, H)
+    gb = render_gbuffer(demo.bvh, cam, runtime=demo.runtime)
+    rt = demo.runtime
+    pixels = np.flatnonzero(gb.mask).astype(np.int32)
+    receiver_at = np.full(W * H, -1, np.int32)
+    receiver_at[pixels] = np.arange(len(pixels))
+    traced, count, event = checker_plan_device(rt, gb, rt.to_device(pixels), len(pixels),
+                                               rt.to_device(receiver_at), 1)
+    got = rt.to_host(traced, len(pixels), wait_for=[event]).astype(bool)
+    want = checker_traced(pixels, gb.pos_world, gb.facing_normals(),
+                          pixel_footprint(cam, gb.pos_world), 1)
+    assert np.array_equal(got, want) and rt.to_host(count)[0] == want.sum()
+    odd = (pixels % W + pixels // W) % 2 == 1
+    assert got[~odd].all() and 0 < got[odd].sum() < 0.5 * odd.sum()
+
+
+def test_checkerboard_frame_against_every_receiver(demo):
+    """The default frame traces about half its receivers and is close to the frame in which
+    every receiver traces; the background stays NaN and nothing is left a hole."""
+    cam = demo.default_camera(96, 80)
+    checker = demo.render(cam)
+    full = demo.render(cam, demo.with_settings(near_checker=False))
+    s = checker.stats
+    assert s['near_checker'] and not full.stats['near_checker']
+    assert 0.5 * s.pixels_shaded < s['near_traced'] < 0.7 * s.pixels_shaded
+    assert full.stats['near_traced'] == full.stats.pixels_shaded
+    assert s.near_rays == s['near_traced'] * full.stats.near_rays // full.stats.pixels_shaded
+    a, b = checker.visibility, full.visibility
+    assert np.array_equal(np.isfinite(a), np.isfinite(b)) and not (a < 0).any()
+    d = np.abs(a - b)[np.isfinite(a)]
+    assert d.mean() < 0.02, d.mean()
+    # without the denoise nothing fills holes: every receiver traces
+    raw = demo.render(cam, demo.with_settings(denoise_px=0)).stats
+    assert not raw['near_checker'] and raw['near_traced'] == raw.pixels_shaded
 
 
 @pytest.mark.parametrize('kind', ['window', 'linear', 'reverse'])

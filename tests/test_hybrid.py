@@ -296,13 +296,14 @@ __kernel void rotations(const int n, const int pattern_width, const uint seed,
 '''
 
 
-def _near_rotations(runtime, scene, n, pattern_width, seed=0, **settings):
+def _near_rotations(runtime, scene, n, pattern_width, seed=0, checker=False, **settings):
     """cl/hybrid.cl voxao_near_rotation of pixels 0..n-1, (n, 2) float32 (ru, rv), built with
-    the defines of the scene's hybrid estimator with ``settings``."""
+    the defines of the scene's hybrid estimator with ``settings`` (on the checkerboard:
+    ``checker``)."""
     import pyopencl as cl
     import pyopencl.array as cla
     from voxao_cl.runtime import spliced_source
-    defines = scene.with_settings(**settings)._defines(64)
+    defines = scene.with_settings(**settings)._defines(64, checker=checker)
     prg = runtime.build(spliced_source('rotation_test.cl', source=ROTATION_KERNEL),
                         'rotation_test.cl', **defines)
     out = cla.empty(runtime.queue, 2 * n, np.float32)
@@ -334,12 +335,40 @@ def test_near_rotations_interleave_over_the_denoise_window(runtime, denoise_px):
     assert np.array_equal(np.floor(other * w), cells) and not np.allclose(other, image)
 
 
+def test_checker_rotations_stratify_every_window(runtime):
+    """On the checkerboard the traced pixels take their rotations from 5 cells, so that the
+    4 traced pixels beside a hole and the 5 of a traced pixel's 3 x 3 window (itself and its
+    diagonal neighbours) hold distinct cells; each is jittered inside its cell by the hash
+    that points take whole."""
+    scene = Scene(sphere(0.5), resolution=32, device=runtime)
+    width, height, cells_n = 23, 17, 5
+    image = _near_rotations(runtime, scene, width * height, width, checker=True)
+    points = _near_rotations(runtime, scene, width * height, 0, checker=True)
+    assert ((image >= 0.0) & (image < 1.0)).all()
+    cells = np.floor(image * cells_n).astype(int)
+    np.testing.assert_allclose(image * cells_n - cells, points, atol=1e-5)  # the same jitter
+    assert np.array_equal(cells[:, 1], (2 * cells[:, 0]) % cells_n)  # the lattice (c, 2c) / 5
+    cell = cells[:, 0].reshape(height, width)
+    for y in range(1, height - 1):
+        for x in range(1, width - 1):
+            if (x + y) % 2:  # a hole: its four traced neighbours
+                window = [cell[y, x - 1], cell[y, x + 1], cell[y - 1, x], cell[y + 1, x]]
+            else:  # a traced pixel and its diagonal neighbours
+                window = [cell[y, x], cell[y - 1, x - 1], cell[y - 1, x + 1],
+                          cell[y + 1, x - 1], cell[y + 1, x + 1]]
+            assert len(set(window)) == len(window), (x, y, window)
+
+
 # Measured, seeds 0-2, 96x96: RMSE 0.0121, 0.0121, 0.0112 with independent rotations against
 # 0.0106, 0.0102, 0.0096 interleaved (0.85-0.87x); 4 rays per bin, independent: 0.0047.
-def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch):
+# On the checkerboard (half the receivers trace): 0.0179, 0.0167, 0.0162 independent against
+# 0.0129, 0.0134, 0.0142 in its cells (0.72-0.88x).
+@pytest.mark.parametrize('near_checker', [False, True])
+def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, near_checker):
     """Under a sphere floating over a plane, with near rays as long as the radius (so the
-    image is the rays and the denoise alone), the interleaved rotations leave a smaller error
-    against the closed form than one independent rotation per pixel, for every seed."""
+    image is the rays and the denoise alone), the interleaved rotations (the denoise's window,
+    or the checkerboard's cells) leave a smaller error against the closed form than one
+    independent rotation per pixel, for every seed."""
     import voxao_cl.hybrid as hybrid
     a, h = 0.3, 0.45
     mesh = sphere_over_plane(a, h, half_size=0.8, thickness=0.05, subdivisions=5)
@@ -358,8 +387,10 @@ def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch):
         for interleave in (False, True):
             monkeypatch.setattr(hybrid, 'NEAR_INTERLEAVE', interleave)
             scene = Scene(mesh, resolution=64, radius=1.0, device=runtime, seed=seed,
-                          near_radius_vox=1e3)
+                          near_radius_vox=1e3, near_checker=near_checker)
             assert scene.estimator.near_interleave() == (3 if interleave else 1)
-            v = scene.render(cam).visibility.reshape(-1)[sel]
+            result = scene.render(cam)
+            assert result.stats['near_checker'] == near_checker
+            v = result.visibility.reshape(-1)[sel]
             errors.append(float(np.sqrt(np.mean((v - exact) ** 2))))
         assert errors[1] < 0.93 * errors[0] and max(errors) < 0.02, (seed, errors)

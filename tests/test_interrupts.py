@@ -12,15 +12,20 @@ import pytest
 
 
 @pytest.mark.parametrize('skip', [True, False])
-@pytest.mark.parametrize('schedule, far_stride', [('item', 1), ('group', 1), ('item', 2)])
-def test_chunked_ao_equals_one_launch(runtime, monkeypatch, skip, schedule, far_stride):
-    """(schedule is the voxel methods'; the default hybrid reads far_stride: 1 chains the near
-    rays and the far field per chunk, 2 chunks them apart around the sparse plan.)"""
+@pytest.mark.parametrize('schedule, far_stride, checker', [
+    ('item', 1, False), ('group', 1, False), ('item', 2, False), ('item', 1, True),
+    ('item', 2, True)])
+def test_chunked_ao_equals_one_launch(runtime, monkeypatch, skip, schedule, far_stride,
+                                      checker):
+    """(schedule is the voxel methods'; the default hybrid reads far_stride and near_checker:
+    stride 1 without the checkerboard chains the near rays and the far field per chunk, the
+    others chunk them apart around the plans.)"""
     import voxao_cl as vx
     from voxao_cl import ao
     from voxao_cl.shapes import demo_scene
     scene = vx.Scene(demo_scene(), resolution=32, device=runtime, skip=skip,
-                     far_field=2.0 if skip else 0.0, schedule=schedule, far_stride=far_stride)
+                     far_field=2.0 if skip else 0.0, schedule=schedule, far_stride=far_stride,
+                     near_checker=checker)
     cam = scene.default_camera(64, 48)
     monkeypatch.setattr(ao, 'AO_FIRST_CHUNK', 1 << 30)
     one = scene.render(cam)
@@ -28,8 +33,10 @@ def test_chunked_ao_equals_one_launch(runtime, monkeypatch, skip, schedule, far_
     monkeypatch.setattr(ao, 'AO_CHUNK_MS', 1e-3)  # every chunk as small as allowed
     chunked = scene.render(cam)
     # sparse: one near-ray and one far-field launch, then the map, the plan and the blend
-    assert one.stats['ao_launches'] == (1 if far_stride == 1 else 5)
-    assert chunked.stats['ao_launches'] >= (4 if far_stride == 1 else 11)
+    # (and the checkerboard's plan)
+    chained = far_stride == 1 and not checker
+    assert one.stats['ao_launches'] == (1 if chained else 5 + checker)
+    assert chunked.stats['ao_launches'] >= (4 if chained else 11)
     assert np.array_equal(one.visibility, chunked.visibility, equal_nan=True)
     for key in ('voxel_lookups', 'far_terms', 'nodes_skipped_empty', 'nodes_visited'):
         assert one.stats[key] == chunked.stats[key], key

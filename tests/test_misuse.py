@@ -111,6 +111,8 @@ def test_scene_device_must_be_a_spec_not_an_int():
     (dict(element_inset_vox=-0.1), 'from 0 to 0.5'),
     (dict(face_offset_vox=0.75), 'face_offset_vox must be from 0 to 0.5'),
     (dict(face_offset_vox=-0.5), 'face_offset_vox must be from 0 to 0.5'),
+    (dict(near_checker='yes'), 'near_checker must be True or False'),
+    (dict(near_checker=1), 'near_checker must be True or False'),
 ])
 def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern):
     with pytest.raises(VoxaoError, match=pattern):

@@ -126,15 +126,18 @@ def test_device_plan_is_the_numpy_plan(runtime):
     est.far_plan = lambda *a, **k: calls.append((a, own(*a, **k))) or calls[-1][1]
     scene.render(scene.default_camera(160, 120), est)
     assert len(calls) == 1
-    (pos_voxel, normal_list, n, pixel_list, near_hits, size, *_), ((src, w, need, count), _) = \
-        calls[0]
+    (pos_voxel, normal_list, n, pixel_list, near_hits, size, _, _, _, traced), \
+        ((src, w, need, count), _) = calls[0]
     rt, bins = scene.runtime, est.settings.rings * est.settings.sectors
     assert size == (160, 120)
     hits = rt.to_host(near_hits, n * bins).reshape(n, bins).sum(1)
     pix = rt.to_host(pixel_list, n)
     pos = rt.to_host(pos_voxel, 4 * n).reshape(n, 4)[:, :3]
     nrm = rt.to_host(normal_list, 4 * n).reshape(n, 4)[:, :3]
-    need0, src0, w0 = far_sources(pix, pos, nrm, hits, 160, 120, 2)
+    plan = rt.to_host(traced, n).astype(bool)
+    assert 0.45 < plan.mean() < 0.7  # the checkerboard's even squares, and a few odd ones
+    need0, src0, w0 = far_sources(pix, pos, nrm, hits, 160, 120, 2, traced=plan)
+    assert not need0[~plan].any()
     need = rt.to_host(need, n).astype(bool)
     assert 0.2 < need.mean() < 0.8 and (hits > 3).any()  # anchors, borrowers, creases
     assert np.array_equal(need, need0) and rt.to_host(count)[0] == need.sum()
@@ -149,8 +152,9 @@ def test_sparse_far_field_close_to_dense(runtime):
     assert scene.settings.far_stride == 2  # the default
     sparse = scene.render(cam)
     dense = scene.render(cam, scene.with_settings(far_stride=1))
-    assert 0 < sparse.stats['far_receivers'] < sparse.stats['pixels_shaded']
-    assert 'far_receivers' not in dense.stats
+    assert 0 < sparse.stats['far_receivers'] < sparse.stats['near_traced']
+    # every receiver that traces sums its own far field (the checkerboard fills the others)
+    assert dense.stats['far_receivers'] == dense.stats['near_traced']
     a, b = dense.visibility, sparse.visibility
     assert np.array_equal(np.isfinite(a), np.isfinite(b))
     d = np.abs(a - b)[np.isfinite(a)]

@@ -209,14 +209,15 @@ class Frame:
     def far(self):
         return self.gbuffer.depth_far
 
-    def scatter_device(self, occlusion, receivers: Receivers, wait_for=None):
+    def scatter_device(self, occlusion, receivers: Receivers, wait_for=None, holes=False):
         """(H*W device array, event): visibility 1 - clip(occlusion, 0, 1) at the receivers'
         pixels, NaN elsewhere; ``occlusion`` the (n,) device array of a voxel estimator's
-        sums. Enqueued behind ``wait_for``; nothing waits."""
+        sums (with ``holes``, NaN marks a receiver left to the denoise:
+        :data:`voxao_cl.denoise.HOLE`). Enqueued behind ``wait_for``; nothing waits."""
         from .denoise import scatter_device
         cam = self.camera
         return scatter_device(self.runtime, receivers.pixel_list, occlusion, receivers.count,
-                              cam.width * cam.height, wait_for)
+                              cam.width * cam.height, wait_for, holes)
 
     def to_host(self, image, wait_for=None):
         """An H*W device image as the (H, W) float32 host array (the frame's one download)."""

@@ -14,7 +14,7 @@ import numpy as np
 from .constants import (FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS, FAR_SHARE_DIST_VOX,
                         FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL)
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
-from .denoise import denoise_device
+from .denoise import checker_plan_device, denoise_device
 from .runtime import event_ms
 
 try:
@@ -39,7 +39,7 @@ NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
 
 
 def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
-                share=FAR_BORROW_SHARE):
+                share=FAR_BORROW_SHARE, traced=None):
     """The sparse far field's plan in numpy, as cl/hybrid.cl voxao_far_plan makes it on the
     device (its reference in the tests): (need (n,) bool: is receiver k's own far field
     summed?, src (n, 4) int64 receiver indices, weight (n, 4) float64), so that receiver k's
@@ -50,7 +50,9 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
     stride-th row) sum their own; a receiver between them blends the (up to) four around it
     bilinearly, from those that are like it (:func:`_shares`) when they carry at least
     ``share`` of the weight (scaled up to 1; ``share=1``: only when all are), else it sums
-    its own. See cl/hybrid.cl for why."""
+    its own. traced: the checkerboard's (n,) bool plan (None: every receiver traces); a
+    receiver it leaves to the denoise sums nothing and lends nothing. See cl/hybrid.cl for
+    why."""
     n = len(pixels)
     pixels = np.asarray(pixels, np.int64)
     x, y = pixels % width, pixels // width
@@ -59,7 +61,8 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
     x0, y0 = x // stride * stride, y // stride * stride
     fx, fy = (x - x0) / stride, (y - y0) / stride
     k = np.arange(n)
-    quiet = np.asarray(near_total) <= FAR_OWN_HITS
+    traced = np.ones(n, bool) if traced is None else np.asarray(traced, bool)
+    quiet = (np.asarray(near_total) <= FAR_OWN_HITS) & traced  # a hole lends nothing
     borrow = ~((x == x0) & (y == y0)) & quiet & np.isfinite(pos_voxel).all(1) & \
         np.isfinite(normals).all(1)
     weight = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
@@ -79,7 +82,7 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
                       np.where(ok, weight, 0.0) / np.maximum(w_ok, 1e-30)[:, None])
     src[~borrow] = k[~borrow, None]
     weight[~borrow] = [1.0, 0.0, 0.0, 0.0]
-    return ~borrow, src, weight
+    return ~borrow & traced, src, weight
 
 
 def _shares(pos_voxel, normals, k, a):
@@ -115,7 +118,7 @@ class HybridEstimator(AOEstimator):
         """The far-field opening parameter in use (0 = exact, with ``skip=False``)."""
         return float(self.settings.far_field) if self.settings.skip else 0.0
 
-    def _defines(self, local_size, start_level=0):
+    def _defines(self, local_size, start_level=0, checker=False):
         d = super()._defines(local_size, start_level)
         d['VOXAO_FAR_KAPPA'] = self.kappa
         d['VOXAO_AGGREGATE_FILL'] = float(HYBRID_AGGREGATE_FILL)
@@ -126,9 +129,17 @@ class HybridEstimator(AOEstimator):
         # arrays of rays would otherwise weigh on every GPU work-item that never uses them)
         d.update(VOXAO_FAR_START=float(far_start),
                  VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
+                 VOXAO_NEAR_CHECKER=int(checker),
                  VOXAO_NEAR_INTERLEAVE=self.near_interleave(),
                  VOXAO_NEAR_PACKET=int(self._near_per_item()))
         return d
+
+    def checker(self, image_size, gbuffer) -> bool:
+        """Do the near rays of a frame of ``image_size`` with ``gbuffer`` take the
+        checkerboard (cl/hybrid.cl VOXAO_NEAR_CHECKER)? In images whose denoise fills the
+        holes (``denoise_px`` >= 1), when ``settings.near_checker``."""
+        return bool(self.settings.near_checker and self.settings.denoise_px >= 1 and
+                    image_size and gbuffer is not None)
 
     def near_interleave(self) -> int:
         """Width in pixels of the square over which the near rays' rotations of an image are
@@ -144,12 +155,14 @@ class HybridEstimator(AOEstimator):
         return NEAR_OFFSET * self.bvh.diagonal + NEAR_OFFSET_ULPS * eye_distance_world
 
     def run(self, pos_voxel, normal_list, n, pixel_list=None, eye_distance_world=0.0,
-            image_size=None):
+            image_size=None, gbuffer=None):
         """Occlusion sums (n,) float32 (device array) and stats for n receivers on the true
         surface. pixel_list: (n,) int32 device array of pixel indices (the sample keys;
         default 0..n-1). image_size: (width, height) of the image in pixels, when the
         receivers are its pixels: then the far field is summed sparsely
-        (``settings.far_stride``)."""
+        (``settings.far_stride``). gbuffer: the image's :class:`voxao_cl.gbuffer.GBuffer`
+        (device buffers): with it, the near rays take the checkerboard (:meth:`checker`), and
+        the receivers it leaves to the denoise get NaN."""
         rt, queue = self.runtime, self.runtime.queue
         self.check_storage()
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
@@ -166,30 +179,58 @@ class HybridEstimator(AOEstimator):
         near_hits = cla.empty(queue, max(n, 1) * bins, np.uint8)
         stats['device_bytes_ao'] = occlusion.nbytes + work.nbytes + near_hits.nbytes + (
             pixel_list.nbytes if own_pixel_list else 0)
-        defines = self._defines(HYBRID_LOCAL_SIZE,
-                                self.pyramid.start_level(self.radius_vox, 1))
         in_image = bool(image_size) and not own_pixel_list  # the pixel list indexes an image
+        checker = in_image and self.checker(image_size, gbuffer)
+        defines = self._defines(HYBRID_LOCAL_SIZE,
+                                self.pyramid.start_level(self.radius_vox, 1), checker)
+        size = tuple(int(v) for v in image_size) if in_image else None
+        stride = int(self.settings.far_stride)
+        sparse = in_image and (stride > 1 or checker)  # the plan's path (_run_sparse)
+        receiver_at, traced, traced_count = self._image_plans(
+            pixel_list, n, size, defines, gbuffer if checker else None, stats) if sparse \
+            else (None, None, None)
         launch_near, launch = self._launchers(
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
-            eye_distance_world, stats, int(image_size[0]) if in_image else 0)
-        stride = int(self.settings.far_stride)
-        if stride > 1 and in_image:
-            self._run_sparse(pos_voxel, normal_list, n, pixel_list,
-                             tuple(int(v) for v in image_size), stride, occlusion, work, stats,
-                             launch_near, near_hits, defines)
+            eye_distance_world, stats, size[0] if in_image else 0,
+            traced if checker else near_hits)  # near_hits: a buffer the kernel never reads
+        if sparse:
+            self._run_sparse(pos_voxel, normal_list, n, pixel_list, size, stride, occlusion,
+                             work, stats, launch_near, near_hits, defines, receiver_at,
+                             traced if checker else near_hits)
+            stats['ao_launches'] += int(checker)  # and the checkerboard's plan
         else:
             run_in_chunks(rt, n, launch, stats)
         totals = work_totals(rt, work, n)
+        traced_count = int(rt.to_host(traced_count)[0]) if checker else n
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
-                     near_rays=n * bins * int(self.settings.near_rays))
+                     near_rays=traced_count * bins * int(self.settings.near_rays),
+                     near_traced=traced_count, near_checker=checker)
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats
 
-    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width=0):
+    def _image_plans(self, pixel_list, n, image_size, defines, gbuffer, stats):
+        """The plans of an image's receivers before their near rays: ``(receiver_at, traced,
+        traced_count)``, :meth:`receiver_map`'s map and, with ``gbuffer`` (on the
+        checkerboard), cl/denoise.cl voxao_checker_plan's (n,) uint8 plan and (1,) int32
+        count of its traced receivers (else None, None). Adds their kernel milliseconds
+        (``plan_ms``) and bytes to ``stats``."""
+        receiver_at, stats['plan_ms'] = self.receiver_map(pixel_list, n, image_size, defines)
+        stats['device_bytes_ao'] += receiver_at.nbytes
+        if gbuffer is None:
+            return receiver_at, None, None
+        traced, count, event = checker_plan_device(self.runtime, gbuffer, pixel_list, n,
+                                                   receiver_at, self.settings.denoise_px)
+        stats['plan_ms'] += event_ms(event)
+        stats['device_bytes_ao'] += traced.nbytes
+        return receiver_at, traced, count
+
+    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width=0,
+                   traced=None):
         """``(launch_near, launch)`` over receivers [k0, k0 + m) of the device ``buffers``
         (positions, normals, pixel list, near hits, occlusion, work counters; pattern_width:
-        the image's width when the pixel list indexes one, else 0): the near rays
+        the image's width when the pixel list indexes one, else 0; traced: the
+        checkerboard's (n,) uint8 plan, any buffer without it): the near rays
         alone, or the near rays then the far field and combination, chained. Each waits for
         its chunk, adds its kernel times to ``stats`` and returns milliseconds."""
         rt = self.runtime
@@ -210,10 +251,12 @@ class HybridEstimator(AOEstimator):
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
                  (near_hits.data, bins)))
+            plan = sub_region(traced.data, k0, m, 1) if traced is not None else hits
             per_item = self._near_per_item()  # one item traces all its bins
             return rt.launch(near, (m, 1 if per_item else bins), (near_local, 1), pos, nrm,
                              np.int32(m), nodes, tris, pix, self.grid_local,
-                             np.float32(self.near_world), eps, seed, np.int32(pattern_width), hits)
+                             np.float32(self.near_world), eps, seed, np.int32(pattern_width),
+                             plan, hits)
 
         def launch_near(k0, m):
             e = enqueue_near(k0, m)
@@ -235,8 +278,21 @@ class HybridEstimator(AOEstimator):
             return ms_near + ms_far
         return launch_near, launch
 
+    def receiver_map(self, pixel_list, n, image_size, defines):
+        """``(receiver_at, ms)``: the (width * height,) int32 device map of each pixel's
+        receiver (-1: none) for the n receivers at the device ``pixel_list`` of an image of
+        ``image_size`` (width, height) (cl/hybrid.cl voxao_receiver_map)."""
+        rt = self.runtime
+        width, height = image_size
+        receiver_at = cla.empty(rt.queue, width * height, np.int32)
+        map_k = rt.kernel('hybrid.cl', 'voxao_receiver_map', **defines)
+        e_map = rt.launch(map_k, n, rt.local_size(HYBRID_LOCAL_SIZE, map_k), np.int32(n),
+                          pixel_list.data, receiver_at.data,
+                          wait_for=receiver_at.fill(np.int32(-1)).events[-1:])
+        return receiver_at, event_ms(e_map)
+
     def far_plan(self, pos_voxel, normal_list, n, pixel_list, near_hits, image_size, stride,
-                 defines):
+                 defines, receiver_at=None, traced=None):
         """The sparse far field's plan for n receivers of an image (cl/hybrid.cl
         voxao_far_plan; :func:`far_sources` is the same in numpy): ``((far_src, far_weight,
         far_need, far_count), ms)``, device arrays (n * 4,) int32 receiver indices,
@@ -245,41 +301,45 @@ class HybridEstimator(AOEstimator):
 
         near_hits: (n * bins,) uint8 device array of the near rays' hits; image_size:
         (width, height) in pixels; stride: the anchors' spacing in pixels; defines: the
-        frame's kernel defines (:meth:`run`'s)."""
+        frame's kernel defines (:meth:`run`'s); receiver_at: :meth:`receiver_map`'s (made
+        here when None); traced: the checkerboard's (n,) uint8 plan (read only with its
+        defines)."""
         rt, queue = self.runtime, self.runtime.queue
         width, height = image_size
-        receiver_at = cla.empty(queue, width * height, np.int32)
+        ms = 0.0
+        if receiver_at is None:
+            receiver_at, ms = self.receiver_map(pixel_list, n, image_size, defines)
         plan = (cla.empty(queue, 4 * n, np.int32), cla.empty(queue, 4 * n, np.float32),
                 cla.empty(queue, n, np.uint8), cla.zeros(queue, 1, np.int32))
-        map_k, plan_k = (rt.kernel('hybrid.cl', name, **defines)
-                         for name in ('voxao_receiver_map', 'voxao_far_plan'))
-        e_map = rt.launch(map_k, n, rt.local_size(HYBRID_LOCAL_SIZE, map_k), np.int32(n),
-                          pixel_list.data, receiver_at.data,
-                          wait_for=receiver_at.fill(np.int32(-1)).events[-1:])
+        plan_k = rt.kernel('hybrid.cl', 'voxao_far_plan', **defines)
         e_plan = rt.launch(plan_k, n, rt.local_size(HYBRID_LOCAL_SIZE, plan_k), np.int32(n),
                            pixel_list.data, pos_voxel.data, normal_list.data, near_hits.data,
                            receiver_at.data, np.int32(width), np.int32(height),
-                           np.int32(stride), *(a.data for a in plan), wait_for=[e_map])
-        return plan, event_ms(e_map) + event_ms(e_plan)
+                           np.int32(stride), (near_hits if traced is None else traced).data,
+                           *(a.data for a in plan))
+        return plan, ms + event_ms(e_plan)
 
     def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, image_size, stride,
-                    occlusion, work, stats, launch_near, near_hits, defines):
+                    occlusion, work, stats, launch_near, near_hits, defines, receiver_at,
+                    traced):
         """Near rays for every receiver (``launch_near(k0, m)``, as :meth:`run` launches
-        them), the plan (cl/hybrid.cl voxao_far_plan), the far field of the receivers it
-        marks, then the bins blended and combined per receiver. Every buffer stays on the
-        device (only the count of far-field receivers comes back, for the stats)."""
+        them; on the checkerboard, those ``traced`` marks), the plan (cl/hybrid.cl
+        voxao_far_plan, over :meth:`receiver_map`'s ``receiver_at``), the far field of the
+        receivers it marks, then the bins blended and combined per receiver (NaN for those
+        the checkerboard leaves to the denoise). Every buffer stays on the device (only the
+        count of far-field receivers comes back, for the stats)."""
         rt, queue = self.runtime, self.runtime.queue
         storage, pyramid = self.volume.storage, self.pyramid
-        width, height = image_size
         bins = self.settings.rings * self.settings.sectors
         far_bins = cla.empty(queue, n * bins, np.float32)
         run_in_chunks(rt, n, launch_near, stats)
         launches = stats['ao_launches']
         (far_src, far_weight, far_need, far_count), plan_ms = self.far_plan(
-            pos_voxel, normal_list, n, pixel_list, near_hits, image_size, stride, defines)
-        stats['plan_ms'] = plan_ms
+            pos_voxel, normal_list, n, pixel_list, near_hits, image_size, stride, defines,
+            receiver_at, traced)
+        stats['plan_ms'] += plan_ms
         stats['device_bytes_ao'] += far_bins.nbytes + far_src.nbytes + far_weight.nbytes + \
-            far_need.nbytes + 4 * width * height
+            far_need.nbytes
         far_kernel = rt.kernel('hybrid.cl', 'voxao_far_bins', **defines)
         far_local = rt.local_size(HYBRID_LOCAL_SIZE, far_kernel)
 
@@ -298,7 +358,7 @@ class HybridEstimator(AOEstimator):
         resolve = rt.kernel('hybrid.cl', 'voxao_resolve_bins', **defines)
         e = rt.launch(resolve, n, rt.local_size(HYBRID_LOCAL_SIZE, resolve), np.int32(n),
                       far_src.data, far_weight.data, far_bins.data, near_hits.data,
-                      occlusion.data)
+                      traced.data, occlusion.data)
         stats['resolve_ms'] = event_ms(e)
         stats['ao_ms'] += stats['plan_ms'] + stats['resolve_ms']
         stats['ao_launches'] = launches + 3  # and the map, the plan and the blend
@@ -321,7 +381,8 @@ class HybridEstimator(AOEstimator):
     def run_receivers(self, receivers, frame):
         return self.run(receivers.pos_voxel, receivers.normal_list, receivers.count,
                         receivers.pixel_list, frame.max_eye_distance_world,
-                        image_size=(frame.camera.width, frame.camera.height))
+                        image_size=(frame.camera.width, frame.camera.height),
+                        gbuffer=frame.gbuffer)
 
     def shade(self, frame):
         """As :meth:`AOEstimator.shade`, then the edge-aware smoothing of the near-field
@@ -330,7 +391,8 @@ class HybridEstimator(AOEstimator):
         receivers = frame.receivers()
         occlusion, stats = self.run_receivers(receivers, frame)
         stats = {**receivers.stats, **stats}
-        image, event = frame.scatter_device(occlusion, receivers)
+        image, event = frame.scatter_device(occlusion, receivers,
+                                            holes=bool(stats.get('near_checker')))
         stats['device_bytes_ao'] = stats.get('device_bytes_ao', 0) + image.nbytes
         if stats['pixels_shaded'] and self.settings.denoise_px:
             image, event = denoise_device(self.runtime, image, frame.gbuffer,

@@ -54,11 +54,15 @@ class FrameStats(MutableMapping):
     The hybrid's near field (:class:`voxao_cl.hybrid.HybridEstimator`):
 
     * ``near_radius_world`` (float), ``near_rays`` (int): the rays' reach and count.
+    * ``near_checker`` (bool), ``near_traced`` (int): did the frame take the checkerboard
+      (``near_checker``), and the receivers that traced near rays and were shaded (the
+      denoise filled the others; all of them without the checkerboard).
     * ``near_ms``, ``far_ms`` (float): its two kernels; ``denoise_ms`` (float): the
       denoise kernel (cl/denoise.cl).
     * ``far_receivers`` (int), ``far_stride`` (int), ``plan_ms``, ``resolve_ms`` (float):
-      the sparse far field, when ``far_stride`` > 1 (the default): the receivers that sum
-      their own far field, and the kernels of its plan and of the blend.
+      the sparse far field, when ``far_stride`` > 1 (the default) or on the checkerboard:
+      the receivers that sum their own far field, and the kernels of the plans (the pixel
+      map, the checkerboard's, the far field's) and of the blend.
 
     Device memory (bytes, the measured sizes of the buffers held):
 
@@ -100,6 +104,8 @@ class FrameStats(MutableMapping):
     lookups_per_s: float = None
     near_radius_world: float = None
     near_rays: int = None
+    near_checker: bool = None
+    near_traced: int = None
     near_ms: float = None
     far_ms: float = None
     denoise_ms: float = None

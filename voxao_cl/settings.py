@@ -69,6 +69,10 @@ class AOSettings:
     inside them (the per-bin cap keeps the overlap from counting twice).
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
+    near_checker: in images with the denoise on, only the receivers on the even squares of a
+    checkerboard trace near rays and are shaded, and the denoise
+    fills the others from them; a receiver on an odd square with no neighbour on its surface
+    there traces its own (cl/hybrid.cl VOXAO_NEAR_CHECKER). False: every receiver traces.
     far_stride: the hybrid's sparse far field in images: summed for the receivers on every
     far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
     others blend the bins of those of the four around them on their surface
@@ -100,6 +104,7 @@ class AOSettings:
     near_overlap_vox: float = 1.0
     near_rays: int = 1
     denoise_px: int = 1
+    near_checker: bool = True
     seed: int = 0
     far_stride: int = HYBRID_FAR_STRIDE
 
@@ -175,6 +180,9 @@ class AOSettings:
             if not (isinstance(self.far_stride, (int, np.integer)) and 1 <= self.far_stride <= 8):
                 raise VoxaoError(f'far_stride must be a whole number from 1 to 8, got '
                                  f'{self.far_stride!r}')
+            if not isinstance(self.near_checker, (bool, np.bool_)):
+                raise VoxaoError(f'near_checker must be True or False, got '
+                                 f'{self.near_checker!r}')
             if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
                 raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
                                  f'{self.near_rays!r}')
