@@ -221,3 +221,26 @@ def test_bad_fill_rule_and_memory_estimate(runtime):
     assert est['crossings'] == max(50 * 30 * 4 * (26 + 1), 100 * 30 * 4 * (13 + 1),
                                    100 * 50 * 4 * (8 + 1)) == 180_000
     assert estimate_bytes((100, 50, 30), False)['crossings'] == 0
+
+
+@pytest.mark.parametrize('collide', [False, True])
+def test_duplicate_faces_and_edges_found_by_hash_or_bytes(monkeypatch, collide):
+    """The voxelizer's duplicate faces (face_order) and orientation check merge equal corners
+    through a 64-bit hash; equal hashes of unequal rows fall back to comparing the bytes. With
+    every row hashing alike (collide) the answers are the same."""
+    from voxao_cl import voxelizer
+    if collide:
+        monkeypatch.setattr(voxelizer, '_row_hash',
+                            lambda rows: np.zeros(len(rows), np.uint64))
+    tm = _sphere((0, 0, 0), subdivisions=2)
+    v, f = np.asarray(tm.vertices, np.float32), np.asarray(tm.faces)
+    one = f.copy()
+    one[0] = one[0, ::-1]
+    assert orientation_defects(v, f) == 0 and orientation_defects(v, one) == 3
+    assert orientation_defects(v, np.vstack([f, f[:7, ::-1]])) == 0  # glued back to back
+    tri = v[np.vstack([f, f[:5], f[10:13, [1, 2, 0]], f[20:22, ::-1]])]
+    unique, extra, same_way = voxelizer.face_order(tri)
+    n = len(f)
+    assert unique[:n].all() and not unique[n:].any()          # the first of each set
+    assert extra[n:n + 8].all() and not extra[n + 8:].any()   # copies and rotations wind alike
+    assert same_way[:n + 8].all() and not same_way[n + 8:].any()  # the flipped twins do not

@@ -107,20 +107,62 @@ def orientation_defects(vertices, faces) -> int:
     if not len(faces):
         return 0
     bits = np.ascontiguousarray(vertices, np.float32).reshape(-1, 3).view(np.uint32)
-    order = np.lexsort(bits.T[::-1])
-    fresh = np.ones(len(order), bool)
-    fresh[1:] = np.any(bits[order[1:]] != bits[order[:-1]], axis=1)
-    merged = np.empty(len(order), np.int64)
-    merged[order] = np.cumsum(fresh) - 1
+    merged = _merge_equal_rows(bits)
     vid = merged[faces]
     tail, head = vid.ravel(), vid[:, [1, 2, 0]].ravel()
     keep = tail != head                           # a repeated corner is no edge
     tail, head = tail[keep], head[keep]
     lo, hi = np.minimum(tail, head), np.maximum(tail, head)
-    keys, inverse = np.unique(lo * (int(merged.max()) + 1) + hi, return_inverse=True)
-    net = np.bincount(inverse.ravel(), weights=np.where(tail < head, 1.0, -1.0),
-                      minlength=len(keys))
-    return int(np.count_nonzero(np.abs(net) > 1.5))
+    # one sort of the undirected edges with the direction in the lowest bit; then per edge
+    # the net count of traversals (forward minus backward) from its run of the sorted keys
+    # (np.unique with return_inverse and a bincount did the same in twice the time)
+    signed = np.sort((lo * (int(merged.max()) + 1) + hi) * 2 + (tail < head))
+    edge = signed >> 1
+    start = np.flatnonzero(np.r_[True, edge[1:] != edge[:-1]])
+    forward = np.add.reduceat(signed & 1, start)
+    length = np.diff(np.r_[start, len(signed)])
+    return int(np.count_nonzero(np.abs(2 * forward - length) > 1))
+
+
+#: odd 64-bit multipliers of the row hashes (:func:`_row_hash`)
+_HASH_MULTIPLIERS = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9,
+                              0xD6E8FEB86659FD93, 0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53,
+                              0x94D049BB133111EB, 0xBF58476D1CE4E5B9, 0x2545F4914F6CDD1D],
+                             np.uint64)
+
+
+def _row_hash(rows) -> np.ndarray:
+    """(N,) uint64 hash of the (N, k <= 9) integer rows: equal rows hash equal (callers check
+    that unequal rows did not)."""
+    h = np.zeros(len(rows), np.uint64)
+    for i in range(rows.shape[1]):
+        h += rows[:, i].astype(np.uint64) * _HASH_MULTIPLIERS[i]
+        h ^= h >> np.uint64(29)
+    return h
+
+
+def _merge_equal_rows(rows, h=None) -> np.ndarray:
+    """(N,) int64 ids of the (N, k) uint32 rows, equal for equal rows (numbered in the order
+    of their hashes h, by default :func:`_row_hash`). Why a hash: one sorted key, where a
+    lexsort of k columns took twice the time. Only rows whose hashes are equal are compared;
+    should two unequal rows share a hash, the rows are lexsorted instead. ``rows`` may be a
+    function of an index array, giving those rows (so only the compared ones are made)."""
+    rows_of = rows if callable(rows) else rows.__getitem__
+    if h is None:
+        h = _row_hash(rows)
+    order = np.argsort(h)  # any order of equal hashes will do (numpy's SIMD sort; 'stable'
+    #                        took 4x as long)
+    differ = h[order[1:]] != h[order[:-1]]
+    pair = np.flatnonzero(~differ)
+    if pair.size and np.any(rows_of(order[pair + 1]) != rows_of(order[pair])):
+        every = rows_of(np.arange(len(h)))  # a 64-bit collision
+        order = np.lexsort(every.T[::-1])
+        differ = np.any(every[order[1:]] != every[order[:-1]], axis=1)
+    fresh = np.ones(len(order), bool)
+    fresh[1:] = differ
+    merged = np.empty(len(order), np.int64)
+    merged[order] = np.cumsum(fresh) - 1
+    return merged
 
 
 def crop_to_region(origin_world, voxel_size, dims, region, align=8):
@@ -190,17 +232,27 @@ def face_order(tri):
     Returns ``(unique (F,) bool, extra (F,) bool, same_way (F,) bool)``: the first face of each
     set of duplicates, the same-way duplicates read by the winding fill only, and the faces
     that face the way of their set's first face."""
-    corners = np.ascontiguousarray(tri).view(np.dtype((np.void, 12))).reshape(-1, 3)
-    perm = np.argsort(corners, axis=1, kind='stable')
-    rows = np.take_along_axis(corners, perm, axis=1)
-    # one 36-byte key per face: 1D unique is the same sort as unique(axis=0), without its
-    # structured-dtype round trip
-    keys = np.ascontiguousarray(rows).view(np.dtype((np.void, 36))).ravel()
-    _, first, group = np.unique(keys, return_index=True, return_inverse=True)
+    bits = np.ascontiguousarray(tri, np.float32).reshape(-1, 3, 3).view(np.uint32)
+    corner = _row_hash(bits.reshape(-1, 3)).reshape(-1, 3)
+    # each face's corners in the order of their hashes, so equal faces list them alike: unless
+    # two unequal corners of one face hash alike (then their bytes order them)
+    perm = np.argsort(corner, axis=1, kind='stable')
+    tied = np.flatnonzero((corner[:, 0] == corner[:, 1]) | (corner[:, 1] == corner[:, 2]) |
+                          (corner[:, 0] == corner[:, 2]))
+    if np.any(bits[tied] != bits[tied][:, [1, 2, 0]]):  # a collision
+        perm = np.argsort(np.ascontiguousarray(tri).view(np.dtype((np.void, 12)))
+                          .reshape(-1, 3), axis=1, kind='stable')
+
+    def rows(idx):  # faces idx, their corners in that order: (len(idx), 9)
+        return np.take_along_axis(bits[idx], perm[idx][:, :, None], axis=1).reshape(-1, 9)
+    # one id per set of equal faces, hashed from the ordered corners' hashes
+    group = _merge_equal_rows(rows, _row_hash(np.take_along_axis(corner, perm, axis=1)))
+    first = np.full(int(group.max()) + 1 if len(group) else 0, len(group), np.int64)
+    np.minimum.at(first, group, np.arange(len(group)))
     even = ((perm[:, 1] - perm[:, 0]) % 3 == 1) & ((perm[:, 2] - perm[:, 1]) % 3 == 1)
     unique = np.zeros(len(tri), bool)
     unique[first] = True
-    same_way = even == even[first[group.ravel()]]
+    same_way = even == even[first[group]]
     return unique, same_way & ~unique, same_way
 
 
@@ -292,14 +344,17 @@ def voxelize(mesh, resolution, margin_world=0.0, solid=True, runtime=None,
     if fill_rule not in FILL_RULES:
         raise VoxaoError(f'unknown fill rule {fill_rule!r}; use one of {", ".join(FILL_RULES)}')
     unique, extra, same_way = face_order(tri)
-    rule, defects, orientation_ms = _choose_rule(m, origin, h, faces, same_way, solid,
-                                                 fill_rule)
     ntri, duplicates = int(unique.sum()), len(tri) - int(unique.sum())
     tri = np.concatenate([tri[unique], tri[extra]])  # the unique faces first
     full_voxels = int(np.prod(dims))
+    origin_full = origin
     origin, dims, offset, tri = _crop(origin, h, dims, tri, region)
     check_memory(dims, solid, len(tri), rt)
     d_tri, d_occ, ev_up, surface_events = _surface_pass(rt, tri, ntri, dims)
+    # the fill rule only now, while the device runs the surface pass (the bunny: 13 ms of
+    # the host's that used to come before it)
+    rule, defects, orientation_ms = _choose_rule(m, origin_full, h, faces, same_way, solid,
+                                                 fill_rule)
     stats = {'triangles': ntri + duplicates, 'duplicate_triangles': duplicates,
              'dims': dims, 'resolution': int(resolution),
              'voxel_size': h, 'grid_bytes': int(np.prod(dims)), 'region_offset': offset.tolist(),
