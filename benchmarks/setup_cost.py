@@ -1,8 +1,9 @@
 """Scene setup cost (voxelization, gradient volume, pyramid) and the first frame (issue 11).
 
 Each measurement runs in a fresh process: load the mesh, build every kernel once with a warm-up
-scene, then time ``Scene(mesh, resolution=N)`` (wall, and each part's ``*_ms`` / ``*_wall_ms``
-from ``setup_stats``), the first render, and the median of later renders. ``--baseline DIR``
+scene (a box with the mesh's bounds, so its grid and kernels are the timed scene's), then time
+``Scene(mesh, resolution=N)`` (wall, and each part's ``*_ms`` / ``*_wall_ms`` from
+``setup_stats``), the first render, and the median of later renders. ``--baseline DIR``
 puts another checkout's package first on the path (a folder holding ``voxao_cl/`` with its
 ``cl/`` linked in), and the two are run alternately, round after round, so both see the same
 load on a shared machine.
@@ -24,11 +25,25 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 MESH_DIR = os.path.join(HERE, '..', '..', 'shared', 'meshes')
 
 
+def bounds_box(mesh):
+    """A 12-triangle box filling ``mesh``'s bounding box."""
+    import trimesh
+    lo, hi = mesh.bounds
+    box = trimesh.creation.box(extents=hi - lo)
+    box.apply_translation((lo + hi) / 2)
+    return box
+
+
 def measure(mesh_name, resolution, frames, size):
     """One process's numbers: setup wall, its parts, first render and later renders (ms)."""
     import voxao_cl as vx
     mesh = vx.load_mesh(os.path.join(MESH_DIR, mesh_name + '.obj'))
-    warm = vx.Scene(mesh, resolution=16)
+    # the warm-up builds every program the timed scene's setup and frames use: a box with the
+    # mesh's bounds at the same resolution has its grid, so its kernels take the same defines
+    # (the radius in voxels, the pyramid's start level). (Until the ninth round it was the mesh
+    # at N = 16, whose hybrid program had other defines: the timed first frame then paid 32 ms
+    # to build its own.)
+    warm = vx.Scene(bounds_box(mesh), resolution=resolution)
     cam = warm.default_camera(size, size)
     warm.render(cam)
     t0 = time.perf_counter()
