@@ -148,24 +148,27 @@ def check_invariants(bvh):
     assert (seen == 1).all(), 'every triangle in exactly one leaf'
     assert sorted(bvh.tri_order) == list(range(n))
     assert bvh.depth < STACK_SIZE
-    # leaf boxes hold their triangles, inner child boxes hold the grandchildren's boxes
+    # leaf boxes are their triangles' box, inner child boxes the union of the grandchildren's
     verts = bvh.tri_vertices
     leaf = bvh.child_count > 0
     for node, side in zip(*np.nonzero(leaf)):
         f, c = bvh.child_ref[node, side], bvh.child_count[node, side]
         tv = verts[f:f + c].reshape(-1, 3)
-        assert (tv >= bvh.child_bounds[node, side, 0]).all()
-        assert (tv <= bvh.child_bounds[node, side, 1]).all()
+        assert np.array_equal(tv.min(axis=0), bvh.child_bounds[node, side, 0])
+        assert np.array_equal(tv.max(axis=0), bvh.child_bounds[node, side, 1])
     inner = bvh.child_count == 0
     nodes, sides = np.nonzero(inner)
     kids = bvh.child_ref[nodes, sides]
     assert (kids > nodes).all() and (kids < bvh.node_count).all()
     assert len(np.unique(kids)) == len(kids) == bvh.node_count - 1, 'a tree, every node reached'
     parent = bvh.child_bounds[nodes, sides]                     # (K, 2, 3)
+    union = np.stack([np.full_like(parent[:, 0], np.inf), np.full_like(parent[:, 1], -np.inf)], 1)
     for c in (0, 1):
         ok = bvh.child_count[kids, c] >= 0
         child = bvh.child_bounds[kids, c]
-        assert (child[ok, 0] >= parent[ok, 0]).all() and (child[ok, 1] <= parent[ok, 1]).all()
+        union[ok, 0] = np.minimum(union[ok, 0], child[ok, 0])
+        union[ok, 1] = np.maximum(union[ok, 1], child[ok, 1])
+    assert np.array_equal(union, parent)
 
 
 def test_bvh_local_origin_keeps_precision():

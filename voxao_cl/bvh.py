@@ -107,9 +107,10 @@ class BVH:
         n = len(tris)
         if n >= 2 ** 31 - 1:
             raise VoxaoError(f'{mesh.name}: {n} triangles is too many for the BVH (< 2^31)')
-        tmin = tris.min(axis=1)
-        tmax = tris.max(axis=1)
-        centroid = tris64.mean(axis=1)
+        # corner by corner: numpy's reductions over a middle axis of 3 took 5x as long
+        tmin = np.minimum(np.minimum(tris[:, 0], tris[:, 1]), tris[:, 2])
+        tmax = np.maximum(np.maximum(tris[:, 0], tris[:, 1]), tris[:, 2])
+        centroid = (tris64[:, 0] + tris64[:, 1] + tris64[:, 2]) / 3.0
         codes = morton_codes(centroid, centroid.min(axis=0), centroid.max(axis=0))
         order = np.argsort(codes, kind='stable')
         codes = codes[order].astype(np.int64)
@@ -122,8 +123,13 @@ class BVH:
 
     # -- build ---------------------------------------------------------------------------
     def _build(self, codes, tmin, tmax):
+        """Top-down, level by level: the splits and node ids; then the boxes bottom-up (the
+        leaves' from their triangles in one pass, each inner child's from its node's two
+        children): the same boxes as reducing every child's triangle range on every level,
+        which read every triangle once per level (with the corner-by-corner reductions in
+        __init__, the bunny's build went 56 -> 38 ms, the same tree)."""
         n = len(codes)
-        refs, counts, bounds = [], [], []
+        refs, counts, ranges = [], [], []
         f_lo = np.array([0], np.int64)
         f_hi = np.array([n], np.int64)
         next_id = 1
@@ -153,25 +159,41 @@ class BVH:
             ref = np.where(inner, ids.reshape(m, 2), ref)
             next_id += int(inner.sum())
             cnt = np.where(inner, 0, np.where(empty, -1, size))
-            flat_lo, flat_hi = lo.ravel(), hi.ravel()
-            ok = ~empty.ravel()
-            b = np.zeros((m * 2, 2, 3), np.float32)
-            if ok.any():
-                b[ok, 0] = _range_reduce(tmin, flat_lo[ok], flat_hi[ok], np.minimum)
-                b[ok, 1] = _range_reduce(tmax, flat_lo[ok], flat_hi[ok], np.maximum)
-            b[~ok, 0] = np.inf
-            b[~ok, 1] = -np.inf
             refs.append(ref.astype(np.int32))
             counts.append(cnt.astype(np.int32))
-            bounds.append(b.reshape(m, 2, 2, 3))
+            ranges.append((lo.ravel(), hi.ravel()))
             sel = inner.ravel()
-            f_lo, f_hi = flat_lo[sel], flat_hi[sel]
+            f_lo, f_hi = lo.ravel()[sel], hi.ravel()[sel]
         self.child_ref = np.concatenate(refs)
         self.child_count = np.concatenate(counts)
-        self.child_bounds = np.concatenate(bounds)
+        self.child_bounds = self._boxes(tmin, tmax, ranges)
         self.depth = depth
         node_count = len(self.child_ref)
         assert node_count == next_id
+
+    def _boxes(self, tmin, tmax, ranges):
+        """(M, 2, 2, 3) float32 child boxes: the leaves' from their triangles' boxes tmin,
+        tmax (one reduce over every leaf's range), then, from the deepest level up, each
+        inner child's from its node's two children; an empty child gets (inf, -inf).
+        ``ranges``: per level, the (lo, hi) triangle ranges of its nodes' child slots."""
+        flat_ref = self.child_ref.reshape(-1).astype(np.int64)
+        flat_cnt = self.child_count.reshape(-1)
+        boxes = np.empty((len(flat_ref), 2, 3), np.float32)
+        boxes[:, 0], boxes[:, 1] = np.inf, -np.inf
+        leaf = np.flatnonzero(flat_cnt > 0)
+        if len(leaf):
+            lo = np.concatenate([r[0] for r in ranges])[leaf]
+            hi = np.concatenate([r[1] for r in ranges])[leaf]
+            boxes[leaf, 0] = _range_reduce(tmin, lo, hi, np.minimum)
+            boxes[leaf, 1] = _range_reduce(tmax, lo, hi, np.maximum)
+        slot0 = np.cumsum([0] + [len(r[0]) for r in ranges])
+        for first, last in zip(slot0[-2::-1], slot0[:0:-1]):  # the deepest level first
+            slots = np.arange(first, last)
+            inner = slots[flat_cnt[slots] == 0]
+            child = 2 * flat_ref[inner]  # the child node's two slots: 2 id, 2 id + 1
+            boxes[inner, 0] = np.minimum(boxes[child, 0], boxes[child + 1, 0])
+            boxes[inner, 1] = np.maximum(boxes[child, 1], boxes[child + 1, 1])
+        return boxes.reshape(-1, 2, 2, 3)
 
     # -- facts ---------------------------------------------------------------------------
     @property
@@ -243,8 +265,11 @@ def bounding_radii(tri_vertices) -> np.ndarray:
     v = np.asarray(tri_vertices, np.float32)
     centroid = ((v[:, 0] + v[:, 1] + v[:, 2]) * np.float32(1.0 / 3.0)).astype(np.float64)
     d = v - centroid[:, None]  # float64
-    reach = np.sqrt(np.einsum('fij,fij->fi', d, d).max(axis=1))
-    scale = np.abs(v).max(axis=(1, 2)).astype(np.float64)
+    d2 = np.einsum('fij,fij->fi', d, d)
+    # corner by corner, and the 9 coordinates as one axis: numpy's reductions over a short
+    # middle axis are several times slower
+    reach = np.sqrt(np.maximum(np.maximum(d2[:, 0], d2[:, 1]), d2[:, 2]))
+    scale = np.abs(v).reshape(-1, 9).max(axis=1).astype(np.float64)
     padded = reach * (1.0 + 1e-6) + 8.0 * np.finfo(np.float32).eps * scale
     return np.maximum(padded, 1e-30).astype(np.float32)
 
