@@ -76,7 +76,7 @@ class Scene:
         # see, grown by the AO radius. The whole-mesh grid needs no margin beyond the
         # one-voxel border central differences read, as no occluder lies outside it.
         with ThreadPoolExecutor(max_workers=1) as pool:
-            building = pool.submit(self._bvh_on_device, BVH)
+            building = pool.submit(BVH, self.mesh)
             region = None if view is None else self.view_region(view, resolution,
                                                                 bvh=building.result())
             t1 = time.perf_counter()
@@ -119,15 +119,6 @@ class Scene:
             **self.volume.stats}
         if self.settings.skip:
             self.setup_stats.update(self.volume.pyramid.stats)
-
-    def _bvh_on_device(self, build):
-        """The mesh's BVH by ``build`` (:class:`voxao_cl.bvh.BVH`), already on the device:
-        its layout for cl/bvh.h is 12 ms of host work on the bunny, which the main thread
-        then spares (on this machine's 2 cores, busy with the voxelizer's kernels, the setup
-        only went 198 -> 194 ms, within the noise; more cores would gain more)."""
-        bvh = build(self.mesh)
-        bvh.to_device(self.runtime)
-        return bvh
 
     def view_region(self, view, resolution, bvh=None) -> np.ndarray:
         """The world box (2, 3) that can influence the pixels of ``view`` (a Camera or a list):
