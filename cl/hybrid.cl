@@ -37,7 +37,8 @@
 #ifndef VOXAO_NEAR_INTERLEAVE
 #define VOXAO_NEAR_INTERLEAVE 1
 #endif
-/* The checkerboard (voxao_cl/hybrid.py, NEAR_CHECKER): in an image only the receivers that
+/* The checkerboard (the near_checker setting, voxao_cl/hybrid.py HybridEstimator.checker):
+ * in an image only the receivers that
  * voxao_checker_plan (cl/denoise.cl) marks trace near rays (those on the even squares, and
  * those on the odd squares with no neighbour on their surface there), and only they are
  * shaded; the denoise fills the others from their neighbours. Why: the denoise already
@@ -127,7 +128,10 @@ VOXAO_INLINE void voxao_near_rotation(int pixel, int pattern_width, uint seed, f
         const int x = pixel % pattern_width, y = pixel / pattern_width;
         /* the squares (x + y even) as a lattice turned by 45 degrees, a = (x + y) / 2,
          * b = (x - y) / 2 (offset by an even 2^20 to stay positive: it only renumbers the
-         * cells), and cell (a + 2 b) mod 5 of the rank-1 lattice (c, 2 c) / 5 */
+         * cells), and cell (a + 2 b) mod 5 of the rank-1 lattice (c, 2 c) / 5. A receiver
+         * on an odd square that traces its own takes its left neighbour's cell (the halves
+         * round down), so its window holds that cell twice: such receivers are few (at
+         * silhouettes and creases) */
         const int a = (x + y) >> 1, b = (x - y + (1 << 20)) >> 1;
         const int c = (a + 2 * b) % VOXAO_CHECKER_CELLS;
         u = ((float)c + u) * (1.0f / VOXAO_CHECKER_CELLS);

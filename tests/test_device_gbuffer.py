@@ -114,19 +114,10 @@ def test_device_checker_plan_is_the_numpy_plan(demo):
     """cl/denoise.cl voxao_checker_plan marks the receivers denoise.checker_traced marks: the
     even squares, and the odd ones whose even neighbours weigh too little (silhouettes,
     creases); the rest are holes the denoise fills from their own surface."""
-    from voxao_cl.denoise import checker_plan_device, checker_traced
-    cam = demo.default_camera(W, H)
-    gb = render_gbuffer(demo.bvh, cam, runtime=demo.runtime)
-    rt = demo.runtime
-    pixels = np.flatnonzero(gb.mask).astype(np.int32)
-    receiver_at = np.full(W * H, -1, np.int32)
-    receiver_at[pixels] = np.arange(len(pixels))
-    traced, count, event = checker_plan_device(rt, gb, rt.to_device(pixels), len(pixels),
-                                               rt.to_device(receiver_at), 1)
-    got = rt.to_host(traced, len(pixels), wait_for=[event]).astype(bool)
-    want = checker_traced(pixels, gb.pos_world, gb.facing_normals(),
-                          pixel_footprint(cam, gb.pos_world), 1)
-    assert np.array_equal(got, want) and rt.to_host(count)[0] == want.sum()
+    from checker_check import plan_and_reference
+    pixels, got, want, count = plan_and_reference(demo.runtime, demo.bvh,
+                                                  demo.default_camera(W, H))
+    assert np.array_equal(got, want) and count == want.sum()
     odd = (pixels % W + pixels // W) % 2 == 1
     assert got[~odd].all() and 0 < got[odd].sum() < 0.5 * odd.sum()
 

@@ -74,7 +74,9 @@ class Scene:
         # (benchmarks/results/setup_cost_bvh_thread.json; the two steps alone 230 -> 155
         # ms). A view-limited grid needs the BVH first: it covers what the given cameras
         # see, grown by the AO radius. The whole-mesh grid needs no margin beyond the
-        # one-voxel border central differences read, as no occluder lies outside it.
+        # one-voxel border central differences read, as no occluder lies outside it. The
+        # thread makes no OpenCL call: Oclgrind's driver crashed when it made the BVH's
+        # buffers there while this thread enqueued the voxelizer.
         with ThreadPoolExecutor(max_workers=1) as pool:
             building = pool.submit(BVH, self.mesh)
             region = None if view is None else self.view_region(view, resolution,

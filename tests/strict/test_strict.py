@@ -217,6 +217,25 @@ def test_hybrid_kernels(strict, reference, far_stride):
         assert_rays_agree(res.visibility, want.visibility)
 
 
+def test_hybrid_checkerboard(strict, reference):
+    """The default checkerboard of near rays (cl/denoise.cl voxao_checker_plan, the holes'
+    scatter and denoise; cl/hybrid.cl built with VOXAO_NEAR_CHECKER), on buffer storage,
+    against the host reference of the plan and the CPU driver's frame."""
+    from checker_check import plan_and_reference
+    from voxao_cl.scene import Scene
+    cam = small_camera(16, 12)  # (at 8 x 6 every receiver of the demo traces its own)
+    scene = Scene(demo_scene(), resolution=24, storage='buffer', device=strict)
+    res = scene.render(cam)
+    s = res.stats
+    assert s['near_checker'] and 0 < s['near_traced'] < s.pixels_shaded
+    assert np.isfinite(res.visibility).sum() == s.pixels_shaded and not (res.visibility < 0).any()
+    _, got, want, count = plan_and_reference(strict, scene.bvh, cam)
+    assert np.array_equal(got, want) and count == want.sum()
+    if reference is not None:
+        other = Scene(demo_scene(), resolution=24, storage='buffer', device=reference)
+        assert_rays_agree(res.visibility, other.render(cam).visibility)
+
+
 def test_hybrid_far_field_in_lanes(strict, reference):
     """The CPU build's far field in vector lanes (cl/ao.h: four brick-list elements per step,
     an inner node's eight children judged together, a node's group aggregates together, the
