@@ -70,9 +70,10 @@ class AOSettings:
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
     near_checker: in images with the denoise on, only the receivers on the even squares of a
-    checkerboard trace near rays and are shaded, and the denoise
-    fills the others from them; a receiver on an odd square with no neighbour on its surface
-    there traces its own (cl/hybrid.cl VOXAO_NEAR_CHECKER). False: every receiver traces.
+    checkerboard trace near rays and are shaded, and the denoise fills the others from them;
+    a receiver on an odd square with no neighbour on its surface there traces its own
+    (cl/hybrid.cl VOXAO_NEAR_CHECKER). False: every receiver traces (1.3x the frame, a mean
+    RMSE 10% lower on the nine benchmark scenes).
     far_stride: the hybrid's sparse far field in images: summed for the receivers on every
     far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
     others blend the bins of those of the four around them on their surface
