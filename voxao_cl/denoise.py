@@ -46,20 +46,10 @@ def denoise(visibility, pos_world, normals, footprint_world, radius_px=1) -> np.
         return v.copy()
     fg = np.isfinite(v)
     sample = fg & (v >= 0)
-    p = np.where(fg[..., None], np.asarray(pos_world, np.float64), 0.0)
-    n = np.where(fg[..., None], np.asarray(normals, np.float64), 0.0)
-    sigma = PLANE_FOOTPRINTS * np.where(fg, footprint_world, 1.0)
     vals = np.where(sample, v, 0.0).astype(np.float64)
-    total, weight = vals.copy(), sample.astype(np.float64)  # the pixel itself, weight 1
-    r = int(radius_px)
-    offsets = [(dy, dx) for dy in range(0, r + 1) for dx in range(-r, r + 1)
-               if dy > 0 or dx > 0]  # one of each +d / -d pair
-    for dy, dx in offsets:
-        fwd, fwd_val = _neighbour_weight(p, n, vals, sample, sigma, dy, dx)
-        bwd, bwd_val = _neighbour_weight(p, n, vals, sample, sigma, -dy, -dx)
-        wt = np.minimum(fwd, bwd)
-        total += wt * (fwd_val + bwd_val)
-        weight += 2.0 * wt
+    # the pixel itself, weight 1, then its neighbours (the order the device sums in)
+    total, weight = _pair_sums(fg, sample, vals, pos_world, normals, footprint_world,
+                               radius_px, vals.copy(), sample.astype(np.float64))
     out = np.full(v.shape, np.nan, np.float32)
     ok = fg & (weight > 0)
     out[ok] = (total[ok] / weight[ok]).astype(np.float32)
@@ -81,19 +71,33 @@ def checker_traced(pixels, pos_world, normals, footprint_world, radius_px=1):
     even_rx &= (ii + jj) % 2 == 0
     fg = np.zeros((h, w), bool)
     fg.flat[pixels] = True
+    _, weight = _pair_sums(fg, even_rx, np.zeros((h, w)), pos_world, normals, footprint_world,
+                           radius_px)
+    odd = ((pixels % w) + (pixels // w)) % 2 == 1
+    return ~odd | ~(weight.flat[pixels] >= CHECKER_MIN_WEIGHT)
+
+
+def _pair_sums(fg, sample, vals, pos_world, normals, footprint_world, radius_px,
+               total=None, weight=None):
+    """(total, weight) (H, W) float64 over each pixel's (2r+1)^2 window, the pixel itself
+    left out, added to ``total`` and ``weight`` (default zeros): the neighbours' values
+    ``vals`` and weights, the pair at +d and -d sharing the smaller of their two. fg: the
+    pixels with a surface; sample: those whose value counts."""
     p = np.where(fg[..., None], np.asarray(pos_world, np.float64), 0.0)
     n = np.where(fg[..., None], np.asarray(normals, np.float64), 0.0)
     sigma = PLANE_FOOTPRINTS * np.where(fg, footprint_world, 1.0)
-    zeros = np.zeros((h, w))
-    weight = np.zeros((h, w))
+    total = np.zeros(fg.shape) if total is None else total
+    weight = np.zeros(fg.shape) if weight is None else weight
     r = int(radius_px)
-    for dy, dx in [(dy, dx) for dy in range(0, r + 1) for dx in range(-r, r + 1)
-                   if dy > 0 or dx > 0]:
-        fwd, _ = _neighbour_weight(p, n, zeros, even_rx, sigma, dy, dx)
-        bwd, _ = _neighbour_weight(p, n, zeros, even_rx, sigma, -dy, -dx)
-        weight += 2.0 * np.minimum(fwd, bwd)
-    odd = ((pixels % w) + (pixels // w)) % 2 == 1
-    return ~odd | ~(weight.flat[pixels] >= CHECKER_MIN_WEIGHT)
+    offsets = [(dy, dx) for dy in range(0, r + 1) for dx in range(-r, r + 1)
+               if dy > 0 or dx > 0]  # one of each +d / -d pair
+    for dy, dx in offsets:
+        fwd, fwd_val = _neighbour_weight(p, n, vals, sample, sigma, dy, dx)
+        bwd, bwd_val = _neighbour_weight(p, n, vals, sample, sigma, -dy, -dx)
+        wt = np.minimum(fwd, bwd)
+        total += wt * (fwd_val + bwd_val)
+        weight += 2.0 * wt
+    return total, weight
 
 
 def _neighbour_weight(p, n, vals, fg, sigma, dy, dx):

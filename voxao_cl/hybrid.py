@@ -186,22 +186,22 @@ class HybridEstimator(AOEstimator):
         size = tuple(int(v) for v in image_size) if in_image else None
         stride = int(self.settings.far_stride)
         sparse = in_image and (stride > 1 or checker)  # the plan's path (_run_sparse)
-        receiver_at, traced, traced_count = self._image_plans(
+        receiver_at, traced, traced_count_dev = self._image_plans(
             pixel_list, n, size, defines, gbuffer if checker else None, stats) if sparse \
             else (None, None, None)
+        # the kernels read the plan only on the checkerboard; without it, any buffer will do
+        plan = traced if checker else near_hits
         launch_near, launch = self._launchers(
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
-            eye_distance_world, stats, size[0] if in_image else 0,
-            traced if checker else near_hits)  # near_hits: a buffer the kernel never reads
+            eye_distance_world, stats, size[0] if in_image else 0, plan)
         if sparse:
             self._run_sparse(pos_voxel, normal_list, n, pixel_list, size, stride, occlusion,
-                             work, stats, launch_near, near_hits, defines, receiver_at,
-                             traced if checker else near_hits)
+                             work, stats, launch_near, near_hits, defines, receiver_at, plan)
             stats['ao_launches'] += int(checker)  # and the checkerboard's plan
         else:
             run_in_chunks(rt, n, launch, stats)
         totals = work_totals(rt, work, n)
-        traced_count = int(rt.to_host(traced_count)[0]) if checker else n
+        traced_count = int(rt.to_host(traced_count_dev)[0]) if checker else n
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
                      near_rays=traced_count * bins * int(self.settings.near_rays),
@@ -225,12 +225,12 @@ class HybridEstimator(AOEstimator):
         stats['device_bytes_ao'] += traced.nbytes
         return receiver_at, traced, count
 
-    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width=0,
-                   traced=None):
+    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width, traced):
         """``(launch_near, launch)`` over receivers [k0, k0 + m) of the device ``buffers``
         (positions, normals, pixel list, near hits, occlusion, work counters; pattern_width:
         the image's width when the pixel list indexes one, else 0; traced: the
-        checkerboard's (n,) uint8 plan, any buffer without it): the near rays
+        checkerboard's (n,) uint8 plan, any buffer without it, as the kernel then never
+        reads it): the near rays
         alone, or the near rays then the far field and combination, chained. Each waits for
         its chunk, adds its kernel times to ``stats`` and returns milliseconds."""
         rt = self.runtime
@@ -251,7 +251,7 @@ class HybridEstimator(AOEstimator):
                 sub_region(buf, k0, m, width) for buf, width in
                 ((pos_voxel.data, 16), (normal_list.data, 16), (pixel_list.data, 4),
                  (near_hits.data, bins)))
-            plan = sub_region(traced.data, k0, m, 1) if traced is not None else hits
+            plan = sub_region(traced.data, k0, m, 1)
             per_item = self._near_per_item()  # one item traces all its bins
             return rt.launch(near, (m, 1 if per_item else bins), (near_local, 1), pos, nrm,
                              np.int32(m), nodes, tris, pix, self.grid_local,
@@ -292,32 +292,27 @@ class HybridEstimator(AOEstimator):
         return receiver_at, event_ms(e_map)
 
     def far_plan(self, pos_voxel, normal_list, n, pixel_list, near_hits, image_size, stride,
-                 defines, receiver_at=None, traced=None):
+                 defines, receiver_at, traced):
         """The sparse far field's plan for n receivers of an image (cl/hybrid.cl
         voxao_far_plan; :func:`far_sources` is the same in numpy): ``((far_src, far_weight,
         far_need, far_count), ms)``, device arrays (n * 4,) int32 receiver indices,
         (n * 4,) float32 weights, (n,) uint8 flags (does receiver k sum its own far field?)
-        and (1,) int32 their count, and the kernels' milliseconds.
+        and (1,) int32 their count, and the kernel's milliseconds.
 
         near_hits: (n * bins,) uint8 device array of the near rays' hits; image_size:
         (width, height) in pixels; stride: the anchors' spacing in pixels; defines: the
-        frame's kernel defines (:meth:`run`'s); receiver_at: :meth:`receiver_map`'s (made
-        here when None); traced: the checkerboard's (n,) uint8 plan (read only with its
-        defines)."""
+        frame's kernel defines (:meth:`run`'s); receiver_at: :meth:`receiver_map`'s map;
+        traced: the checkerboard's (n,) uint8 plan (read only with its defines)."""
         rt, queue = self.runtime, self.runtime.queue
         width, height = image_size
-        ms = 0.0
-        if receiver_at is None:
-            receiver_at, ms = self.receiver_map(pixel_list, n, image_size, defines)
         plan = (cla.empty(queue, 4 * n, np.int32), cla.empty(queue, 4 * n, np.float32),
                 cla.empty(queue, n, np.uint8), cla.zeros(queue, 1, np.int32))
         plan_k = rt.kernel('hybrid.cl', 'voxao_far_plan', **defines)
         e_plan = rt.launch(plan_k, n, rt.local_size(HYBRID_LOCAL_SIZE, plan_k), np.int32(n),
                            pixel_list.data, pos_voxel.data, normal_list.data, near_hits.data,
                            receiver_at.data, np.int32(width), np.int32(height),
-                           np.int32(stride), (near_hits if traced is None else traced).data,
-                           *(a.data for a in plan))
-        return plan, ms + event_ms(e_plan)
+                           np.int32(stride), traced.data, *(a.data for a in plan))
+        return plan, event_ms(e_plan)
 
     def _run_sparse(self, pos_voxel, normal_list, n, pixel_list, image_size, stride,
                     occlusion, work, stats, launch_near, near_hits, defines, receiver_at,
