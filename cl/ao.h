@@ -78,6 +78,15 @@ VOXAO_INLINE int voxao_sector(float u, float v) {
     if (v < 0.0f) octant = u < 0.0f ? (-u >= -v ? 0 : 1) : (u < -v ? 2 : 3);
     else octant = u >= 0.0f ? (u > v ? 4 : 5) : (-u <= v ? 6 : 7);
     return octant / (8 / VOXAO_BIN_SECTORS);
+#elif VOXAO_BIN_SECTORS == 16
+    /* the angle from the u axis folded into [0, pi/2] (a = |u|, c = |v|), counted in sixteenths of
+     * a turn by comparisons with tan(pi/8) and tan(3 pi/8), then unfolded: the quadrants
+     * from -pi are (u < 0, v < 0), (u >= 0, v < 0), (u >= 0, v >= 0), (u < 0, v >= 0), and
+     * in the second and fourth the angle from -pi runs against the folded one */
+    const float a = voxao_absf(u), c = voxao_absf(v);
+    const int s = c < 0.41421356f * a ? 0 : (c < a ? 1 : (c < 2.41421356f * a ? 2 : 3));
+    const int quadrant = v < 0.0f ? (u < 0.0f ? 0 : 1) : (u >= 0.0f ? 2 : 3);
+    return 4 * quadrant + ((quadrant & 1) ? 3 - s : s);
 #else
     const float phi = atan2(v, u); /* [-pi, pi] */
     return clamp((int)((phi + VOXAO_PI) * (VOXAO_BIN_SECTORS / (2.0f * VOXAO_PI))), 0,
@@ -209,10 +218,52 @@ inline int voxao_row_range(float3 x, float3 n, float radius, int y, int z, int4 
     return *i0 <= *i1;
 }
 
-/* Add the form factor of one element (area-weighted outward normal e, in h^2) seen along d.
- * lift: the receiver minus its surface point (used only with VOXAO_FAR_START). */
+/* Aggregates spread over VOXAO_SPREAD_RINGS x VOXAO_SPREAD_SECTORS bins (the hybrid's bins
+ * being that many times finer than the voxel methods', voxao_cl/hybrid.py): a node's group
+ * aggregate lands in the coarse bin of its centroid, in equal parts in each of the fine bins
+ * that make it up; cl/hybrid.cl voxao_resolve_hybrid caps the far field per coarse bin. Why:
+ * an aggregate stands for a node a good part of a fine bin wide, and one fine bin per
+ * aggregate left some bins holding two (capped at one share) and their neighbours none, where
+ * a wall filled both (the demo at 96 voxels, R = 31 voxels, against the ray-traced reference:
+ * RMSE 0.0197 for the exact sum, 0.0275 with the aggregates, in fine bins capped one by one;
+ * spread and capped per coarse bin, 0.0203 and 0.0208). */
+#ifndef VOXAO_SPREAD_RINGS
+#define VOXAO_SPREAD_RINGS 1
+#endif
+#ifndef VOXAO_SPREAD_SECTORS
+#define VOXAO_SPREAD_SECTORS 1
+#endif
+#define VOXAO_SPREAD (VOXAO_SPREAD_RINGS * VOXAO_SPREAD_SECTORS)
+
+/* Form factor ff into its bin (cos2_x, u, v as voxao_bin_uv), or, spread (an aggregate),
+ * into the fine bins of its coarse bin. */
+VOXAO_INLINE void voxao_bin_add(float cos2_x, float u, float v, float ff, int spread,
+                                float *sum, float *comp) {
+#if VOXAO_SPREAD > 1 && VOXAO_METHOD == VOXAO_METHOD_BINNED
+    if (spread) {
+        const int coarse_rings = VOXAO_BIN_RINGS / VOXAO_SPREAD_RINGS;
+        const float rho2 = voxao_maxf(1.0f - cos2_x, 0.0f);
+        const int r0 = voxao_mini((int)(rho2 * coarse_rings), coarse_rings - 1) *
+                       VOXAO_SPREAD_RINGS;
+        const int s0 = voxao_sector(u, v) / VOXAO_SPREAD_SECTORS * VOXAO_SPREAD_SECTORS;
+        const float part = ff * (1.0f / VOXAO_SPREAD);
+        for (int i = 0; i < VOXAO_SPREAD_RINGS; ++i)
+            for (int j = 0; j < VOXAO_SPREAD_SECTORS; ++j) {
+                const int k = (r0 + i) * VOXAO_BIN_SECTORS + s0 + j;
+                voxao_kahan_add(&sum[k], &comp[k], part);
+            }
+        return;
+    }
+#endif
+    const int k = voxao_bin_uv(cos2_x, u, v);
+    voxao_kahan_add(&sum[k], &comp[k], ff);
+}
+
+/* Add the form factor of one element (area-weighted outward normal e, in h^2) seen along d;
+ * spread: it is a group aggregate (voxao_bin_add). lift: the receiver minus its surface point
+ * (used only with VOXAO_FAR_START). */
 VOXAO_INLINE void voxao_add_element(float3 d, float3 e, float3 n, float3 t, float3 b,
-                                    float3 lift, float *sum, float *comp) {
+                                    float3 lift, int spread, float *sum, float *comp) {
     /* the exact near field (hybrid.cl) owns everything closer than VOXAO_FAR_START to the
      * surface point, which sits `lift` below the receiver */
     if (VOXAO_FAR_START > 0.0f &&
@@ -226,8 +277,8 @@ VOXAO_INLINE void voxao_add_element(float3 d, float3 e, float3 n, float3 t, floa
     /* written so a NaN (an element at the receiver itself: d = 0) is rejected too */
     if (!(n_d > 0.0f && e_d > 0.0f)) return;
     const float inv_r2 = 1.0f / voxao_dot(d, d);
-    const int k = voxao_bin(d, n_d * n_d * inv_r2, t, b);
-    voxao_kahan_add(&sum[k], &comp[k], n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI));
+    voxao_bin_add(n_d * n_d * inv_r2, voxao_dot(d, t), voxao_dot(d, b),
+                  n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI), spread, sum, comp);
 }
 
 /* Add the form factors of one row of voxels [i0, i1] to the bins; returns the lookups made. */
@@ -237,7 +288,7 @@ inline uint voxao_sum_row(VOXAO_H4_VOLUME elements, int4 dims, float3 x, float3 
         const float4 e = voxao_read_h4(elements, (int4)(i, y, z, 0), dims);
         if (fabs(e.x) + fabs(e.y) + fabs(e.z) < VOXAO_MIN_AREA) continue;
         const float3 d = voxao_element_position((int4)(i, y, z, 0), e) - x;
-        voxao_add_element(d, e.xyz, n, t, b, lift, sum, comp);
+        voxao_add_element(d, e.xyz, n, t, b, lift, 0, sum, comp);
     }
     return (uint)(i1 - i0 + 1);
 }
@@ -317,7 +368,7 @@ VOXAO_INLINE void voxao_sum_aggregate(__global const float4 *oct_vec, __global c
         const float3 d = oct_pos[VOXAO_GROUPS * node + o].xyz - x;
         if (voxao_dot(d, d) > radius * radius || voxao_dot(n, d) <= VOXAO_TANGENT_SLAB)
             continue;
-        voxao_add_element(d, v.xyz, n, t, b, lift, sum, comp);
+        voxao_add_element(d, v.xyz, n, t, b, lift, 1, sum, comp);
     }
 }
 
@@ -336,7 +387,8 @@ VOXAO_INLINE void voxao_sum_aggregate(__global const float4 *oct_vec, __global c
 VOXAO_INLINE int voxao_aggregate_fills_bin(__global const float4 *oct_vec,
                                            __global const float4 *oct_pos, int node, float3 x,
                                            float3 n, float radius) {
-    const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI / (float)VOXAO_BINS;
+    /* the share of the (coarse, spread) bin the aggregate lands in */
+    const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI * VOXAO_SPREAD / (float)VOXAO_BINS;
     if (!(limit > 0.0f)) return 0; /* off: folded away at build time */
     for (int o = 0; o < VOXAO_GROUPS; ++o) {
         const float4 v = oct_vec[VOXAO_GROUPS * node + o];
@@ -377,7 +429,7 @@ VOXAO_INLINE uint voxao_sum_brick(__global const uint *elem_first, __global cons
         if (voxao_dot(centre, centre) > radius * radius ||
             voxao_dot(n, centre) <= VOXAO_TANGENT_SLAB)
             continue;
-        voxao_add_element(p.xyz - x, elem[2 * j + 1].xyz, n, t, b, lift, sum, comp);
+        voxao_add_element(p.xyz - x, elem[2 * j + 1].xyz, n, t, b, lift, 0, sum, comp);
     }
     return j1 - j0;
 }
@@ -393,11 +445,9 @@ VOXAO_INLINE uint voxao_sum_brick(__global const uint *elem_first, __global cons
 #ifndef VOXAO_ELEMENT_LANES
 #define VOXAO_ELEMENT_LANES VOXAO_CPU
 #endif
-VOXAO_INLINE void voxao_add_lane(int ok, float cos2_x, float u, float v, float ff, float *sum,
-                                 float *comp) {
-    if (!ok) return;
-    const int k = voxao_bin_uv(cos2_x, u, v);
-    voxao_kahan_add(&sum[k], &comp[k], ff);
+VOXAO_INLINE void voxao_add_lane(int ok, float cos2_x, float u, float v, float ff, int spread,
+                                 float *sum, float *comp) {
+    if (ok) voxao_bin_add(cos2_x, u, v, ff, spread, sum, comp);
 }
 
 /* voxao_add_element for four elements at (dx, dy, dz) from x with area-weighted normals
@@ -405,7 +455,7 @@ VOXAO_INLINE void voxao_add_lane(int ok, float cos2_x, float u, float v, float f
  * in lane order. */
 VOXAO_INLINE void voxao_add_lanes4(float4 dx, float4 dy, float4 dz, float4 nx, float4 ny,
                                    float4 nz, int4 ok, float3 n, float3 t, float3 b,
-                                   float3 lift, float *sum, float *comp) {
+                                   float3 lift, int spread, float *sum, float *comp) {
     /* the same tests as voxao_add_element, negated where it skips */
     if (VOXAO_FAR_START > 0.0f) {
         const float4 sx = dx + lift.x, sy = dy + lift.y, sz = dz + lift.z;
@@ -419,10 +469,10 @@ VOXAO_INLINE void voxao_add_lanes4(float4 dx, float4 dy, float4 dz, float4 nx, f
     const float4 cos2_x = n_d * n_d * inv_r2;
     const float4 ff = n_d * e_d * (inv_r2 * inv_r2) * (1.0f / VOXAO_PI);
     const float4 u = t.x * dx + t.y * dy + t.z * dz, v = b.x * dx + b.y * dy + b.z * dz;
-    voxao_add_lane(ok.x, cos2_x.x, u.x, v.x, ff.x, sum, comp);
-    voxao_add_lane(ok.y, cos2_x.y, u.y, v.y, ff.y, sum, comp);
-    voxao_add_lane(ok.z, cos2_x.z, u.z, v.z, ff.z, sum, comp);
-    voxao_add_lane(ok.w, cos2_x.w, u.w, v.w, ff.w, sum, comp);
+    voxao_add_lane(ok.x, cos2_x.x, u.x, v.x, ff.x, spread, sum, comp);
+    voxao_add_lane(ok.y, cos2_x.y, u.y, v.y, ff.y, spread, sum, comp);
+    voxao_add_lane(ok.z, cos2_x.z, u.z, v.z, ff.z, spread, sum, comp);
+    voxao_add_lane(ok.w, cos2_x.w, u.w, v.w, ff.w, spread, sum, comp);
 }
 
 /* voxao_aggregate_fills_bin, then voxao_sum_aggregate unless a group fills its bin, in one
@@ -466,12 +516,15 @@ VOXAO_INLINE int voxao_aggregate_lanes(__global const float4 *oct_vec,
     /* the groups both loops consider: held, within the radius, above the tangent slab */
     int8 ok = (int8)(0, 1, 2, 3, 4, 5, 6, 7) < (int8)(VOXAO_GROUPS);
     ok &= !(ew <= 0.0f) & !(r2 > radius * radius) & !(n_d <= VOXAO_TANGENT_SLAB);
-    const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI / (float)VOXAO_BINS;
+    /* the share of the (coarse, spread) bin the aggregate lands in */
+    const float limit = VOXAO_AGGREGATE_FILL * VOXAO_PI * VOXAO_SPREAD / (float)VOXAO_BINS;
     if (limit > 0.0f && any(ok & (e_d > 0.0f) & (n_d * e_d > limit * r2 * r2))) return 1;
     /* the rest is voxao_add_lanes4's (the near field's start, the facing tests, the terms),
      * groups 0-3 then 4-7, so the groups are added in order */
-    voxao_add_lanes4(dx.lo, dy.lo, dz.lo, ex.lo, ey.lo, ez.lo, ok.lo, n, t, b, lift, sum, comp);
-    voxao_add_lanes4(dx.hi, dy.hi, dz.hi, ex.hi, ey.hi, ez.hi, ok.hi, n, t, b, lift, sum, comp);
+    voxao_add_lanes4(dx.lo, dy.lo, dz.lo, ex.lo, ey.lo, ez.lo, ok.lo, n, t, b, lift, 1, sum,
+                     comp);
+    voxao_add_lanes4(dx.hi, dy.hi, dz.hi, ex.hi, ey.hi, ez.hi, ok.hi, n, t, b, lift, 1, sum,
+                     comp);
     return 0;
 }
 #undef VOXAO_GROUP_SLOT
@@ -502,7 +555,7 @@ VOXAO_INLINE uint voxao_sum_brick4(__global const uint *elem_first, __global con
                          (float4)(pa.y, pb.y, pc.y, pd.y) - x.y,
                          (float4)(pa.z, pb.z, pc.z, pd.z) - x.z,
                          (float4)(ea.x, eb.x, ec.x, ed.x), (float4)(ea.y, eb.y, ec.y, ed.y),
-                         (float4)(ea.z, eb.z, ec.z, ed.z), ok, n, t, b, lift, sum, comp);
+                         (float4)(ea.z, eb.z, ec.z, ed.z), ok, n, t, b, lift, 0, sum, comp);
     }
     return j1 - j0;
 }

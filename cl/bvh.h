@@ -471,6 +471,142 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
     return hit;
 }
 
+/* atan2(y, x) to within 0.0039 rad (the culling below pads for it): the octant, then
+ * atan(q) ~ q (pi/4 + 0.273 (1 - q)) on [0, 1]. Why not atan2: the library's is a call per
+ * triangle on PoCL, and a bound needs no correctly rounded angle. */
+VOXAO_INLINE float voxao_atan2_rough(float y, float x) {
+    const float ax = fabs(x), ay = fabs(y);
+    const float big = voxao_maxf(ax, ay), small = voxao_minf(ax, ay);
+    const float q = big > 0.0f ? small / big : 0.0f;
+    float a = q * (0.78539816f + 0.273f * (1.0f - q));
+    a = ay > ax ? 1.57079633f - a : a;
+    a = x < 0.0f ? 3.14159265f - a : a;
+    return y < 0.0f ? -a : a;
+}
+
+/* The near field on a grid of directions (VOXAO_NEAR_GRID, cl/hybrid.cl): which of the
+ * rows x cols directions from org meet a triangle with 0 < t < tmax, bit r of mask[c] for
+ * the direction of row r and column c (rows <= 32). Direction (r, c) is
+ * rho[c rows + r] (cos_c[c] tx + sin_c[c] bx) + z[c rows + r] up, unit, its rho^2 in
+ * [r, r + 1) / rows: rows stratify rho^2 and columns the azimuth (column c's
+ * azimuth lies in phi0 + step [c, c + 1)), the direction bins' cells subdivided. One
+ * traversal below root, culled per node and triangle as voxao_bvh_any_rays (its lowest
+ * direction: rho^2 < 1, elevation >= min_elevation); each triangle left is rasterised into
+ * the directions inside its bounding sphere's cone (rows and columns by the cone's elevation
+ * and azimuth bounds, padded), each tested exactly: direction d lies in the cone over
+ * triangle (A, B, C) (corners less org) when d.(A x B), d.(B x C) and d.(C x A) all have the
+ * sign of det = A.(B x C), and meets it nearer than tmax when |det| < tmax |d.N|,
+ * N = (B - A) x (C - A) = the sum of the three crosses. Why: per triangle the three dot
+ * products split into a part per column and a part per direction, so a direction costs
+ * three multiply-adds, where a ray costs a watertight test. */
+inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 *tris,
+                            int root, float3 org, float3 up, float3 tx, float3 bx,
+                            float below, float reach, float min_elevation, int rows,
+                            const float *rho, const float *z, const float *cos_c,
+                            const float *sin_c,
+                            int cols, float phi0, float step, float tmax, uint *mask) {
+    const uint full_col = rows >= 32 ? ~0u : (1u << rows) - 1u;
+    const float inv_step = 1.0f / step;
+    for (int c = 0; c < cols; ++c) mask[c] = 0u;
+    int open_cols = cols;
+    int stack[VOXAO_BVH_STACK_SIZE];
+    int sp = 0;
+    stack[sp++] = root;
+    while (sp > 0 && open_cols > 0) {
+        const int node = stack[--sp];
+        for (int side = 0; side < 2; ++side) {
+            const float4 b0 = nodes[4 * node + 2 * side], b1 = nodes[4 * node + 2 * side + 1];
+            const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
+            if (cnt < 0) continue;
+            const float3 corner = (float3)(up.x >= 0.0f ? b1.x : b0.x,
+                                           up.y >= 0.0f ? b1.y : b0.y,
+                                           up.z >= 0.0f ? b1.z : b0.z);
+            float3 gap = b0.xyz - org;
+            const float3 over = org - b1.xyz;
+            gap = over > gap ? over : gap;
+            gap = gap > 0.0f ? gap : (float3)(0.0f);
+            if (!voxao_rays_reach(voxao_dot(corner - org, up), voxao_dot(gap, gap), below,
+                                  reach, min_elevation))
+                continue;
+            if (cnt == 0) { stack[sp++] = ref; continue; }
+            for (int k = ref; k < ref + cnt; ++k) {
+                const float3 A = tris[3 * k].xyz - org, B = tris[3 * k + 1].xyz - org,
+                             C = tris[3 * k + 2].xyz - org;
+                const float rad = tris[3 * k + 1].w;
+                const float h_max = voxao_maxf(voxao_maxf(voxao_dot(A, up), voxao_dot(B, up)),
+                                               voxao_dot(C, up));
+                const float3 oc = (A + B + C) * (1.0f / 3.0f);
+                const float oc_len = voxao_length(oc);
+                const float dist = voxao_maxf(oc_len - rad, 0.0f);
+                if (!voxao_rays_reach(h_max, dist * dist, below, reach, min_elevation)) continue;
+                /* the rows and columns the bounding sphere's cone can hold: its axis at
+                 * elevation e_u (sin sh, cos ch) and azimuth phi_u, half-angle alpha (sin sa,
+                 * cos ca); the whole hemisphere when org is inside the sphere */
+                int r_lo = 0, r_hi = rows - 1, c_lo = 0, c_hi = cols - 1;
+                const float inv_len = 1.0f / voxao_maxf(oc_len, 1e-30f);
+                const float sa = rad * 1.002f * inv_len + 1e-4f;
+                if (sa < 1.0f) {
+                    const float ca = voxao_sqrt(1.0f - sa * sa);
+                    const float sh = voxao_dot(oc, up) * inv_len;
+                    const float ch = voxao_sqrt(voxao_maxf(1.0f - sh * sh, 0.0f));
+                    /* rho^2 = cos^2 of the elevation, over [e_u - alpha, e_u + alpha]; row r
+                     * holds rho^2 in [r, r + 1) / rows */
+                    const float c_top = ch * ca - sh * sa;    /* cos(e_u + alpha) */
+                    const float s_low = sh * ca - ch * sa;    /* sin(e_u - alpha) */
+                    const float c_low = ch * ca + sh * sa;    /* cos(e_u - alpha) */
+                    const float rho2_min = c_top > 0.0f ? c_top * c_top : 0.0f;
+                    const float rho2_max = s_low > 0.0f ? c_low * c_low : 1.0f;
+                    r_lo = voxao_floori((rho2_min - 1e-4f) * (float)rows);
+                    r_hi = voxao_floori((rho2_max + 1e-4f) * (float)rows);
+                    r_lo = r_lo < 0 ? 0 : r_lo;
+                    r_hi = r_hi >= rows ? rows - 1 : r_hi;
+                    if (c_top > 0.0f && sa < ch) { /* the pole is outside: an azimuth range */
+                        const float half_width = 1.5707964f * sa / ch + 0.006f; /* >= asin */
+                        const float phi_u = voxao_atan2_rough(voxao_dot(oc, bx),
+                                                              voxao_dot(oc, tx));
+                        const float u0 = (phi_u - half_width - phi0) * inv_step;
+                        const float u1 = (phi_u + half_width - phi0) * inv_step;
+                        c_lo = voxao_floori(u0);
+                        c_hi = voxao_floori(u1);
+                        if (c_hi - c_lo >= cols - 1) { c_lo = 0; c_hi = cols - 1; }
+                    }
+                }
+                if (r_lo > r_hi || c_lo > c_hi) continue;
+                const float3 eab = voxao_cross(A, B), ebc = voxao_cross(B, C),
+                             eca = voxao_cross(C, A);
+                const float det = voxao_dot(A, ebc);
+                if (det == 0.0f) continue; /* org in the triangle's plane: no ray meets it */
+                /* the three dot products: per column a (tx, bx) part, per row the up part */
+                const float side_sign = det > 0.0f ? 1.0f : -1.0f;
+                const float3 et = side_sign * (float3)(voxao_dot(eab, tx), voxao_dot(ebc, tx),
+                                                       voxao_dot(eca, tx));
+                const float3 eb = side_sign * (float3)(voxao_dot(eab, bx), voxao_dot(ebc, bx),
+                                                       voxao_dot(eca, bx));
+                const float3 eu = side_sign * (float3)(voxao_dot(eab, up), voxao_dot(ebc, up),
+                                                       voxao_dot(eca, up));
+                const float near_det = voxao_absf(det) / tmax;
+                /* the rows the cone holds, as bits of a column's word */
+                const uint row_bits = (r_hi >= 31 ? ~0u : (2u << r_hi) - 1u) & ~((1u << r_lo) - 1u);
+                for (int cc = c_lo; cc <= c_hi; ++cc) {
+                    const int c = cc < 0 ? cc + cols : (cc >= cols ? cc - cols : cc);
+                    if ((mask[c] & row_bits) == row_bits) continue;
+                    const float3 ecol = cos_c[c] * et + sin_c[c] * eb;
+                    /* every row, branch-free (rows is a constant once inlined: a loop the
+                     * compiler unrolls and vectorises), masked to the cone's rows after */
+                    uint bits = 0u;
+                    for (int r = r_lo; r <= r_hi; ++r) {
+                        const float3 s = rho[c * rows + r] * ecol + z[c * rows + r] * eu;
+                        bits |= (uint)(s.x >= 0.0f && s.y >= 0.0f && s.z >= 0.0f &&
+                                       s.x + s.y + s.z > near_det) << r;
+                    }
+                    mask[c] |= bits;
+                    if (mask[c] == full_col) --open_cols;
+                }
+            }
+        }
+    }
+}
+
 /* Any hit with tmin < t < tmax in the whole tree. */
 inline int voxao_bvh_any(__global const float4 *nodes, __global const float4 *tris,
                          float3 org, float3 dir, float tmin, float tmax) {

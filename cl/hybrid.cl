@@ -33,6 +33,21 @@
 #error "the hybrid estimator needs the direction bins (VOXAO_METHOD 1)"
 #endif
 
+/* The near field on a grid (the near_grid setting): each bin's cell split into
+ * VOXAO_NEAR_GRID x VOXAO_NEAR_GRID cells of equal measure, one direction per cell (the
+ * grid turned per pixel by the rotation), all tested by voxao_bvh_cells; near_hits then
+ * counts the bin's cells hit, VOXAO_NEAR_RAYS_PER_BIN (= VOXAO_NEAR_GRID^2) of them. */
+#ifndef VOXAO_NEAR_GRID
+#define VOXAO_NEAR_GRID 0
+#endif
+#if VOXAO_NEAR_GRID > 0
+#define VOXAO_GRID_ROWS (VOXAO_BIN_RINGS * VOXAO_NEAR_GRID)
+#define VOXAO_GRID_COLS (VOXAO_BIN_SECTORS * VOXAO_NEAR_GRID)
+#if VOXAO_GRID_COLS > 32 || VOXAO_GRID_ROWS > 32 || VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID * VOXAO_NEAR_GRID
+#error "the near grid needs sectors x grid <= 32 and VOXAO_NEAR_RAYS_PER_BIN = grid^2"
+#endif
+#endif
+
 #define VOXAO_GOLDEN 0.61803398875f
 #ifndef VOXAO_NEAR_INTERLEAVE
 #define VOXAO_NEAR_INTERLEAVE 1
@@ -202,6 +217,47 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                      voxao_bvh_start_node(nodes, org - reach, org + reach) : 0;
     float ru, rv;
     voxao_near_rotation(pixel_list[k], pattern_width, seed, &ru, &rv);
+#if VOXAO_NEAR_GRID > 0
+    { /* the grid of directions (launched (n, 1)): every bin's cells in one traversal */
+        float rho[VOXAO_GRID_COLS * VOXAO_GRID_ROWS], z[VOXAO_GRID_COLS * VOXAO_GRID_ROWS];
+        float cos_c[VOXAO_GRID_COLS], sin_c[VOXAO_GRID_COLS];
+        uint mask[VOXAO_GRID_COLS];
+        /* each column its own phase in rho^2 and each sector its own in azimuth (golden-
+         * ratio steps of the rotation, as the rays' per-bin turn): with one phase for all,
+         * every bin's error had the same sign, and they added up */
+        const float step = 2.0f * VOXAO_PI / VOXAO_GRID_COLS;
+        float max_phase = 0.0f;
+        for (int c = 0; c < VOXAO_GRID_COLS; ++c) {
+            float u = ru + (float)c * VOXAO_GOLDEN;
+            float v = rv + (float)(c / VOXAO_NEAR_GRID) * (VOXAO_GOLDEN * VOXAO_GOLDEN);
+            u -= (float)(int)u;
+            v -= (float)(int)v;
+            max_phase = voxao_maxf(max_phase, u);
+            for (int r = 0; r < VOXAO_GRID_ROWS; ++r) {
+                const float rho2 = ((float)r + u) * (1.0f / VOXAO_GRID_ROWS);
+                rho[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(rho2);
+                z[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(voxao_maxf(1.0f - rho2, 0.0f));
+            }
+            voxao_sin_cos(-VOXAO_PI + step * ((float)c + v), &sin_c[c], &cos_c[c]);
+        }
+        /* the lowest direction's elevation: the last row's, in the column of largest phase */
+        const float min_elevation = voxao_sqrt(voxao_maxf(
+            (1.0f - max_phase) * (1.0f / VOXAO_GRID_ROWS), 0.0f));
+        voxao_bvh_cells(nodes, tris, root, org, n, t, b, 0.5f * eps_world,
+                        max(max(reach.x, reach.y), reach.z), min_elevation, VOXAO_GRID_ROWS,
+                        rho, z, cos_c, sin_c, VOXAO_GRID_COLS, -VOXAO_PI, step, near_world,
+                        mask);
+        const uint cell_bits = (1u << VOXAO_NEAR_GRID) - 1u;
+        for (int q = 0; q < VOXAO_BINS; ++q) {
+            const int ring = q / VOXAO_BIN_SECTORS, sector = q % VOXAO_BIN_SECTORS;
+            uint hits = 0u;
+            for (int c = sector * VOXAO_NEAR_GRID; c < (sector + 1) * VOXAO_NEAR_GRID; ++c)
+                hits += popcount((mask[c] >> (ring * VOXAO_NEAR_GRID)) & cell_bits);
+            near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)hits;
+        }
+        return;
+    }
+#endif
 #if VOXAO_NEAR_PACKET
     if (all_bins) { /* every ray of the receiver in one traversal (voxao_bvh_any_rays) */
         float dir_x[VOXAO_NEAR_RAYS], dir_y[VOXAO_NEAR_RAYS], dir_z[VOXAO_NEAR_RAYS];
@@ -240,12 +296,35 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     }
 }
 
-/* The bins combined: the far field fills only what the near field left open. */
+/* The bins combined: the far field fills only what the near field left open. With bins
+ * finer than the voxel methods' (VOXAO_SPREAD > 1, cl/ao.h), each fine bin's far field
+ * counts only where the fine bin is open (its far[k] (1 - near[k]): with one direction per
+ * bin, an element is dropped behind a near hit in its direction), and the far field is
+ * capped per coarse bin, at the open share of its fine bins. Why: a fine bin is narrower than
+ * the elements' spacing seen from a few voxels (an element 5 voxels off weighs more than a
+ * 1/128 share), so capped bin by bin a surface's elements overfilled some fine bins and left
+ * their neighbours empty (the resting sphere's plane came out 0.05 too bright); the coarse
+ * bins hold enough of them to stand for the surface. */
 inline float voxao_resolve_hybrid(const float *near, const float *far) {
     const float share = 1.0f / (float)VOXAO_BINS;
     float total = 0.0f;
+#if VOXAO_SPREAD > 1
+    for (int cr = 0; cr < VOXAO_BIN_RINGS; cr += VOXAO_SPREAD_RINGS)
+        for (int cs = 0; cs < VOXAO_BIN_SECTORS; cs += VOXAO_SPREAD_SECTORS) {
+            float closed = 0.0f, far_open = 0.0f;
+            for (int i = 0; i < VOXAO_SPREAD_RINGS; ++i)
+                for (int j = 0; j < VOXAO_SPREAD_SECTORS; ++j) {
+                    const int k = (cr + i) * VOXAO_BIN_SECTORS + cs + j;
+                    closed += near[k];
+                    far_open += far[k] * (1.0f - near[k]);
+                }
+            total += share * closed +
+                     voxao_minf(far_open, share * ((float)VOXAO_SPREAD - closed));
+        }
+#else
     for (int k = 0; k < VOXAO_BINS; ++k)
         total += share * near[k] + voxao_minf(far[k], share * (1.0f - near[k]));
+#endif
     return total;
 }
 

@@ -57,4 +57,11 @@ VOXAO_INLINE float voxao_rsqrt(float x) { return rsqrt(x); }
 
 VOXAO_INLINE float voxao_length(float3 v) { return voxao_sqrt(voxao_dot(v, v)); }
 
+VOXAO_INLINE float3 voxao_cross(float3 a, float3 b) {
+    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+
+/* floor(x) as an int for x > -1024 (no library call: PoCL does not inline floor) */
+VOXAO_INLINE int voxao_floori(float x) { return (int)(x + 1024.0f) - 1024; }
+
 #endif /* VOXAO_INLINE_MATH_H */

@@ -92,3 +92,83 @@ def packet_and_single(runtime, rays, receivers, leaf_size=None):
          cla.to_device(q, up4).data, cla.to_device(q, dir4).data,
          np.float32(0.1 * bvh.diagonal), np.float32(0.5 * eps), out.data)
     return out.get().reshape(-1, 2).T
+
+
+NEAR_GRID_KERNEL = r'''
+#include "bvh.h"
+/* receiver i: the ROWS x COLS grid of directions of cl/bvh.h voxao_bvh_cells (rho, z per
+ * column and row, cos and sin per column, in receiver i's frame tx, bx, up) from org[i] */
+__kernel void cells_vs_single(__global const float4 *nodes, __global const float4 *tris,
+                              __global const float4 *org, __global const float4 *frame,
+                              __global const float *grid, const float reach,
+                              const float below, __global int *out) {
+    const int i = get_global_id(0);
+    const float3 o = org[i].xyz, tx = frame[3 * i].xyz, bx = frame[3 * i + 1].xyz,
+                 n = frame[3 * i + 2].xyz;
+    __global const float *g = grid + (size_t)i * (2 * ROWS * COLS + 2 * COLS + 1);
+    float rho[ROWS * COLS], z[ROWS * COLS], cs[COLS], sn[COLS];
+    for (int j = 0; j < ROWS * COLS; ++j) {
+        rho[j] = g[j];
+        z[j] = g[ROWS * COLS + j];
+    }
+    for (int c = 0; c < COLS; ++c) {
+        cs[c] = g[2 * ROWS * COLS + c];
+        sn[c] = g[2 * ROWS * COLS + COLS + c];
+    }
+    const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
+    const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
+    uint mask[COLS];
+    voxao_bvh_cells(nodes, tris, root, o, n, tx, bx, below, max(max(pad.x, pad.y), pad.z),
+                    g[2 * ROWS * COLS + 2 * COLS], ROWS, rho, z, cs, sn, COLS,
+                    -3.14159265358979f, 2.0f * 3.14159265358979f / COLS, reach, mask);
+    for (int c = 0; c < COLS; ++c)
+        for (int r = 0; r < ROWS; ++r) {
+            const int j = ROWS * COLS * i + c * ROWS + r;
+            const float3 d = rho[c * ROWS + r] * (cs[c] * tx + sn[c] * bx) +
+                             z[c * ROWS + r] * n;
+            out[2 * j] = (int)((mask[c] >> r) & 1u);
+            out[2 * j + 1] = voxao_bvh_any(nodes, tris, o, d, 0.0f, reach);
+        }
+}
+'''
+
+
+def grid_and_single(runtime, rows, cols, receivers):
+    """(grid, single): int arrays (receivers * rows * cols,) of the hits of
+    voxao_bvh_cells and of voxao_bvh_any along the same directions, from points on
+    two_spheres_over_a_bumpy_floor (offset as the hybrid's) out to 0.1 diagonals. Each
+    column's rho^2 phase and azimuth inside its cell are random, as the hybrid's rotations
+    make them."""
+    import pyopencl as cl
+    import pyopencl.array as cla
+    from voxao_cl.bvh import BVH
+    from voxao_cl.runtime import spliced_source
+    rng = np.random.default_rng(5)
+    mesh = two_spheres_over_a_bumpy_floor(rng)
+    bvh = BVH(mesh)
+    kern = cl.Kernel(runtime.build(spliced_source('grid_test.cl', source=NEAR_GRID_KERNEL),
+                                   'grid_test.cl', ROWS=rows, COLS=cols), 'cells_vs_single')
+    faces = rng.integers(0, len(mesh.faces), receivers)
+    w = rng.dirichlet(np.ones(3), receivers)
+    normal = mesh.face_normals()[faces]
+    eps = 1e-5 * bvh.diagonal
+    pos = (mesh.triangles[faces] * w[:, :, None]).sum(1) + eps * normal
+    t = np.cross(normal, rng.normal(size=(receivers, 3)))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    b = np.cross(normal, t)
+    org4, frame = np.zeros((receivers, 4), np.float32), np.zeros((receivers, 3, 4), np.float32)
+    org4[:, :3] = bvh.to_local(pos)
+    frame[:, 0, :3], frame[:, 1, :3], frame[:, 2, :3] = t, b, normal
+    u = rng.random((receivers, cols))
+    rho2 = (np.arange(rows)[None, None, :] + u[:, :, None]) / rows  # (receivers, cols, rows)
+    phi = -np.pi + 2 * np.pi * (np.arange(cols) + rng.random((receivers, cols))) / cols
+    min_elev = np.sqrt((1.0 - u.max(1)) / rows)
+    grid = np.concatenate([np.sqrt(rho2).reshape(receivers, -1),
+                           np.sqrt(1 - rho2).reshape(receivers, -1), np.cos(phi), np.sin(phi),
+                           min_elev[:, None]], axis=1).astype(np.float32)
+    q = runtime.queue
+    out = cla.empty(q, 2 * rows * cols * receivers, np.int32)
+    kern(q, (receivers,), None, *bvh.to_device(runtime), cla.to_device(q, org4).data,
+         cla.to_device(q, frame.reshape(-1, 4)).data, cla.to_device(q, grid.ravel()).data,
+         np.float32(0.1 * bvh.diagonal), np.float32(0.5 * eps), out.data)
+    return out.get().reshape(-1, 2).T

@@ -93,6 +93,49 @@ def test_ao_kernel_matches_numpy(runtime, method, schedule, skip):
     assert np.abs(got - ref).max() < 1e-4
 
 
+SECTOR_KERNEL = r'''
+#include "ao.h"
+__kernel void sectors(__global const float2 *uv, __global int *out) {
+    const int i = get_global_id(0);
+    out[i] = voxao_sector(uv[i].x, uv[i].y);
+}
+'''
+
+
+@pytest.mark.parametrize('sectors', [8, 16, 12])
+def test_sectors_are_numpys(runtime, sectors):
+    """cl/ao.h voxao_sector: 8 and 16 sectors by comparisons, others by atan2, each the
+    sector numpy's atan2 gives (directions on the boundaries aside)."""
+    import pyopencl as cl
+    import pyopencl.array as cla
+    from voxao_cl.runtime import spliced_source
+    rng = np.random.default_rng(2)
+    uv = rng.normal(size=(20000, 2)).astype(np.float32)
+    kern = cl.Kernel(runtime.build(spliced_source('sector_test.cl', source=SECTOR_KERNEL),
+                                   'sector_test.cl', VOXAO_BIN_SECTORS=sectors), 'sectors')
+    out = cla.empty(runtime.queue, len(uv), np.int32)
+    kern(runtime.queue, (len(uv),), None, cla.to_device(runtime.queue, uv).data, out.data)
+    phi = np.arctan2(uv[:, 1].astype(np.float64), uv[:, 0])
+    want = np.clip(((phi + np.pi) * sectors / (2 * np.pi)).astype(int), 0, sectors - 1)
+    assert (out.get() == want).mean() > 0.999
+
+
+@pytest.mark.parametrize('rings,sectors', [(8, 16), (4, 16), (2, 12)])
+def test_ao_kernel_matches_numpy_with_other_bins(runtime, rings, sectors):
+    """Other direction bins (cl/ao.h voxao_sector: 16 sectors by comparisons, 12 by atan2),
+    as numpy bins them."""
+    grid = blob_grid()
+    volume = GradientVolume(runtime, grid, 'buffer')
+    pos, normals = receivers(grid)
+    settings = AOSettings(radius_world=0.4, method='binned', rings=rings, sectors=sectors,
+                          **EXACT)
+    got, _ = device_occlusion(runtime, volume, settings, pos, normals)
+    ref = numpy_ref.occlusion(pos, normals, volume.elements_host, 0.4 / grid.voxel_size,
+                              method='binned', rings=rings, sectors=sectors)
+    assert ref.max() > 0.05, 'the test scene must occlude something'
+    assert np.abs(got - ref).max() < 1e-4
+
+
 @pytest.mark.parametrize('skip', [False, True])
 def test_element_placement_reaches_every_path(runtime, skip):
     """face_offset_vox and element_inset_vox move the elements the same way in the direct

@@ -24,16 +24,17 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.034 at 60
-# degrees, 0.024 at 90, 0.015 at 120 (elements 0.5 voxel inside the solid, with the mesh's
-# normals; with the gradient's and 0.2 inside: 0.047, 0.021, 0.021; 0.064 at 60 degrees 0.5
-# inside). The rest is the far field seeing the walls' voxel staircases edge-on beyond the
-# rays' reach (central differences: -0.16).
+# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.029 at 60
+# degrees, 0.022 at 90, 0.015 at 120 (the default's 8 x 16 bins, one grid direction each;
+# with 4 random rays in each of 4 x 8 bins 0.034, 0.024, 0.015; elements 0.5 voxel inside the
+# solid, with the mesh's normals; with the gradient's and 0.2 inside: 0.047, 0.021, 0.021;
+# 0.064 at 60 degrees 0.5 inside). The rest is the far field seeing the walls' voxel
+# staircases edge-on beyond the rays' reach (central differences: -0.16).
 @pytest.mark.parametrize('opening_deg', [60.0, 90.0, 120.0])
 def test_v_groove_apex(runtime, opening_deg):
     """At the apex of a V-groove V = sin(beta/2): a crease no voxel resolves."""
     scene = Scene(v_groove(opening_deg, length=2.0, depth=1.0), resolution=64, radius=0.4,
-                  device=runtime, method='hybrid', near_rays=4)
+                  device=runtime, method='hybrid')
     x = np.linspace(-0.4, 0.4, 9)
     pts = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
     occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(x), 1)))
@@ -50,8 +51,10 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (2 rays per bin, rays of 6 voxels): 0.052 at 64,
-# 0.023 at 128; beyond d = 0.25 0.018 and 0.013 (the elements 0.5 voxel inside the solid with
+# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, one grid direction
+# each, rays of 6 voxels): 0.025 at 64, 0.029 at 128 (d = 0.18); beyond d = 0.25 0.013 at
+# both. With 2 random rays in each of 4 x 8 bins: 0.052 and 0.023, beyond d = 0.25 0.018 and
+# 0.013 (the elements 0.5 voxel inside the solid with
 # the mesh's normals; 0.2 inside with the gradient's: 0.038 and 0.022, beyond d = 0.25 0.029
 # and 0.022). With rays of 4 voxels 0.041 and 0.049, at d = 0.1-0.15, where the gap under
 # the sphere is 1-3 voxels: the near rays reach part of the sphere and the voxel far field,
@@ -63,8 +66,7 @@ def test_sphere_resting_on_a_plane_contact(runtime, resolution):
     V = 1 - a^3 / (a^2 + d^2)^(3/2), down to 0 at the contact itself."""
     a = 0.3
     mesh = sphere_over_plane(a, a, half_size=0.8, thickness=0.05, subdivisions=6)
-    scene = Scene(mesh, resolution=resolution, radius=1.0, device=runtime, method='hybrid',
-                  near_rays=2)
+    scene = Scene(mesh, resolution=resolution, radius=1.0, device=runtime, method='hybrid')
     d = np.linspace(0.02, 0.7, 18)
     pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
     occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
@@ -359,10 +361,13 @@ def test_checker_rotations_stratify_every_window(runtime):
             assert len(set(window)) == len(window), (x, y, window)
 
 
-# Measured, seeds 0-2, 96x96: RMSE 0.0121, 0.0121, 0.0112 with independent rotations against
-# 0.0106, 0.0102, 0.0096 interleaved (0.85-0.87x); 4 rays per bin, independent: 0.0047.
-# On the checkerboard (half the receivers trace): 0.0179, 0.0167, 0.0162 independent against
-# 0.0129, 0.0134, 0.0142 in its cells (0.72-0.88x).
+# Measured, seeds 0-2, 96x96, one random ray in each of 4 x 8 bins (RAYS_4X8): RMSE 0.0121,
+# 0.0121, 0.0112 with independent rotations against 0.0106, 0.0102, 0.0096 interleaved
+# (0.85-0.87x); 4 rays per bin, independent: 0.0047. On the checkerboard (half the receivers
+# trace): 0.0179, 0.0167, 0.0162 independent against 0.0129, 0.0134, 0.0142 in its cells
+# (0.72-0.88x). The default's grid of 8 x 16 directions, each column with its own phase, gains
+# less from the interleave (seed 1 on the checkerboard: 0.0056 -> 0.0054).
+RAYS_4X8 = dict(rings=4, sectors=8, near_grid=0)
 @pytest.mark.parametrize('near_checker', [False, True])
 def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, near_checker):
     """Under a sphere floating over a plane, with near rays as long as the radius (so the
@@ -387,10 +392,23 @@ def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, ne
         for interleave in (False, True):
             monkeypatch.setattr(hybrid, 'NEAR_INTERLEAVE', interleave)
             scene = Scene(mesh, resolution=64, radius=1.0, device=runtime, seed=seed,
-                          near_radius_vox=1e3, near_checker=near_checker)
+                          near_radius_vox=1e3, near_checker=near_checker, **RAYS_4X8)
             assert scene.estimator.near_interleave() == (3 if interleave else 1)
             result = scene.render(cam)
             assert result.stats['near_checker'] == near_checker
             v = result.visibility.reshape(-1)[sel]
             errors.append(float(np.sqrt(np.mean((v - exact) ** 2))))
         assert errors[1] < 0.93 * errors[0] and max(errors) < 0.02, (seed, errors)
+
+
+@pytest.mark.parametrize('rows,cols', [(8, 16), (4, 8), (16, 32)])
+def test_near_grid_hits_as_rays_one_by_one(runtime, rows, cols):
+    """cl/bvh.h voxao_bvh_cells (the near grid: each triangle rasterised into the directions
+    its bounding cone holds, by three multiply-adds a direction) hits what voxao_bvh_any
+    hits along each of the same directions, from the root, but for the directions that
+    graze a triangle's edge or end at the rays' length, where the two tests round apart (see
+    packet_check.py for the scene)."""
+    from packet_check import grid_and_single
+    grid, single = grid_and_single(runtime, rows, cols, 600)
+    assert 0.02 < single.mean() < 0.9  # hits and misses both
+    assert (grid != single).mean() < 1e-3, ((grid != single).sum(), single.sum())

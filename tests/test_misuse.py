@@ -113,10 +113,27 @@ def test_scene_device_must_be_a_spec_not_an_int():
     (dict(face_offset_vox=-0.5), 'face_offset_vox must be from 0 to 0.5'),
     (dict(near_checker='yes'), 'near_checker must be True or False'),
     (dict(near_checker=1), 'near_checker must be True or False'),
+    (dict(near_grid=3), 'near_grid must be a whole number from 0 to 2'),
+    (dict(near_grid=-1), 'near_grid must be'), (dict(near_grid=True), 'near_grid must be'),
+    (dict(near_grid=1.0), 'near_grid must be'),
+    (dict(near_rays=2), 'near_rays=2 sets random rays per bin, which only near_grid=0'),
 ])
 def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern):
     with pytest.raises(VoxaoError, match=pattern):
         scene.with_settings(**changes)
+
+
+def test_bins_and_near_grid_follow_the_method():
+    """The hybrid's bins are 8 x 16 with one grid direction each; the voxel methods keep
+    4 x 8 and have no near field; a new method brings its own unless they are given."""
+    from voxao_cl.settings import AOSettings
+    h = AOSettings(radius_world=1.0)
+    assert (h.rings, h.sectors, h.near_grid) == (8, 16, 1)
+    b = h.replace(method='binned')
+    assert (b.rings, b.sectors, b.near_grid) == (4, 8, 0)
+    assert (b.replace(method='hybrid').rings, AOSettings(1.0, rings=4).sectors) == (8, 16)
+    rays = AOSettings(radius_world=1.0, near_grid=0, near_rays=4)
+    assert rays.near_rays == 4 and rays.near_grid == 0
 
 
 def test_estimator_of_another_scene_is_refused(runtime, scene):

@@ -89,6 +89,17 @@ LIFT_ESCAPE = 2
 #: Rings (equal cosine-weighted measure) and azimuth sectors of the hemisphere's bins.
 BIN_RINGS = 4
 BIN_SECTORS = 8
+#: ... and the hybrid's: four times as many, one near direction each (HYBRID_NEAR_GRID). Why:
+#: the far field fills only the bins the near field left open, and a bin closed nearby hides
+#: what lies beyond it in the bin, so the finer the bins the less the far field counts twice
+#: (cl/hybrid.cl). Nine scenes at 512x512 against 4 x 8 bins of one random ray each, side by
+#: side: mean RMSE 0.0102 -> 0.0078, worst 0.0148 -> 0.0118, frame 1.15x (docs/accuracy.md,
+#: "Eighth round").
+HYBRID_BIN_RINGS = 8
+HYBRID_BIN_SECTORS = 16
+#: The hybrid's near directions: a grid of HYBRID_NEAR_GRID^2 per bin (cl/bvh.h
+#: voxao_bvh_cells), turned per pixel; 0 traces near_rays random rays per bin instead.
+HYBRID_NEAR_GRID = 1
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
 #: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny

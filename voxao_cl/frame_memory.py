@@ -3,14 +3,15 @@ allocated. Read by :mod:`voxao_cl.gbuffer` and :mod:`voxao_cl.scene` (a module o
 neither imports the other for it)."""
 from __future__ import annotations
 
-from .constants import BIN_RINGS, BIN_SECTORS
+from .constants import BIN_RINGS, BIN_SECTORS, HYBRID_BIN_RINGS, HYBRID_BIN_SECTORS
 from .errors import VoxaoError
 
 #: Host bytes one pixel of a frame costs at most (G-buffer, float64 rays and positions,
 #: unprojection and AO lists), and the largest per-pixel device buffer: the hybrid's sparse
 #: far field keeps a float per direction bin and receiver (at the default bins).
 FRAME_HOST_BYTES_PER_PIXEL = 400
-FRAME_DEVICE_BYTES_PER_PIXEL = 4 * BIN_RINGS * BIN_SECTORS
+FRAME_DEVICE_BYTES_PER_PIXEL = 4 * max(BIN_RINGS * BIN_SECTORS,
+                                       HYBRID_BIN_RINGS * HYBRID_BIN_SECTORS)
 
 
 def check_frame_memory(camera, runtime=None):

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import (FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS, FAR_SHARE_DIST_VOX,
+from .constants import (BIN_RINGS, BIN_SECTORS, FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS,
+                        FAR_SHARE_DIST_VOX,
                         FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL)
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import checker_plan_device, denoise_device
@@ -39,7 +40,7 @@ NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
 
 
 def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
-                share=FAR_BORROW_SHARE, traced=None):
+                share=FAR_BORROW_SHARE, traced=None, own_hits=FAR_OWN_HITS):
     """The sparse far field's plan in numpy, as cl/hybrid.cl voxao_far_plan makes it on the
     device (its reference in the tests): (need (n,) bool: is receiver k's own far field
     summed?, src (n, 4) int64 receiver indices, weight (n, 4) float64), so that receiver k's
@@ -51,8 +52,9 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
     bilinearly, from those that are like it (:func:`_shares`) when they carry at least
     ``share`` of the weight (scaled up to 1; ``share=1``: only when all are), else it sums
     its own. traced: the checkerboard's (n,) bool plan (None: every receiver traces); a
-    receiver it leaves to the denoise sums nothing and lends nothing. See cl/hybrid.cl for
-    why."""
+    receiver it leaves to the denoise sums nothing and lends nothing. own_hits: the most near
+    hits a receiver that borrows or lends may have (:meth:`HybridEstimator.far_own_hits`).
+    See cl/hybrid.cl for why."""
     n = len(pixels)
     pixels = np.asarray(pixels, np.int64)
     x, y = pixels % width, pixels // width
@@ -62,7 +64,7 @@ def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
     fx, fy = (x - x0) / stride, (y - y0) / stride
     k = np.arange(n)
     traced = np.ones(n, bool) if traced is None else np.asarray(traced, bool)
-    quiet = (np.asarray(near_total) <= FAR_OWN_HITS) & traced  # a hole lends nothing
+    quiet = (np.asarray(near_total) <= own_hits) & traced  # a hole lends nothing
     borrow = ~((x == x0) & (y == y0)) & quiet & np.isfinite(pos_voxel).all(1) & \
         np.isfinite(normals).all(1)
     weight = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
@@ -122,17 +124,27 @@ class HybridEstimator(AOEstimator):
         d = super()._defines(local_size, start_level)
         d['VOXAO_FAR_KAPPA'] = self.kappa
         d['VOXAO_AGGREGATE_FILL'] = float(HYBRID_AGGREGATE_FILL)
+        d.update(VOXAO_SPREAD_RINGS=self._spread(self.settings.rings, BIN_RINGS),
+                 VOXAO_SPREAD_SECTORS=self._spread(self.settings.sectors, BIN_SECTORS))
         far_start = max(0.0, self.near_radius_vox - self.settings.near_overlap_vox)
         if self.near_radius_vox >= self.radius_vox:  # the rays cover the whole radius: no
             far_start = self.radius_vox + 1.0        # voxel sum (every element is nearer)
         # the one-traversal near rays only where one item traces all its bins (their private
         # arrays of rays would otherwise weigh on every GPU work-item that never uses them)
-        d.update(VOXAO_FAR_START=float(far_start),
-                 VOXAO_NEAR_RAYS_PER_BIN=int(self.settings.near_rays),
+        d.update(VOXAO_FAR_START=float(far_start), VOXAO_FAR_OWN_HITS=self.far_own_hits(),
+                 VOXAO_NEAR_RAYS_PER_BIN=self.rays_per_bin(),
+                 VOXAO_NEAR_GRID=int(self.settings.near_grid),
                  VOXAO_NEAR_CHECKER=int(checker),
                  VOXAO_NEAR_INTERLEAVE=self.near_interleave(),
                  VOXAO_NEAR_PACKET=int(self._near_per_item()))
         return d
+
+    @staticmethod
+    def _spread(fine: int, base: int) -> int:
+        """Fine bins per coarse bin along one axis for the far field's aggregates (cl/ao.h
+        VOXAO_SPREAD_RINGS): as many as make up one of the voxel methods' ``base`` bins, 1
+        when ``fine`` is no whole multiple of it."""
+        return fine // base if fine > base and fine % base == 0 else 1
 
     def checker(self, image_size, gbuffer) -> bool:
         """Do the near rays of a frame of ``image_size`` with ``gbuffer`` take the
@@ -146,9 +158,23 @@ class HybridEstimator(AOEstimator):
         interleaved (cl/hybrid.cl voxao_near_rotation): the denoise's window, 1 = none."""
         return 2 * int(self.settings.denoise_px) + 1 if NEAR_INTERLEAVE else 1
 
+    def far_own_hits(self) -> int:
+        """The most near hits of a receiver that borrows or lends far bins: FAR_OWN_HITS of
+        every 32 directions traced (the default's bins and rays), so the same share of its
+        hemisphere closed nearby whatever the bins and rays."""
+        dirs = self.settings.rings * self.settings.sectors * self.rays_per_bin()
+        return int(FAR_OWN_HITS * dirs // 32)
+
+    def rays_per_bin(self) -> int:
+        """Near-field directions tested per bin: ``near_grid``^2 on the grid, else
+        ``near_rays``."""
+        g = int(self.settings.near_grid)
+        return g * g if g else int(self.settings.near_rays)
+
     def _near_per_item(self) -> bool:
-        """Does one near-ray work-item trace all the bins of its receiver (CPU devices)?"""
-        return bool(NEAR_BINS_PER_ITEM and self.runtime.is_cpu)
+        """Does one near-ray work-item trace all the bins of its receiver (CPU devices, and
+        the grid everywhere: its cells are rasterised per triangle)?"""
+        return bool((NEAR_BINS_PER_ITEM and self.runtime.is_cpu) or self.settings.near_grid)
 
     def eps_world(self, eye_distance_world: float) -> float:
         """Ray origin offset for receivers up to ``eye_distance_world`` from the eye."""
@@ -204,7 +230,7 @@ class HybridEstimator(AOEstimator):
         traced_count = int(rt.to_host(traced_count_dev)[0]) if checker else n
         stats.update(voxel_lookups=int(totals[0]), far_terms=int(totals[1]),
                      nodes_skipped_empty=int(totals[2]), nodes_visited=int(totals[3]),
-                     near_rays=traced_count * bins * int(self.settings.near_rays),
+                     near_rays=traced_count * bins * self.rays_per_bin(),
                      near_traced=traced_count, near_checker=checker)
         stats['lookups_per_s'] = stats['voxel_lookups'] / max(stats['ao_ms'] * 1e-3, 1e-12)
         return occlusion, stats

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
-                        HYBRID_ELEMENT_FOLD_AREA, HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
-                        HYBRID_FAR_STRIDE, LIFT_VOX)
+                        HYBRID_BIN_RINGS, HYBRID_BIN_SECTORS, HYBRID_ELEMENT_FOLD_AREA,
+                        HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS, HYBRID_FAR_STRIDE,
+                        HYBRID_NEAR_GRID, LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
 
@@ -33,8 +34,10 @@ class AOSettings:
     radius_world: AO radius R. method: a name of :data:`voxao_cl.estimators.REGISTRY`:
     'hybrid' (default: exact near field by short rays, voxel far field, see
     :mod:`voxao_cl.hybrid`), 'binned' (occlusion-aware voxel sum), 'formfactor' (the plain sum
-    of the report), or the screen-space 'ssao' and 'gtao' (:mod:`voxao_cl.baselines`). rings x sectors: the direction bins of equal
-    cosine-weighted measure. lift_vox: receiver offset along its normal, in voxels (adapted
+    of the report), or the screen-space 'ssao' and 'gtao' (:mod:`voxao_cl.baselines`).
+    rings x sectors: the direction bins of equal cosine-weighted measure (default 4 x 8 for
+    the voxel methods, 8 x 16 for the hybrid: :data:`voxao_cl.constants.HYBRID_BIN_RINGS`).
+    lift_vox: receiver offset along its normal, in voxels (adapted
     per receiver to the free space along the normal, see cl/ao.h); default 1.5 for the voxel
     methods and 0 for the hybrid, whose near field covers the receiver's own voxel band (a
     lifted receiver over-darkens creases, measured). tangent_slab_vox:
@@ -61,8 +64,11 @@ class AOSettings:
     skip: traverse the element pyramid, skipping empty and unreachable bricks (exact).
     far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
     summed as its group aggregates (0 = off, exact). Needs ``skip``.
-    near_radius_vox, near_rays: the hybrid method's exact near field (cl/hybrid.cl): rays
-    against the triangles out to this many voxels, ``near_rays`` per direction bin; the voxel
+    near_radius_vox, near_grid, near_rays: the hybrid method's exact near field
+    (cl/hybrid.cl): rays against the triangles out to this many voxels, on a grid of
+    ``near_grid`` x ``near_grid`` directions per direction bin turned per pixel (default 1;
+    each triangle rasterised into the directions it may cover, cl/bvh.h voxao_bvh_cells), or
+    with ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
     sum covers the rest of the radius from the true surface point (no lift), starting
     ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
     front of the true surface, so an occluder just beyond the rays has its elements just
@@ -88,8 +94,8 @@ class AOSettings:
 
     radius_world: float
     method: str = 'hybrid'
-    rings: int = BIN_RINGS
-    sectors: int = BIN_SECTORS
+    rings: int = None
+    sectors: int = None
     lift_vox: float = None
     tangent_slab_vox: float = 0.0
     stencil: str = None
@@ -104,6 +110,7 @@ class AOSettings:
     near_radius_vox: float = 6.0
     near_overlap_vox: float = 1.0
     near_rays: int = 1
+    near_grid: int = None
     denoise_px: int = 1
     near_checker: bool = True
     seed: int = 0
@@ -111,6 +118,11 @@ class AOSettings:
 
     def __post_init__(self):
         hybrid = self.method == 'hybrid'
+        for name, own, other in (('rings', HYBRID_BIN_RINGS, BIN_RINGS),
+                                 ('sectors', HYBRID_BIN_SECTORS, BIN_SECTORS),
+                                 ('near_grid', HYBRID_NEAR_GRID, 0)):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, own if hybrid else other)
         if self.lift_vox is None:
             object.__setattr__(self, 'lift_vox', 0.0 if hybrid else LIFT_VOX)
         if self.element_inset_vox is None:
@@ -184,6 +196,16 @@ class AOSettings:
             if not isinstance(self.near_checker, (bool, np.bool_)):
                 raise VoxaoError(f'near_checker must be True or False, got '
                                  f'{self.near_checker!r}')
+            g = self.near_grid
+            if not (isinstance(g, (int, np.integer)) and not isinstance(g, bool) and 0 <= g and
+                    g * max(self.sectors, self.rings) <= 32 and g * g <= 255):
+                raise VoxaoError(f'near_grid must be a whole number from 0 to '
+                                 f'{32 // max(self.sectors, self.rings, 1)} (sectors and rings '
+                                 f'times near_grid at most 32), got {g!r}')
+            if g and self.near_rays != 1:
+                raise VoxaoError(f'near_rays={self.near_rays!r} sets random rays per bin, which '
+                                 f'only near_grid=0 traces; the grid tests near_grid^2 '
+                                 f'directions per bin (near_grid={g!r})')
             if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
                 raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
                                  f'{self.near_rays!r}')
@@ -198,10 +220,10 @@ class AOSettings:
                 bvh if self.element_normals == 'mesh' else None, self.element_fold_area)
 
     def replace(self, **changes) -> 'AOSettings':
-        """A copy with ``changes``; a new method brings its own default lift, stencil,
-        element inset, normals and fold area unless they are given too."""
+        """A copy with ``changes``; a new method brings its own default bins, near grid,
+        lift, stencil, element inset, normals and fold area unless they are given too."""
         if changes.get('method', self.method) != self.method:
-            for name in ('lift_vox', 'stencil', 'element_inset_vox', 'element_normals',
-                         'element_fold_area'):
+            for name in ('rings', 'sectors', 'near_grid', 'lift_vox', 'stencil',
+                         'element_inset_vox', 'element_normals', 'element_fold_area'):
                 changes.setdefault(name, None)
         return dataclasses.replace(self, **changes)
