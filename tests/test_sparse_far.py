@@ -137,7 +137,7 @@ def test_device_plan_is_the_numpy_plan(runtime):
     plan = rt.to_host(traced, n).astype(bool)
     assert 0.45 < plan.mean() < 0.7  # the checkerboard's even squares, and a few odd ones
     need0, src0, w0 = far_sources(pix, pos, nrm, hits, 160, 120, 2, traced=plan,
-                                  own_hits=est.far_own_hits())
+                                  own_hits=est.far_own_hits(), share_cos=est.far_share_cos())
     assert not need0[~plan].any()
     need = rt.to_host(need, n).astype(bool)
     assert 0.2 < need.mean() < 0.8 and (hits > 3).any()  # anchors, borrowers, creases
