@@ -198,7 +198,8 @@ def test_scene_render_default_schedule(strict, reference):
 
 def assert_rays_agree(got, want):
     """The hybrid's near rays on two devices: a ray grazing an edge may hit on one and miss
-    on the other (float rounding), which moves a pixel by one bin's share, 1/32."""
+    on the other (float rounding), which moves a pixel by one bin's share (1/128 at the
+    hybrid's 8 x 16 bins, 1/32 at 4 x 8)."""
     assert np.array_equal(np.isnan(got), np.isnan(want))
     diff = np.abs(got - want)[np.isfinite(want)]
     assert diff.max() <= 2.0 / 32 + 1e-4 and diff.mean() <= 0.01, (diff.max(), diff.mean())
@@ -311,6 +312,15 @@ def test_seen_air_seed_count(strict):
     occupied = strict.to_device((grid.occupancy != 0).astype(np.uint8).ravel())
     assert host <= count_fill_seeds(strict, gb, grid, occupied, SEED_BACKOFF_VOX) \
         <= host + 5
+
+
+def test_near_grid(strict):
+    """The near field's grid (cl/bvh.h voxao_bvh_cells, each triangle rasterised into the
+    directions its cone may hold) hits what voxao_bvh_any hits along each of its directions
+    (tests/packet_check.py)."""
+    from packet_check import grid_and_single
+    grid, single = grid_and_single(strict, 8, 16, 12)
+    assert single.any() and (grid != single).sum() <= 1, ((grid != single).sum(), single.sum())
 
 
 def test_near_ray_packet(strict):
