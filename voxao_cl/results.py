@@ -53,7 +53,8 @@ class FrameStats(MutableMapping):
 
     The hybrid's near field (:class:`voxao_cl.hybrid.HybridEstimator`):
 
-    * ``near_radius_world`` (float), ``near_rays`` (int): the rays' reach and count.
+    * ``near_radius_world`` (float), ``near_rays`` (int): the rays' reach, and the
+      directions tested (grid directions or random rays, every receiver's bins).
     * ``near_checker`` (bool), ``near_traced`` (int): did the frame take the checkerboard
       (``near_checker``), and the receivers that traced near rays and were shaded (the
       denoise filled the others; all of them without the checkerboard).
