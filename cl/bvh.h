@@ -342,6 +342,20 @@ VOXAO_INLINE int voxao_rays_reach(float top, float dist2, float below, float rea
            (top + below) * (top + below) >= rise * rise * dist2;
 }
 
+/* Can a ray of voxao_rays_reach's (from org, up, below, reach, min_elevation) meet anything
+ * in the box [b0.xyz, b1.xyz]? Its corner highest along up, and its nearest point. */
+VOXAO_INLINE int voxao_box_reachable(float4 b0, float4 b1, float3 org, float3 up,
+                                     float below, float reach, float min_elevation) {
+    const float3 corner = (float3)(up.x >= 0.0f ? b1.x : b0.x, up.y >= 0.0f ? b1.y : b0.y,
+                                   up.z >= 0.0f ? b1.z : b0.z);
+    float3 gap = b0.xyz - org;
+    const float3 over = org - b1.xyz;
+    gap = over > gap ? over : gap;
+    gap = gap > 0.0f ? gap : (float3)(0.0f);
+    return voxao_rays_reach(voxao_dot(corner - org, up), voxao_dot(gap, gap), below, reach,
+                            min_elevation);
+}
+
 /* May the ray of unit direction (dx, dy, dz) and elevation `elevation` meet a triangle whose
  * bounding sphere is centred oc from the origin (oc2 = |oc|^2; rad2_pad its squared radius,
  * padded), and which no ray steeper than `steepest` can reach? Its line must pass within the
@@ -393,17 +407,7 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
             const float4 b0 = nodes[4 * node + 2 * side], b1 = nodes[4 * node + 2 * side + 1];
             const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
             if (cnt < 0) continue;
-            /* the box corner highest along up, and the box's nearest point */
-            const float3 corner = (float3)(up.x >= 0.0f ? b1.x : b0.x,
-                                           up.y >= 0.0f ? b1.y : b0.y,
-                                           up.z >= 0.0f ? b1.z : b0.z);
-            float3 gap = b0.xyz - org;
-            const float3 over = org - b1.xyz;
-            gap = over > gap ? over : gap;
-            gap = gap > 0.0f ? gap : (float3)(0.0f);
-            if (!voxao_rays_reach(voxao_dot(corner - org, up), voxao_dot(gap, gap), below,
-                                  reach, min_elevation))
-                continue;
+            if (!voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation)) continue;
             if (cnt == 0) { stack[sp++] = ref; continue; }
             for (int k = ref; k < ref + cnt && hit != all_rays; ++k) {
                 const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
@@ -475,7 +479,7 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
  * atan(q) ~ q (pi/4 + 0.273 (1 - q)) on [0, 1]. Why not atan2: the library's is a call per
  * triangle on PoCL, and a bound needs no correctly rounded angle. */
 VOXAO_INLINE float voxao_atan2_rough(float y, float x) {
-    const float ax = fabs(x), ay = fabs(y);
+    const float ax = voxao_absf(x), ay = voxao_absf(y);
     const float big = voxao_maxf(ax, ay), small = voxao_minf(ax, ay);
     const float q = big > 0.0f ? small / big : 0.0f;
     float a = q * (0.78539816f + 0.273f * (1.0f - q));
@@ -503,8 +507,8 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
                             int root, float3 org, float3 up, float3 tx, float3 bx,
                             float below, float reach, float min_elevation, int rows,
                             const float *rho, const float *z, const float *cos_c,
-                            const float *sin_c,
-                            int cols, float phi0, float step, float tmax, uint *mask) {
+                            const float *sin_c, int cols, float phi0, float step,
+                            float tmax, uint *mask) {
     const uint full_col = rows >= 32 ? ~0u : (1u << rows) - 1u;
     const float inv_step = 1.0f / step;
     for (int c = 0; c < cols; ++c) mask[c] = 0u;
@@ -518,16 +522,7 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
             const float4 b0 = nodes[4 * node + 2 * side], b1 = nodes[4 * node + 2 * side + 1];
             const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
             if (cnt < 0) continue;
-            const float3 corner = (float3)(up.x >= 0.0f ? b1.x : b0.x,
-                                           up.y >= 0.0f ? b1.y : b0.y,
-                                           up.z >= 0.0f ? b1.z : b0.z);
-            float3 gap = b0.xyz - org;
-            const float3 over = org - b1.xyz;
-            gap = over > gap ? over : gap;
-            gap = gap > 0.0f ? gap : (float3)(0.0f);
-            if (!voxao_rays_reach(voxao_dot(corner - org, up), voxao_dot(gap, gap), below,
-                                  reach, min_elevation))
-                continue;
+            if (!voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation)) continue;
             if (cnt == 0) { stack[sp++] = ref; continue; }
             for (int k = ref; k < ref + cnt; ++k) {
                 const float3 A = tris[3 * k].xyz - org, B = tris[3 * k + 1].xyz - org,

@@ -8,9 +8,11 @@
  * visits only the few BVH nodes around the receiver.
  *
  * For receiver x on the true surface (the G-buffer position) with unit normal n:
- *   near:  per direction bin k (the binned method's VOXAO_BIN_RINGS x VOXAO_BIN_SECTORS cells
- *          of equal cosine-weighted measure), VOXAO_NEAR_RAYS_PER_BIN cosine-distributed rays
- *          stratified inside the cell, any hit with 0 < t < r0: h_k = hits / rays.
+ *   near:  per direction bin k (VOXAO_BIN_RINGS x VOXAO_BIN_SECTORS cells of equal
+ *          cosine-weighted measure: 8 x 16 by default, voxao_cl/constants.py), the
+ *          directions of a VOXAO_NEAR_GRID^2 grid in the cell (VOXAO_NEAR_GRID 0:
+ *          VOXAO_NEAR_RAYS_PER_BIN random rays), any hit with 0 < t < r0:
+ *          h_k = hits / directions.
  *   far:   the form factors f_k of the voxel elements at distances in [VOXAO_FAR_START, R]
  *          from x (a little inside r0: conservative voxels stand up to a voxel in front of
  *          the true surface), by the element pyramid and its far-field aggregates. The
@@ -18,7 +20,8 @@
  *          own voxel band included, belongs to the near field.
  *   bin:   occ_k = share h_k + min(f_k, share (1 - h_k)), share = 1 / bins. The far field may
  *          only fill the part of the bin the near field left open: a direction closed below
- *          r0 adds nothing beyond it.
+ *          r0 adds nothing beyond it. Bins finer than the voxel methods' are capped per
+ *          coarse bin instead (voxao_resolve_hybrid).
  * Rays are stratified per bin with a per-pixel Cranley-Patterson rotation from a hash of the
  * pixel index and the seed, interleaved across the pixels of an image (voxao_near_rotation):
  * deterministic per pixel, independent of the batching.
@@ -43,8 +46,11 @@
 #if VOXAO_NEAR_GRID > 0
 #define VOXAO_GRID_ROWS (VOXAO_BIN_RINGS * VOXAO_NEAR_GRID)
 #define VOXAO_GRID_COLS (VOXAO_BIN_SECTORS * VOXAO_NEAR_GRID)
-#if VOXAO_GRID_COLS > 32 || VOXAO_GRID_ROWS > 32 || VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID * VOXAO_NEAR_GRID
-#error "the near grid needs sectors x grid <= 32 and VOXAO_NEAR_RAYS_PER_BIN = grid^2"
+#if VOXAO_GRID_COLS > 32 || VOXAO_GRID_ROWS > 32
+#error "the near grid needs sectors x grid and rings x grid <= 32 (a column's bits)"
+#endif
+#if VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID * VOXAO_NEAR_GRID
+#error "the near grid counts VOXAO_NEAR_RAYS_PER_BIN = grid^2 directions per bin"
 #endif
 #endif
 
