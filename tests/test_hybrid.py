@@ -24,9 +24,10 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error at the apex, resolution 64, R = 0.4, rays of 6 voxels: 0.029 at 60
-# degrees, 0.022 at 90, 0.015 at 120 (the default's 8 x 16 bins, one grid direction each;
-# with 4 random rays in each of 4 x 8 bins 0.034, 0.024, 0.015; elements 0.5 voxel inside the
+# Measured max error at the apex, resolution 64, R = 0.4, rays of 8 voxels: 0.030 at 60
+# degrees, 0.021 at 90, 0.015 at 120 (the default's 8 x 16 bins, one grid direction each; of
+# 6 voxels 0.029, 0.022, 0.015; with 4 random rays in each of 4 x 8 bins, rays of 6 voxels,
+# 0.034, 0.024, 0.015; elements 0.5 voxel inside the
 # solid, with the mesh's normals; with the gradient's and 0.2 inside: 0.047, 0.021, 0.021;
 # 0.064 at 60 degrees 0.5 inside). The rest is the far field seeing the walls' voxel
 # staircases edge-on beyond the rays' reach (central differences: -0.16).
@@ -52,9 +53,9 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
 
 
 # Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, one grid direction
-# each, rays of 6 voxels): 0.025 at 64, 0.029 at 128 (d = 0.18); beyond d = 0.25 0.013 at
-# both. With 2 random rays in each of 4 x 8 bins: 0.052 and 0.023, beyond d = 0.25 0.018 and
-# 0.013 (the elements 0.5 voxel inside the solid with
+# each, rays of 8 voxels): 0.025 at 64, 0.023 at 128; beyond d = 0.25 0.013 at both (rays of
+# 6 voxels: 0.025 and 0.029). With 2 random rays in each of 4 x 8 bins, rays of 6 voxels:
+# 0.052 and 0.023, beyond d = 0.25 0.018 and 0.013 (the elements 0.5 voxel inside the solid with
 # the mesh's normals; 0.2 inside with the gradient's: 0.038 and 0.022, beyond d = 0.25 0.029
 # and 0.022). With rays of 4 voxels 0.041 and 0.049, at d = 0.1-0.15, where the gap under
 # the sphere is 1-3 voxels: the near rays reach part of the sphere and the voxel far field,
@@ -141,8 +142,9 @@ def test_room_seen_from_inside(runtime, inward, ceiling):
     err = rmse(result.visibility, ref.visibility)
     assert err <= 0.03, (inward, ceiling, err, result.stats['air_carved_voxels'])
     solid = Scene(mesh, resolution=96, device=runtime, fill='solid').render(cam)
-    # the defect, without the carving: measured 0.10-0.11 (the binned method: 0.9)
-    assert rmse(solid.visibility, ref.visibility) > 0.08
+    # the defect, without the carving: measured 0.059-0.065 with rays of 8 voxels (of 6:
+    # 0.088-0.094; the binned method: 0.9), against 0.016-0.019 carved
+    assert rmse(solid.visibility, ref.visibility) > max(0.05, 2.5 * err)
 
 
 def test_fill_modes(runtime):

@@ -132,7 +132,7 @@ def test_bake_reference_of_a_scene_casts_only_its_casting_faces(runtime):
 
 def test_receive_only_object_is_not_traced_by_the_near_rays(runtime):
     """A ball resting 2 voxels above a receive-only floor: the floor lies within the hybrid's
-    near rays (6 voxels), which must not hit it, nor may the ball's far-field elements take
+    near rays (8 voxels), which must not hit it, nor may the ball's far-field elements take
     its normals. The ball's underside stays unoccluded (measured: min 0.99998; 0.22 when the
     near rays traced the whole mesh; mean 0.25 when the floor casts)."""
     mesh, ball_faces = _ball_on_receive_only_floor()

@@ -65,7 +65,9 @@ class AOSettings:
     far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
     summed as its group aggregates (0 = off, exact). Needs ``skip``.
     near_radius_vox, near_grid, near_rays: the hybrid method's exact near field
-    (cl/hybrid.cl): rays against the triangles out to this many voxels, on a grid of
+    (cl/hybrid.cl): rays against the triangles out to this many voxels (default 8: on the
+    grid's low noise, the nine benchmark scenes' mean RMSE 0.0077 -> 0.0069 against 6 voxels,
+    the teapot 0.0121 -> 0.0078, for 1.06x the frame), on a grid of
     ``near_grid`` x ``near_grid`` directions per direction bin turned per pixel (default 1;
     each triangle rasterised into the directions it may cover, cl/bvh.h voxao_bvh_cells), or
     with ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
@@ -107,7 +109,7 @@ class AOSettings:
     element_fold_area: float = None
     skip: bool = True
     far_field: float = 2.0
-    near_radius_vox: float = 6.0
+    near_radius_vox: float = 8.0
     near_overlap_vox: float = 1.0
     near_rays: int = 1
     near_grid: int = None
