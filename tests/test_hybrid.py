@@ -24,7 +24,7 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error at the apex, resolution 64, R = 0.4, rays of 8 voxels: 0.030 at 60
+# Measured max error around the apex, resolution 64, R = 0.4, rays of 8 voxels: 0.0304 at 60
 # degrees, 0.021 at 90, 0.015 at 120 (the default's 8 x 16 bins, one grid direction each; of
 # 6 voxels 0.029, 0.022, 0.015; with 4 random rays in each of 4 x 8 bins, rays of 6 voxels,
 # 0.034, 0.024, 0.015; elements 0.5 voxel inside the
