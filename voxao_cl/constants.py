@@ -93,8 +93,8 @@ BIN_SECTORS = 8
 #: the far field fills only the bins the near field left open, and a bin closed nearby hides
 #: what lies beyond it in the bin, so the finer the bins the less the far field counts twice
 #: (cl/hybrid.cl). Nine scenes at 512x512 against 4 x 8 bins of one random ray each, side by
-#: side: mean RMSE 0.0102 -> 0.0078, worst 0.0148 -> 0.0118, frame 1.15x (docs/accuracy.md,
-#: "Eighth round").
+#: side: mean RMSE 0.0102 -> 0.0078, worst 0.0148 -> 0.0122, frame 1.14x, with rays of 6 voxels
+#: (docs/accuracy.md, "Eighth round").
 HYBRID_BIN_RINGS = 8
 HYBRID_BIN_SECTORS = 16
 #: The hybrid's near directions: a grid of HYBRID_NEAR_GRID^2 per bin (cl/bvh.h

@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS,
-                        FAR_SHARE_DIST_VOX,
-                        FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL)
+                        FAR_SHARE_DIST_VOX, FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL)
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import checker_plan_device, denoise_device
 from .runtime import event_ms
