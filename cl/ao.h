@@ -107,12 +107,6 @@ VOXAO_INLINE int voxao_bin_uv(float cos2_x, float u, float v) {
 #endif
 }
 
-/* As voxao_bin_uv, with the azimuth coordinates (u, v) = (d.t, d.b). */
-VOXAO_INLINE int voxao_bin(float3 d, float cos2_x, float3 t, float3 b) {
-    return voxao_bin_uv(cos2_x, voxao_dot(d, t), voxao_dot(d, b));
-}
-
-
 VOXAO_INLINE void voxao_kahan_add(float *sum, float *comp, float value) {
     const float y = value - *comp;
     const float t = *sum + y;

@@ -356,6 +356,57 @@ VOXAO_INLINE int voxao_box_reachable(float4 b0, float4 b1, float3 org, float3 up
                             min_elevation);
 }
 
+/* The next leaf below the nodes on the stack (stack[0, *sp)) that a ray of voxao_rays_reach's
+ * may meet: its first triangle slot and count, 1; 0 when none is left. Inner children that
+ * may be met are pushed; of two leaf children the second waits on the stack (as
+ * -1 - (2 node + side)), so leaves come in the order a loop over each node's children meets
+ * them. The near rays' one traversal and the near grid's walk the tree through it. */
+VOXAO_INLINE int voxao_next_leaf(__global const float4 *nodes, int *stack, int *sp, float3 org,
+                                 float3 up, float below, float reach, float min_elevation,
+                                 int *first, int *count) {
+    while (*sp > 0) {
+        const int entry = stack[--*sp];
+        if (entry < 0) { /* a leaf put off: its node's child */
+            const int slot = -1 - entry;
+            *first = VOXAO_BVH_INT(nodes[2 * slot].w);
+            *count = VOXAO_BVH_INT(nodes[2 * slot + 1].w);
+            return 1;
+        }
+        int found = 0;
+        for (int side = 0; side < 2; ++side) {
+            const float4 b0 = nodes[4 * entry + 2 * side], b1 = nodes[4 * entry + 2 * side + 1];
+            const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
+            if (cnt < 0 || !voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation))
+                continue;
+            if (cnt == 0) {
+                stack[(*sp)++] = ref;
+            } else if (!found) {
+                *first = ref;
+                *count = cnt;
+                found = 1;
+            } else {
+                stack[(*sp)++] = -1 - (2 * entry + side);
+            }
+        }
+        if (found) return 1;
+    }
+    return 0;
+}
+
+/* May a ray of voxao_rays_reach's meet triangle (v0, v1, v2), its bounding sphere centred at
+ * its centroid with radius v1.w? Writes its highest corner's height above org along up,
+ * its centroid less org and that one's length. */
+VOXAO_INLINE int voxao_tri_reachable(float4 v0, float4 v1, float4 v2, float3 org, float3 up,
+                                     float below, float reach, float min_elevation,
+                                     float *h_max, float3 *oc, float *oc_len) {
+    *h_max = voxao_maxf(voxao_maxf(voxao_dot(v0.xyz - org, up), voxao_dot(v1.xyz - org, up)),
+                        voxao_dot(v2.xyz - org, up));
+    *oc = (v0.xyz + v1.xyz + v2.xyz) * (1.0f / 3.0f) - org;
+    *oc_len = voxao_length(*oc);
+    const float dist = voxao_maxf(*oc_len - v1.w, 0.0f);
+    return voxao_rays_reach(*h_max, dist * dist, below, reach, min_elevation);
+}
+
 /* May the ray of unit direction (dx, dy, dz) and elevation `elevation` meet a triangle whose
  * bounding sphere is centred oc from the origin (oc2 = |oc|^2; rad2_pad its squared radius,
  * padded), and which no ray steeper than `steepest` can reach? Its line must pass within the
@@ -399,76 +450,68 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
     float shear_x[64], shear_y[64], shear_z[64];
     uchar shear_k[64];
     int stack[VOXAO_BVH_STACK_SIZE];
-    int sp = 0;
+    int sp = 0, first, count;
     stack[sp++] = root;
-    while (sp > 0 && hit != all_rays) {
-        const int node = stack[--sp];
-        for (int side = 0; side < 2; ++side) {
-            const float4 b0 = nodes[4 * node + 2 * side], b1 = nodes[4 * node + 2 * side + 1];
-            const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
-            if (cnt < 0) continue;
-            if (!voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation)) continue;
-            if (cnt == 0) { stack[sp++] = ref; continue; }
-            for (int k = ref; k < ref + cnt && hit != all_rays; ++k) {
-                const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
-                const float h_max = voxao_maxf(voxao_maxf(voxao_dot(v0.xyz - org, up),
-                                                          voxao_dot(v1.xyz - org, up)),
-                                               voxao_dot(v2.xyz - org, up));
-                /* the nearest point: no nearer than the centroid less the bounding radius
-                 * (stored in v1.w: the root of the farthest corner was a tenth of the rays'
-                 * time) */
-                const float3 c = (v0.xyz + v1.xyz + v2.xyz) * (1.0f / 3.0f);
-                const float rad2 = v1.w * v1.w;
-                const float dist = voxao_maxf(voxao_length(c - org) - v1.w, 0.0f);
-                if (!voxao_rays_reach(h_max, dist * dist, below, reach, min_elevation)) continue;
-                /* the steepest ray that can meet it */
-                const float steepest = dist > 0.0f ? (h_max + below) / (0.999f * dist)
-                                                   : INFINITY;
-                const float3 oc = c - org;
-                const float oc2 = voxao_dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
-                /* the rays still open that are shallow enough for it and whose line passes
-                 * within its bounding sphere (slack for the cancellation in oc2 - along^2
-                 * and for |dir| = 1 only to rounding): a mask made in loops of plain
-                 * arithmetic over the rays' coordinates, which the compiler vectorises
-                 * (near rays 0.78-1.03x against testing ray by ray, same hits), in two
-                 * 32-bit halves (the second is empty for 32 rays): twice the lanes of a
-                 * 64-bit mask's shifts */
-                uint open_lo = 0u, open_hi = 0u;
-                for (int j = 0; j < min(n_rays, 32); ++j)
-                    open_lo |= (uint)voxao_ray_may_meet(oc, oc2, rad2_pad, steepest, dir_x[j],
-                                                        dir_y[j], dir_z[j], elevation[j]) << j;
-                for (int j = 32; j < n_rays; ++j)
-                    open_hi |= (uint)voxao_ray_may_meet(oc, oc2, rad2_pad, steepest, dir_x[j],
-                                                        dir_y[j], dir_z[j], elevation[j])
-                               << (j - 32);
-                ulong open = ((ulong)open_hi << 32 | (ulong)open_lo) & ~hit;
-                while (open) { /* the open rays, lowest first: no step over the closed ones */
-                    const ulong lowest = open & (~open + 1ul);
-                    const int j = (int)popcount(lowest - 1ul);
-                    open ^= lowest;
-                    voxao_ray ray;
-                    if (!(sheared & lowest)) { /* a ray's shear when it first meets a triangle */
-                        ray = voxao_make_shear(org, (float3)(dir_x[j], dir_y[j], dir_z[j]));
-                        shear_x[j] = ray.sx;
-                        shear_y[j] = ray.sy;
-                        shear_z[j] = ray.sz;
-                        shear_k[j] = (uchar)(ray.kx | ray.ky << 2 | ray.kz << 4);
-                        sheared |= lowest;
-                    } else {
-                        ray.org = org;
-                        ray.dir = (float3)(dir_x[j], dir_y[j], dir_z[j]);
-                        ray.inv = (float3)(0.0f);
-                        ray.sx = shear_x[j];
-                        ray.sy = shear_y[j];
-                        ray.sz = shear_z[j];
-                        ray.kx = shear_k[j] & 3;
-                        ray.ky = (shear_k[j] >> 2) & 3;
-                        ray.kz = shear_k[j] >> 4;
-                    }
-                    float tt = tmax, bu, bv;
-                    if (voxao_tri_hit(&ray, v0, v1, v2, 0.0f, &tt, &bu, &bv))
-                        hit |= 1ul << j;
+    while (hit != all_rays && voxao_next_leaf(nodes, stack, &sp, org, up, below, reach,
+                                              min_elevation, &first, &count)) {
+        for (int k = first; k < first + count && hit != all_rays; ++k) {
+            const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
+            /* the nearest point: no nearer than the centroid less the bounding radius
+             * (stored in v1.w: the root of the farthest corner was a tenth of the rays'
+             * time) */
+            float h_max, oc_len;
+            float3 oc;
+            if (!voxao_tri_reachable(v0, v1, v2, org, up, below, reach, min_elevation,
+                                     &h_max, &oc, &oc_len))
+                continue;
+            const float dist = voxao_maxf(oc_len - v1.w, 0.0f);
+            /* the steepest ray that can meet it */
+            const float steepest = dist > 0.0f ? (h_max + below) / (0.999f * dist)
+                                               : INFINITY;
+            const float rad2 = v1.w * v1.w;
+            const float oc2 = voxao_dot(oc, oc), rad2_pad = 1.001f * rad2 + 1e-5f * oc2;
+            /* the rays still open that are shallow enough for it and whose line passes
+             * within its bounding sphere (slack for the cancellation in oc2 - along^2
+             * and for |dir| = 1 only to rounding): a mask made in loops of plain
+             * arithmetic over the rays' coordinates, which the compiler vectorises
+             * (near rays 0.78-1.03x against testing ray by ray, same hits), in two
+             * 32-bit halves (the second is empty for 32 rays): twice the lanes of a
+             * 64-bit mask's shifts */
+            uint open_lo = 0u, open_hi = 0u;
+            for (int j = 0; j < min(n_rays, 32); ++j)
+                open_lo |= (uint)voxao_ray_may_meet(oc, oc2, rad2_pad, steepest, dir_x[j],
+                                                    dir_y[j], dir_z[j], elevation[j]) << j;
+            for (int j = 32; j < n_rays; ++j)
+                open_hi |= (uint)voxao_ray_may_meet(oc, oc2, rad2_pad, steepest, dir_x[j],
+                                                    dir_y[j], dir_z[j], elevation[j])
+                           << (j - 32);
+            ulong open = ((ulong)open_hi << 32 | (ulong)open_lo) & ~hit;
+            while (open) { /* the open rays, lowest first: no step over the closed ones */
+                const ulong lowest = open & (~open + 1ul);
+                const int j = (int)popcount(lowest - 1ul);
+                open ^= lowest;
+                voxao_ray ray;
+                if (!(sheared & lowest)) { /* a ray's shear when it first meets a triangle */
+                    ray = voxao_make_shear(org, (float3)(dir_x[j], dir_y[j], dir_z[j]));
+                    shear_x[j] = ray.sx;
+                    shear_y[j] = ray.sy;
+                    shear_z[j] = ray.sz;
+                    shear_k[j] = (uchar)(ray.kx | ray.ky << 2 | ray.kz << 4);
+                    sheared |= lowest;
+                } else {
+                    ray.org = org;
+                    ray.dir = (float3)(dir_x[j], dir_y[j], dir_z[j]);
+                    ray.inv = (float3)(0.0f);
+                    ray.sx = shear_x[j];
+                    ray.sy = shear_y[j];
+                    ray.sz = shear_z[j];
+                    ray.kx = shear_k[j] & 3;
+                    ray.ky = (shear_k[j] >> 2) & 3;
+                    ray.kz = shear_k[j] >> 4;
                 }
+                float tt = tmax, bu, bv;
+                if (voxao_tri_hit(&ray, v0, v1, v2, 0.0f, &tt, &bu, &bv))
+                    hit |= 1ul << j;
             }
         }
     }
@@ -514,89 +557,80 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
     for (int c = 0; c < cols; ++c) mask[c] = 0u;
     int open_cols = cols;
     int stack[VOXAO_BVH_STACK_SIZE];
-    int sp = 0;
+    int sp = 0, first, count;
     stack[sp++] = root;
-    while (sp > 0 && open_cols > 0) {
-        const int node = stack[--sp];
-        for (int side = 0; side < 2; ++side) {
-            const float4 b0 = nodes[4 * node + 2 * side], b1 = nodes[4 * node + 2 * side + 1];
-            const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
-            if (cnt < 0) continue;
-            if (!voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation)) continue;
-            if (cnt == 0) { stack[sp++] = ref; continue; }
-            for (int k = ref; k < ref + cnt; ++k) {
-                const float3 A = tris[3 * k].xyz - org, B = tris[3 * k + 1].xyz - org,
-                             C = tris[3 * k + 2].xyz - org;
-                const float rad = tris[3 * k + 1].w;
-                const float h_max = voxao_maxf(voxao_maxf(voxao_dot(A, up), voxao_dot(B, up)),
-                                               voxao_dot(C, up));
-                const float3 oc = (A + B + C) * (1.0f / 3.0f);
-                const float oc_len = voxao_length(oc);
-                const float dist = voxao_maxf(oc_len - rad, 0.0f);
-                if (!voxao_rays_reach(h_max, dist * dist, below, reach, min_elevation)) continue;
-                /* the rows and columns the bounding sphere's cone can hold: its axis at
-                 * elevation e_u (sin sh, cos ch) and azimuth phi_u, half-angle alpha (sin sa,
-                 * cos ca); the whole hemisphere when org is inside the sphere */
-                int r_lo = 0, r_hi = rows - 1, c_lo = 0, c_hi = cols - 1;
-                const float inv_len = 1.0f / voxao_maxf(oc_len, 1e-30f);
-                const float sa = rad * 1.002f * inv_len + 1e-4f;
-                if (sa < 1.0f) {
-                    const float ca = voxao_sqrt(1.0f - sa * sa);
-                    const float sh = voxao_dot(oc, up) * inv_len;
-                    const float ch = voxao_sqrt(voxao_maxf(1.0f - sh * sh, 0.0f));
-                    /* rho^2 = cos^2 of the elevation, over [e_u - alpha, e_u + alpha]; row r
-                     * holds rho^2 in [r, r + 1) / rows */
-                    const float c_top = ch * ca - sh * sa;    /* cos(e_u + alpha) */
-                    const float s_low = sh * ca - ch * sa;    /* sin(e_u - alpha) */
-                    const float c_low = ch * ca + sh * sa;    /* cos(e_u - alpha) */
-                    const float rho2_min = c_top > 0.0f ? c_top * c_top : 0.0f;
-                    const float rho2_max = s_low > 0.0f ? c_low * c_low : 1.0f;
-                    r_lo = voxao_floori((rho2_min - 1e-4f) * (float)rows);
-                    r_hi = voxao_floori((rho2_max + 1e-4f) * (float)rows);
-                    r_lo = r_lo < 0 ? 0 : r_lo;
-                    r_hi = r_hi >= rows ? rows - 1 : r_hi;
-                    if (c_top > 0.0f && sa < ch) { /* the pole is outside: an azimuth range */
-                        const float half_width = 1.5707964f * sa / ch + 0.006f; /* >= asin */
-                        const float phi_u = voxao_atan2_rough(voxao_dot(oc, bx),
-                                                              voxao_dot(oc, tx));
-                        const float u0 = (phi_u - half_width - phi0) * inv_step;
-                        const float u1 = (phi_u + half_width - phi0) * inv_step;
-                        c_lo = voxao_floori(u0);
-                        c_hi = voxao_floori(u1);
-                        if (c_hi - c_lo >= cols - 1) { c_lo = 0; c_hi = cols - 1; }
-                    }
+    while (open_cols > 0 && voxao_next_leaf(nodes, stack, &sp, org, up, below, reach,
+                                            min_elevation, &first, &count)) {
+        for (int k = first; k < first + count; ++k) {
+            const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
+            float h_max, oc_len;
+            float3 oc;
+            if (!voxao_tri_reachable(v0, v1, v2, org, up, below, reach, min_elevation,
+                                     &h_max, &oc, &oc_len))
+                continue;
+            const float3 A = v0.xyz - org, B = v1.xyz - org, C = v2.xyz - org;
+            const float rad = v1.w;
+            /* the rows and columns the bounding sphere's cone can hold: its axis at
+             * elevation e_u (sin sh, cos ch) and azimuth phi_u, half-angle alpha (sin sa,
+             * cos ca); the whole hemisphere when org is inside the sphere */
+            int r_lo = 0, r_hi = rows - 1, c_lo = 0, c_hi = cols - 1;
+            const float inv_len = 1.0f / voxao_maxf(oc_len, 1e-30f);
+            const float sa = rad * 1.002f * inv_len + 1e-4f;
+            if (sa < 1.0f) {
+                const float ca = voxao_sqrt(1.0f - sa * sa);
+                const float sh = voxao_dot(oc, up) * inv_len;
+                const float ch = voxao_sqrt(voxao_maxf(1.0f - sh * sh, 0.0f));
+                /* rho^2 = cos^2 of the elevation, over [e_u - alpha, e_u + alpha]; row r
+                 * holds rho^2 in [r, r + 1) / rows */
+                const float c_top = ch * ca - sh * sa;    /* cos(e_u + alpha) */
+                const float s_low = sh * ca - ch * sa;    /* sin(e_u - alpha) */
+                const float c_low = ch * ca + sh * sa;    /* cos(e_u - alpha) */
+                const float rho2_min = c_top > 0.0f ? c_top * c_top : 0.0f;
+                const float rho2_max = s_low > 0.0f ? c_low * c_low : 1.0f;
+                r_lo = voxao_floori((rho2_min - 1e-4f) * (float)rows);
+                r_hi = voxao_floori((rho2_max + 1e-4f) * (float)rows);
+                r_lo = r_lo < 0 ? 0 : r_lo;
+                r_hi = r_hi >= rows ? rows - 1 : r_hi;
+                if (c_top > 0.0f && sa < ch) { /* the pole is outside: an azimuth range */
+                    const float half_width = 1.5707964f * sa / ch + 0.006f; /* >= asin */
+                    const float phi_u = voxao_atan2_rough(voxao_dot(oc, bx),
+                                                          voxao_dot(oc, tx));
+                    const float u0 = (phi_u - half_width - phi0) * inv_step;
+                    const float u1 = (phi_u + half_width - phi0) * inv_step;
+                    c_lo = voxao_floori(u0);
+                    c_hi = voxao_floori(u1);
+                    if (c_hi - c_lo >= cols - 1) { c_lo = 0; c_hi = cols - 1; }
                 }
-                if (r_lo > r_hi || c_lo > c_hi) continue;
-                const float3 eab = voxao_cross(A, B), ebc = voxao_cross(B, C),
-                             eca = voxao_cross(C, A);
-                const float det = voxao_dot(A, ebc);
-                if (det == 0.0f) continue; /* org in the triangle's plane: no ray meets it */
-                /* the three dot products: per column a (tx, bx) part, per row the up part */
-                const float side_sign = det > 0.0f ? 1.0f : -1.0f;
-                const float3 et = side_sign * (float3)(voxao_dot(eab, tx), voxao_dot(ebc, tx),
-                                                       voxao_dot(eca, tx));
-                const float3 eb = side_sign * (float3)(voxao_dot(eab, bx), voxao_dot(ebc, bx),
-                                                       voxao_dot(eca, bx));
-                const float3 eu = side_sign * (float3)(voxao_dot(eab, up), voxao_dot(ebc, up),
-                                                       voxao_dot(eca, up));
-                const float near_det = voxao_absf(det) / tmax;
-                /* the rows the cone holds, as bits of a column's word */
-                const uint row_bits = (r_hi >= 31 ? ~0u : (2u << r_hi) - 1u) & ~((1u << r_lo) - 1u);
-                for (int cc = c_lo; cc <= c_hi; ++cc) {
-                    const int c = cc < 0 ? cc + cols : (cc >= cols ? cc - cols : cc);
-                    if ((mask[c] & row_bits) == row_bits) continue;
-                    const float3 ecol = cos_c[c] * et + sin_c[c] * eb;
-                    /* every row, branch-free (rows is a constant once inlined: a loop the
-                     * compiler unrolls and vectorises), masked to the cone's rows after */
-                    uint bits = 0u;
-                    for (int r = r_lo; r <= r_hi; ++r) {
-                        const float3 s = rho[c * rows + r] * ecol + z[c * rows + r] * eu;
-                        bits |= (uint)(s.x >= 0.0f && s.y >= 0.0f && s.z >= 0.0f &&
-                                       s.x + s.y + s.z > near_det) << r;
-                    }
-                    mask[c] |= bits;
-                    if (mask[c] == full_col) --open_cols;
+            }
+            if (r_lo > r_hi || c_lo > c_hi) continue;
+            const float3 eab = voxao_cross(A, B), ebc = voxao_cross(B, C),
+                         eca = voxao_cross(C, A);
+            const float det = voxao_dot(A, ebc);
+            if (det == 0.0f) continue; /* org in the triangle's plane: no ray meets it */
+            /* the three dot products: per column a (tx, bx) part, per row the up part */
+            const float side_sign = det > 0.0f ? 1.0f : -1.0f;
+            const float3 et = side_sign * (float3)(voxao_dot(eab, tx), voxao_dot(ebc, tx),
+                                                   voxao_dot(eca, tx));
+            const float3 eb = side_sign * (float3)(voxao_dot(eab, bx), voxao_dot(ebc, bx),
+                                                   voxao_dot(eca, bx));
+            const float3 eu = side_sign * (float3)(voxao_dot(eab, up), voxao_dot(ebc, up),
+                                                   voxao_dot(eca, up));
+            const float near_det = voxao_absf(det) / tmax;
+            /* the rows the cone holds, as bits of a column's word */
+            const uint row_bits = (r_hi >= 31 ? ~0u : (2u << r_hi) - 1u) & ~((1u << r_lo) - 1u);
+            for (int cc = c_lo; cc <= c_hi; ++cc) {
+                const int c = cc < 0 ? cc + cols : (cc >= cols ? cc - cols : cc);
+                if ((mask[c] & row_bits) == row_bits) continue;
+                const float3 ecol = cos_c[c] * et + sin_c[c] * eb;
+                /* the cone's rows, branch-free */
+                uint bits = 0u;
+                for (int r = r_lo; r <= r_hi; ++r) {
+                    const float3 s = rho[c * rows + r] * ecol + z[c * rows + r] * eu;
+                    bits |= (uint)(s.x >= 0.0f && s.y >= 0.0f && s.z >= 0.0f &&
+                                   s.x + s.y + s.z > near_det) << r;
                 }
+                mask[c] |= bits;
+                if (mask[c] == full_col) --open_cols;
             }
         }
     }

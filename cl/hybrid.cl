@@ -169,6 +169,52 @@ VOXAO_INLINE void voxao_near_rotation(int pixel, int pattern_width, uint seed, f
     *rv = v;
 }
 
+#if VOXAO_NEAR_GRID > 0
+/* The near grid's hits of one receiver into hits[0, VOXAO_BINS) (cells hit per bin): its
+ * directions from the rotation (ru, rv), every bin's cells tested in one traversal below
+ * root (voxao_bvh_cells) from org with frame (t, b, n), rays of length near_world. */
+inline void voxao_near_grid_hits(__global const float4 *nodes, __global const float4 *tris,
+                                 int root, float3 org, float3 n, float3 t, float3 b,
+                                 float below, float reach, float near_world, float ru,
+                                 float rv, __global uchar *hits) {
+    float rho[VOXAO_GRID_COLS * VOXAO_GRID_ROWS], z[VOXAO_GRID_COLS * VOXAO_GRID_ROWS];
+    float cos_c[VOXAO_GRID_COLS], sin_c[VOXAO_GRID_COLS];
+    uint mask[VOXAO_GRID_COLS];
+    /* each column its own phase in rho^2 and each sector its own in azimuth (golden-ratio
+     * steps of the rotation, as the rays' per-bin turn): with one phase for all, every bin's
+     * error had the same sign, and they added up */
+    const float step = 2.0f * VOXAO_PI / VOXAO_GRID_COLS;
+    float max_phase = 0.0f;
+    for (int c = 0; c < VOXAO_GRID_COLS; ++c) {
+        float u = ru + (float)c * VOXAO_GOLDEN;
+        float v = rv + (float)(c / VOXAO_NEAR_GRID) * (VOXAO_GOLDEN * VOXAO_GOLDEN);
+        u -= (float)(int)u;
+        v -= (float)(int)v;
+        max_phase = voxao_maxf(max_phase, u);
+        for (int r = 0; r < VOXAO_GRID_ROWS; ++r) {
+            const float rho2 = ((float)r + u) * (1.0f / VOXAO_GRID_ROWS);
+            rho[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(rho2);
+            z[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(voxao_maxf(1.0f - rho2, 0.0f));
+        }
+        voxao_sin_cos(-VOXAO_PI + step * ((float)c + v), &sin_c[c], &cos_c[c]);
+    }
+    /* the lowest direction's elevation: the last row's, in the column of largest phase */
+    const float min_elevation = voxao_sqrt(voxao_maxf(
+        (1.0f - max_phase) * (1.0f / VOXAO_GRID_ROWS), 0.0f));
+    voxao_bvh_cells(nodes, tris, root, org, n, t, b, below, reach, min_elevation,
+                    VOXAO_GRID_ROWS, rho, z, cos_c, sin_c, VOXAO_GRID_COLS, -VOXAO_PI, step,
+                    near_world, mask);
+    const uint cell_bits = (1u << VOXAO_NEAR_GRID) - 1u;
+    for (int q = 0; q < VOXAO_BINS; ++q) {
+        const int ring = q / VOXAO_BIN_SECTORS, sector = q % VOXAO_BIN_SECTORS;
+        uint count = 0u;
+        for (int c = sector * VOXAO_NEAR_GRID; c < (sector + 1) * VOXAO_NEAR_GRID; ++c)
+            count += popcount((mask[c] >> (ring * VOXAO_NEAR_GRID)) & cell_bits);
+        hits[q] = (uchar)count;
+    }
+}
+#endif
+
 /* All rays of a receiver in one traversal (the CPU launch, one item per receiver) when they
  * fit the 64 bits of voxao_bvh_any_rays; 0 keeps one traversal per ray (the host builds GPU
  * launches so, where the array of rays would only cost private memory, and measurements). */
@@ -224,45 +270,11 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     float ru, rv;
     voxao_near_rotation(pixel_list[k], pattern_width, seed, &ru, &rv);
 #if VOXAO_NEAR_GRID > 0
-    { /* the grid of directions (launched (n, 1)): every bin's cells in one traversal */
-        float rho[VOXAO_GRID_COLS * VOXAO_GRID_ROWS], z[VOXAO_GRID_COLS * VOXAO_GRID_ROWS];
-        float cos_c[VOXAO_GRID_COLS], sin_c[VOXAO_GRID_COLS];
-        uint mask[VOXAO_GRID_COLS];
-        /* each column its own phase in rho^2 and each sector its own in azimuth (golden-
-         * ratio steps of the rotation, as the rays' per-bin turn): with one phase for all,
-         * every bin's error had the same sign, and they added up */
-        const float step = 2.0f * VOXAO_PI / VOXAO_GRID_COLS;
-        float max_phase = 0.0f;
-        for (int c = 0; c < VOXAO_GRID_COLS; ++c) {
-            float u = ru + (float)c * VOXAO_GOLDEN;
-            float v = rv + (float)(c / VOXAO_NEAR_GRID) * (VOXAO_GOLDEN * VOXAO_GOLDEN);
-            u -= (float)(int)u;
-            v -= (float)(int)v;
-            max_phase = voxao_maxf(max_phase, u);
-            for (int r = 0; r < VOXAO_GRID_ROWS; ++r) {
-                const float rho2 = ((float)r + u) * (1.0f / VOXAO_GRID_ROWS);
-                rho[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(rho2);
-                z[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(voxao_maxf(1.0f - rho2, 0.0f));
-            }
-            voxao_sin_cos(-VOXAO_PI + step * ((float)c + v), &sin_c[c], &cos_c[c]);
-        }
-        /* the lowest direction's elevation: the last row's, in the column of largest phase */
-        const float min_elevation = voxao_sqrt(voxao_maxf(
-            (1.0f - max_phase) * (1.0f / VOXAO_GRID_ROWS), 0.0f));
-        voxao_bvh_cells(nodes, tris, root, org, n, t, b, 0.5f * eps_world,
-                        max(max(reach.x, reach.y), reach.z), min_elevation, VOXAO_GRID_ROWS,
-                        rho, z, cos_c, sin_c, VOXAO_GRID_COLS, -VOXAO_PI, step, near_world,
-                        mask);
-        const uint cell_bits = (1u << VOXAO_NEAR_GRID) - 1u;
-        for (int q = 0; q < VOXAO_BINS; ++q) {
-            const int ring = q / VOXAO_BIN_SECTORS, sector = q % VOXAO_BIN_SECTORS;
-            uint hits = 0u;
-            for (int c = sector * VOXAO_NEAR_GRID; c < (sector + 1) * VOXAO_NEAR_GRID; ++c)
-                hits += popcount((mask[c] >> (ring * VOXAO_NEAR_GRID)) & cell_bits);
-            near_hits[(size_t)k * VOXAO_BINS + q] = (uchar)hits;
-        }
-        return;
-    }
+    /* the grid of directions (launched (n, 1)): every bin's cells in one traversal */
+    voxao_near_grid_hits(nodes, tris, root, org, n, t, b, 0.5f * eps_world,
+                         max(max(reach.x, reach.y), reach.z), near_world, ru, rv,
+                         near_hits + (size_t)k * VOXAO_BINS);
+    return;
 #endif
 #if VOXAO_NEAR_PACKET
     if (all_bins) { /* every ray of the receiver in one traversal (voxao_bvh_any_rays) */

@@ -163,10 +163,11 @@ class HybridEstimator(AOEstimator):
 
     def far_own_hits(self) -> int:
         """The most near hits of a receiver that borrows or lends far bins: FAR_OWN_HITS of
-        every 32 directions traced (the default's bins and rays), so the same share of its
-        hemisphere closed nearby whatever the bins and rays."""
+        the voxel methods' BIN_RINGS x BIN_SECTORS (32) directions, scaled to the directions
+        traced, so the same share of its hemisphere closed nearby whatever the bins and
+        rays."""
         dirs = self.settings.rings * self.settings.sectors * self.rays_per_bin()
-        return int(FAR_OWN_HITS * dirs // 32)
+        return int(FAR_OWN_HITS * dirs // (BIN_RINGS * BIN_SECTORS))
 
     def far_share_cos(self) -> float:
         """The least cosine between the normals of a receiver and an anchor it borrows far
