@@ -521,37 +521,96 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
 /* atan2(y, x) to within 0.0039 rad (the culling below pads for it): the octant, then
  * atan(q) ~ q (pi/4 + 0.273 (1 - q)) on [0, 1]. Why not atan2: the library's is a call per
  * triangle on PoCL, and a bound needs no correctly rounded angle. */
+#define VOXAO_BVH_PI 3.14159265f
+#define VOXAO_BVH_2PI 6.28318531f
 VOXAO_INLINE float voxao_atan2_rough(float y, float x) {
     const float ax = voxao_absf(x), ay = voxao_absf(y);
     const float big = voxao_maxf(ax, ay), small = voxao_minf(ax, ay);
     const float q = big > 0.0f ? small / big : 0.0f;
     float a = q * (0.78539816f + 0.273f * (1.0f - q));
     a = ay > ax ? 1.57079633f - a : a;
-    a = x < 0.0f ? 3.14159265f - a : a;
+    a = x < 0.0f ? VOXAO_BVH_PI - a : a;
     return y < 0.0f ? -a : a;
+}
+
+/* The rows [r_lo, r_hi] and columns [c_lo, c_hi] (may wrap: c_lo < 0 or c_hi >= cols) of
+ * voxao_bvh_cells' grid that directions into triangle (A, B, C) can lie in; r_lo > r_hi for
+ * none. at, ab, an: the corners' coordinates along tx, bx and up (one float3 per axis over
+ * A, B, C); eu: the up components of A x B, B x C, C x A (the projected edges' 2D crosses).
+ *
+ * Rows from the elevation range over the triangle: the lowest at a corner (the directions
+ * of elevation >= e > 0 are a convex cone, so a convex set's least elevation is at a
+ * corner), the highest on an edge (a corner, or where f(t) = (a + t b) / |P + t v| peaks:
+ * f'(t) = 0 is linear in t) unless the triangle projects over the pole (then row 0 and every
+ * column). Columns from the corners' azimuths (a triangle that does not hold the pole spans
+ * less than pi of azimuth, between two corners). Why exact bounds, not the bounding
+ * sphere's cone: on the bunny the cone held 2.7x the directions (emulated over 150
+ * receivers: 801 directions tested per receiver against 298, of which 4.5 hit). */
+VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, int rows,
+                                  int cols, float phi0, float inv_step, int *r_lo, int *r_hi,
+                                  int *c_lo, int *c_hi) {
+    *r_lo = 0;
+    *r_hi = rows - 1;
+    *c_lo = 0;
+    *c_hi = cols - 1;
+    const float3 len2 = at * at + ab * ab + an * an;
+    if (any(len2 < 1e-30f)) return; /* org on a corner: anywhere */
+    const float3 inv_len2 = 1.0f / len2;
+    /* sin^2 of the corners' elevations (0 below the horizon) */
+    const float3 sin2 = select((float3)(0.0f), an * an * inv_len2, an > 0.0f);
+    if (all(an > 0.0f)) { /* rho^2 = 1 - sin^2: the lowest corner's */
+        const float rho2_max = 1.0f - voxao_minf(voxao_minf(sin2.x, sin2.y), sin2.z);
+        *r_hi = voxao_floori((rho2_max + 1e-4f) * (float)rows);
+        *r_hi = *r_hi >= rows ? rows - 1 : *r_hi;
+    }
+    if (all(eu >= 0.0f) || all(eu <= 0.0f)) return; /* over the pole */
+    /* each edge P -> Q (v = Q - P): f(t)^2 peaks at t = (a d - b g) / (b d - a e), with
+     * a = P.up, b = v.up, g = |P|^2, d = P.v, e = |v|^2 */
+    const float3 pq = at * at.yzx + ab * ab.yzx + an * an.yzx;
+    const float3 b = an.yzx - an, d = pq - len2, e = len2 + len2.yzx - 2.0f * pq;
+    const float3 t = (an * d - b * len2) / (b * d - an * e);
+    const float3 s = an + t * b, l2 = len2 + t * (2.0f * d + t * e);
+    const float3 sin2_edge = select((float3)(0.0f), s * s / l2,
+                                    t > 0.0f && t < 1.0f && s > 0.0f && l2 > 0.0f);
+    const float3 top = fmax(sin2, sin2_edge);
+    const float rho2_min = 1.0f - voxao_maxf(voxao_maxf(top.x, top.y), top.z);
+    *r_lo = voxao_floori((rho2_min - 1e-4f) * (float)rows);
+    *r_lo = *r_lo < 0 ? 0 : *r_lo;
+    /* the azimuths, relative to A's wrapped into (-pi, pi], padded for voxao_atan2_rough */
+    const float phi_a = voxao_atan2_rough(ab.x, at.x);
+    float d_b = voxao_atan2_rough(ab.y, at.y) - phi_a;
+    float d_c = voxao_atan2_rough(ab.z, at.z) - phi_a;
+    d_b += d_b > VOXAO_BVH_PI ? -VOXAO_BVH_2PI : (d_b < -VOXAO_BVH_PI ? VOXAO_BVH_2PI : 0.0f);
+    d_c += d_c > VOXAO_BVH_PI ? -VOXAO_BVH_2PI : (d_c < -VOXAO_BVH_PI ? VOXAO_BVH_2PI : 0.0f);
+    const float lo = phi_a + voxao_minf(0.0f, voxao_minf(d_b, d_c)) - 0.006f;
+    const float hi = phi_a + voxao_maxf(0.0f, voxao_maxf(d_b, d_c)) + 0.006f;
+    *c_lo = voxao_floori((lo - phi0) * inv_step);
+    *c_hi = voxao_floori((hi - phi0) * inv_step);
+    if (*c_hi - *c_lo >= cols - 1) {
+        *c_lo = 0;
+        *c_hi = cols - 1;
+    }
 }
 
 /* The near field on a grid of directions (VOXAO_NEAR_GRID, cl/hybrid.cl): which of the
  * rows x cols directions from org meet a triangle with 0 < t < tmax, bit r of mask[c] for
  * the direction of row r and column c (rows <= 32). Direction (r, c) is
- * rho[c rows + r] (cos_c[c] tx + sin_c[c] bx) + z[c rows + r] up, unit, its rho^2 in
- * [r, r + 1) / rows: rows stratify rho^2 and columns the azimuth (column c's
- * azimuth lies in phi0 + step [c, c + 1)), the direction bins' cells subdivided. One
- * traversal below root, culled per node and triangle as voxao_bvh_any_rays (its lowest
- * direction: rho^2 < 1, elevation >= min_elevation); each triangle left is rasterised into
- * the directions inside its bounding sphere's cone (rows and columns by the cone's elevation
- * and azimuth bounds, padded), each tested exactly: direction d lies in the cone over
- * triangle (A, B, C) (corners less org) when d.(A x B), d.(B x C) and d.(C x A) all have the
- * sign of det = A.(B x C), and meets it nearer than tmax when |det| < tmax |d.N|,
- * N = (B - A) x (C - A) = the sum of the three crosses. Why: per triangle the three dot
- * products split into a part per column and a part per direction, so a direction costs
- * three multiply-adds, where a ray costs a watertight test. */
+ * dir_t[d] tx + dir_b[d] bx + dir_u[d] up, d = c rows + r, unit, its rho^2 = 1 - dir_u^2
+ * in [r, r + 1) / rows and its azimuth in phi0 + step [c, c + 1): rows stratify rho^2 and
+ * columns the azimuth, the direction bins' cells subdivided. One traversal below root,
+ * culled per node and triangle as voxao_bvh_any_rays (its lowest direction: rho^2 < 1,
+ * elevation >= min_elevation); each triangle left is rasterised into the cells its
+ * elevation and azimuth ranges can reach (voxao_tri_cells), and their directions are tested
+ * exactly: direction d lies in the cone over triangle (A, B, C) (corners less org) when
+ * d.(A x B), d.(B x C) and d.(C x A) all have the sign of det = A.(B x C), and meets it
+ * nearer than tmax when |det| < tmax |d.N|, N = (B - A) x (C - A) = the sum of the three
+ * crosses. The crosses are taken in the frame (tx, bx, up), so a direction costs nine
+ * multiply-adds of its three components, where a ray costs a watertight test. */
 inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 *tris,
                             int root, float3 org, float3 up, float3 tx, float3 bx,
                             float below, float reach, float min_elevation, int rows,
-                            const float *rho, const float *z, const float *cos_c,
-                            const float *sin_c, int cols, float phi0, float step,
-                            float tmax, uint *mask) {
+                            const float *dir_t, const float *dir_b, const float *dir_u,
+                            int cols, float phi0, float step, float tmax, uint *mask) {
     const uint full_col = rows >= 32 ? ~0u : (1u << rows) - 1u;
     const float inv_step = 1.0f / step;
     for (int c = 0; c < cols; ++c) mask[c] = 0u;
@@ -568,64 +627,36 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
             if (!voxao_tri_reachable(v0, v1, v2, org, up, below, reach, min_elevation,
                                      &h_max, &oc, &oc_len))
                 continue;
+            /* the corners A, B, C (less org) in the frame (tx, bx, up): one float3 per axis,
+             * over (A, B, C) */
             const float3 A = v0.xyz - org, B = v1.xyz - org, C = v2.xyz - org;
-            const float rad = v1.w;
-            /* the rows and columns the bounding sphere's cone can hold: its axis at
-             * elevation e_u (sin sh, cos ch) and azimuth phi_u, half-angle alpha (sin sa,
-             * cos ca); the whole hemisphere when org is inside the sphere */
-            int r_lo = 0, r_hi = rows - 1, c_lo = 0, c_hi = cols - 1;
-            const float inv_len = 1.0f / voxao_maxf(oc_len, 1e-30f);
-            const float sa = rad * 1.002f * inv_len + 1e-4f;
-            if (sa < 1.0f) {
-                const float ca = voxao_sqrt(1.0f - sa * sa);
-                const float sh = voxao_dot(oc, up) * inv_len;
-                const float ch = voxao_sqrt(voxao_maxf(1.0f - sh * sh, 0.0f));
-                /* rho^2 = cos^2 of the elevation, over [e_u - alpha, e_u + alpha]; row r
-                 * holds rho^2 in [r, r + 1) / rows */
-                const float c_top = ch * ca - sh * sa;    /* cos(e_u + alpha) */
-                const float s_low = sh * ca - ch * sa;    /* sin(e_u - alpha) */
-                const float c_low = ch * ca + sh * sa;    /* cos(e_u - alpha) */
-                const float rho2_min = c_top > 0.0f ? c_top * c_top : 0.0f;
-                const float rho2_max = s_low > 0.0f ? c_low * c_low : 1.0f;
-                r_lo = voxao_floori((rho2_min - 1e-4f) * (float)rows);
-                r_hi = voxao_floori((rho2_max + 1e-4f) * (float)rows);
-                r_lo = r_lo < 0 ? 0 : r_lo;
-                r_hi = r_hi >= rows ? rows - 1 : r_hi;
-                if (c_top > 0.0f && sa < ch) { /* the pole is outside: an azimuth range */
-                    const float half_width = 1.5707964f * sa / ch + 0.006f; /* >= asin */
-                    const float phi_u = voxao_atan2_rough(voxao_dot(oc, bx),
-                                                          voxao_dot(oc, tx));
-                    const float u0 = (phi_u - half_width - phi0) * inv_step;
-                    const float u1 = (phi_u + half_width - phi0) * inv_step;
-                    c_lo = voxao_floori(u0);
-                    c_hi = voxao_floori(u1);
-                    if (c_hi - c_lo >= cols - 1) { c_lo = 0; c_hi = cols - 1; }
-                }
-            }
-            if (r_lo > r_hi || c_lo > c_hi) continue;
-            const float3 eab = voxao_cross(A, B), ebc = voxao_cross(B, C),
-                         eca = voxao_cross(C, A);
-            const float det = voxao_dot(A, ebc);
+            const float3 at = (float3)(voxao_dot(A, tx), voxao_dot(B, tx), voxao_dot(C, tx));
+            const float3 ab = (float3)(voxao_dot(A, bx), voxao_dot(B, bx), voxao_dot(C, bx));
+            const float3 an = (float3)(voxao_dot(A, up), voxao_dot(B, up), voxao_dot(C, up));
+            /* A x B, B x C, C x A in that frame, axis by axis (.yzx: the next corner) */
+            const float3 et0 = ab * an.yzx - an * ab.yzx, eb0 = an * at.yzx - at * an.yzx,
+                         eu0 = at * ab.yzx - ab * at.yzx;
+            const float det = at.x * et0.y + ab.x * eb0.y + an.x * eu0.y; /* A . (B x C) */
             if (det == 0.0f) continue; /* org in the triangle's plane: no ray meets it */
-            /* the three dot products: per column a (tx, bx) part, per row the up part */
+            int r_lo, r_hi, c_lo, c_hi;
+            voxao_tri_cells(at, ab, an, eu0, rows, cols, phi0, inv_step, &r_lo, &r_hi, &c_lo,
+                            &c_hi);
+            if (r_lo > r_hi) continue;
+            /* the three dot products, as multiply-adds of the direction's (tx, bx, up)
+             * components */
             const float side_sign = det > 0.0f ? 1.0f : -1.0f;
-            const float3 et = side_sign * (float3)(voxao_dot(eab, tx), voxao_dot(ebc, tx),
-                                                   voxao_dot(eca, tx));
-            const float3 eb = side_sign * (float3)(voxao_dot(eab, bx), voxao_dot(ebc, bx),
-                                                   voxao_dot(eca, bx));
-            const float3 eu = side_sign * (float3)(voxao_dot(eab, up), voxao_dot(ebc, up),
-                                                   voxao_dot(eca, up));
+            const float3 et = side_sign * et0, eb = side_sign * eb0, eu = side_sign * eu0;
             const float near_det = voxao_absf(det) / tmax;
-            /* the rows the cone holds, as bits of a column's word */
+            /* the rows it may cover, as bits of a column's word */
             const uint row_bits = (r_hi >= 31 ? ~0u : (2u << r_hi) - 1u) & ~((1u << r_lo) - 1u);
             for (int cc = c_lo; cc <= c_hi; ++cc) {
                 const int c = cc < 0 ? cc + cols : (cc >= cols ? cc - cols : cc);
                 if ((mask[c] & row_bits) == row_bits) continue;
-                const float3 ecol = cos_c[c] * et + sin_c[c] * eb;
-                /* the cone's rows, branch-free */
+                /* its rows, branch-free */
                 uint bits = 0u;
                 for (int r = r_lo; r <= r_hi; ++r) {
-                    const float3 s = rho[c * rows + r] * ecol + z[c * rows + r] * eu;
+                    const int d = c * rows + r;
+                    const float3 s = dir_t[d] * et + dir_b[d] * eb + dir_u[d] * eu;
                     bits |= (uint)(s.x >= 0.0f && s.y >= 0.0f && s.z >= 0.0f &&
                                    s.x + s.y + s.z > near_det) << r;
                 }

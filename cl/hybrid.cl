@@ -170,39 +170,67 @@ VOXAO_INLINE void voxao_near_rotation(int pixel, int pattern_width, uint seed, f
 }
 
 #if VOXAO_NEAR_GRID > 0
-/* The near grid's hits of one receiver into hits[0, VOXAO_BINS) (cells hit per bin): its
- * directions from the rotation (ru, rv), every bin's cells tested in one traversal below
- * root (voxao_bvh_cells) from org with frame (t, b, n), rays of length near_world. */
+#define VOXAO_GRID_CELLS (VOXAO_GRID_COLS * VOXAO_GRID_ROWS)
+/* A permutation of [0, n) chosen by key: for n a power of two, i's bits reversed and XORed
+ * with key's (the digital shift of a (0, m, 2)-net), else i shifted by key. */
+inline int voxao_grid_perm(int i, int n, uint key) {
+    if ((n & (n - 1)) != 0) return (int)(((uint)i + key % (uint)n) % (uint)n);
+    uint r = 0u, x = (uint)i;
+    for (int m = 1; m < n; m <<= 1) {
+        r = (r << 1) | (x & 1u);
+        x >>= 1;
+    }
+    return (int)(r ^ (key & (uint)(n - 1)));
+}
+
+/* The near grid's hits of one receiver into hits[0, VOXAO_BINS) (cells hit per bin): one
+ * direction per cell of rows (rho^2) x columns (azimuth), from the rotation (ru, rv) and
+ * the key, every cell tested in one traversal below root (voxao_bvh_cells) from org with
+ * frame (t, b, n), rays of length near_world.
+ *
+ * The directions are correlated multi-jittered (Kensler 2013): in cell (c, r) the azimuth
+ * sits at (perm_r + ru) / rows of its column and rho^2 at (perm_c + rv) / cols of its row,
+ * so each column's directions take every one of its rows' azimuth strata and each row's
+ * every one of its columns' rho^2 strata; with the bit-reversal permutations that is a
+ * digitally shifted (0, m, 2)-net in base 2, as Hammersley's points. Why: with one azimuth
+ * per column (a phase per column), the grid's directions lay on rows-long spokes that a
+ * thin occluder met all or none of (per-pixel noise 0.0085 on the bunny with the whole
+ * radius exact, against Embree's 0.0069 from 128 Hammersley rays). */
 inline void voxao_near_grid_hits(__global const float4 *nodes, __global const float4 *tris,
                                  int root, float3 org, float3 n, float3 t, float3 b,
                                  float below, float reach, float near_world, float ru,
-                                 float rv, __global uchar *hits) {
-    float rho[VOXAO_GRID_COLS * VOXAO_GRID_ROWS], z[VOXAO_GRID_COLS * VOXAO_GRID_ROWS];
-    float cos_c[VOXAO_GRID_COLS], sin_c[VOXAO_GRID_COLS];
-    uint mask[VOXAO_GRID_COLS];
-    /* each column its own phase in rho^2 and each sector its own in azimuth (golden-ratio
-     * steps of the rotation, as the rays' per-bin turn): with one phase for all, every bin's
-     * error had the same sign, and they added up */
+                                 float rv, uint key, __global uchar *hits) {
+    float dir_t[VOXAO_GRID_CELLS], dir_b[VOXAO_GRID_CELLS], dir_u[VOXAO_GRID_CELLS];
+    float rho2_in_row[VOXAO_GRID_COLS], cos_r[VOXAO_GRID_ROWS], sin_r[VOXAO_GRID_ROWS];
     const float step = 2.0f * VOXAO_PI / VOXAO_GRID_COLS;
-    float max_phase = 0.0f;
+    const uint key_row = voxao_hash(key ^ 0x9e3779b9u);
+    for (int r = 0; r < VOXAO_GRID_ROWS; ++r) /* the row's turn inside each column */
+        voxao_sin_cos(step * ((float)voxao_grid_perm(r, VOXAO_GRID_ROWS, key) + ru) *
+                      (1.0f / VOXAO_GRID_ROWS), &sin_r[r], &cos_r[r]);
+    float max_in_row = 0.0f;
     for (int c = 0; c < VOXAO_GRID_COLS; ++c) {
-        float u = ru + (float)c * VOXAO_GOLDEN;
-        float v = rv + (float)(c / VOXAO_NEAR_GRID) * (VOXAO_GOLDEN * VOXAO_GOLDEN);
-        u -= (float)(int)u;
-        v -= (float)(int)v;
-        max_phase = voxao_maxf(max_phase, u);
-        for (int r = 0; r < VOXAO_GRID_ROWS; ++r) {
-            const float rho2 = ((float)r + u) * (1.0f / VOXAO_GRID_ROWS);
-            rho[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(rho2);
-            z[c * VOXAO_GRID_ROWS + r] = voxao_sqrt(voxao_maxf(1.0f - rho2, 0.0f));
-        }
-        voxao_sin_cos(-VOXAO_PI + step * ((float)c + v), &sin_c[c], &cos_c[c]);
+        rho2_in_row[c] = ((float)voxao_grid_perm(c, VOXAO_GRID_COLS, key_row) + rv) *
+                         (1.0f / VOXAO_GRID_COLS);
+        max_in_row = voxao_maxf(max_in_row, rho2_in_row[c]);
     }
-    /* the lowest direction's elevation: the last row's, in the column of largest phase */
+    for (int c = 0; c < VOXAO_GRID_COLS; ++c) {
+        float sin_c, cos_c;
+        voxao_sin_cos(-VOXAO_PI + step * (float)c, &sin_c, &cos_c);
+        for (int r = 0; r < VOXAO_GRID_ROWS; ++r) {
+            const int d = c * VOXAO_GRID_ROWS + r;
+            const float rho2 = ((float)r + rho2_in_row[c]) * (1.0f / VOXAO_GRID_ROWS);
+            const float rho = voxao_sqrt(rho2);
+            dir_t[d] = rho * (cos_c * cos_r[r] - sin_c * sin_r[r]);
+            dir_b[d] = rho * (sin_c * cos_r[r] + cos_c * sin_r[r]);
+            dir_u[d] = voxao_sqrt(voxao_maxf(1.0f - rho2, 0.0f));
+        }
+    }
+    /* the lowest direction's elevation: the last row's, in the column of largest rho^2 */
     const float min_elevation = voxao_sqrt(voxao_maxf(
-        (1.0f - max_phase) * (1.0f / VOXAO_GRID_ROWS), 0.0f));
+        (1.0f - max_in_row) * (1.0f / VOXAO_GRID_ROWS), 0.0f));
+    uint mask[VOXAO_GRID_COLS];
     voxao_bvh_cells(nodes, tris, root, org, n, t, b, below, reach, min_elevation,
-                    VOXAO_GRID_ROWS, rho, z, cos_c, sin_c, VOXAO_GRID_COLS, -VOXAO_PI, step,
+                    VOXAO_GRID_ROWS, dir_t, dir_b, dir_u, VOXAO_GRID_COLS, -VOXAO_PI, step,
                     near_world, mask);
     const uint cell_bits = (1u << VOXAO_NEAR_GRID) - 1u;
     for (int q = 0; q < VOXAO_BINS; ++q) {
@@ -273,6 +301,7 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
     /* the grid of directions (launched (n, 1)): every bin's cells in one traversal */
     voxao_near_grid_hits(nodes, tris, root, org, n, t, b, 0.5f * eps_world,
                          max(max(reach.x, reach.y), reach.z), near_world, ru, rv,
+                         voxao_hash(as_uint(ru) ^ voxao_hash(as_uint(rv))),
                          near_hits + (size_t)k * VOXAO_BINS);
     return;
 #endif

@@ -96,8 +96,8 @@ def packet_and_single(runtime, rays, receivers, leaf_size=None):
 
 NEAR_GRID_KERNEL = r'''
 #include "bvh.h"
-/* receiver i: the ROWS x COLS grid of directions of cl/bvh.h voxao_bvh_cells (rho, z per
- * column and row, cos and sin per column, in receiver i's frame tx, bx, up) from org[i] */
+/* receiver i: the ROWS x COLS grid of directions of cl/bvh.h voxao_bvh_cells (per cell its
+ * tx, bx and up components, in receiver i's frame tx, bx, up) from org[i] */
 __kernel void cells_vs_single(__global const float4 *nodes, __global const float4 *tris,
                               __global const float4 *org, __global const float4 *frame,
                               __global const float *grid, const float reach,
@@ -105,29 +105,25 @@ __kernel void cells_vs_single(__global const float4 *nodes, __global const float
     const int i = get_global_id(0);
     const float3 o = org[i].xyz, tx = frame[3 * i].xyz, bx = frame[3 * i + 1].xyz,
                  n = frame[3 * i + 2].xyz;
-    __global const float *g = grid + (size_t)i * (2 * ROWS * COLS + 2 * COLS + 1);
-    float rho[ROWS * COLS], z[ROWS * COLS], cs[COLS], sn[COLS];
+    __global const float *g = grid + (size_t)i * (3 * ROWS * COLS + 1);
+    float dt[ROWS * COLS], db[ROWS * COLS], du[ROWS * COLS];
     for (int j = 0; j < ROWS * COLS; ++j) {
-        rho[j] = g[j];
-        z[j] = g[ROWS * COLS + j];
-    }
-    for (int c = 0; c < COLS; ++c) {
-        cs[c] = g[2 * ROWS * COLS + c];
-        sn[c] = g[2 * ROWS * COLS + COLS + c];
+        dt[j] = g[j];
+        db[j] = g[ROWS * COLS + j];
+        du[j] = g[2 * ROWS * COLS + j];
     }
     const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
     const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
     uint mask[COLS];
     voxao_bvh_cells(nodes, tris, root, o, n, tx, bx, below, max(max(pad.x, pad.y), pad.z),
-                    g[2 * ROWS * COLS + 2 * COLS], ROWS, rho, z, cs, sn, COLS,
-                    -3.14159265358979f, 2.0f * 3.14159265358979f / COLS, reach, mask);
+                    g[3 * ROWS * COLS], ROWS, dt, db, du, COLS, -3.14159265358979f,
+                    2.0f * 3.14159265358979f / COLS, reach, mask);
     for (int c = 0; c < COLS; ++c)
         for (int r = 0; r < ROWS; ++r) {
-            const int j = ROWS * COLS * i + c * ROWS + r;
-            const float3 d = rho[c * ROWS + r] * (cs[c] * tx + sn[c] * bx) +
-                             z[c * ROWS + r] * n;
+            const int j = ROWS * COLS * i + c * ROWS + r, d = c * ROWS + r;
+            const float3 dir = dt[d] * tx + db[d] * bx + du[d] * n;
             out[2 * j] = (int)((mask[c] >> r) & 1u);
-            out[2 * j + 1] = voxao_bvh_any(nodes, tris, o, d, 0.0f, reach);
+            out[2 * j + 1] = voxao_bvh_any(nodes, tris, o, dir, 0.0f, reach);
         }
 }
 '''
@@ -137,8 +133,8 @@ def grid_and_single(runtime, rows, cols, receivers):
     """(grid, single): int arrays (receivers * rows * cols,) of the hits of
     voxao_bvh_cells and of voxao_bvh_any along the same directions, from points on
     two_spheres_over_a_bumpy_floor (offset as the hybrid's) out to 0.1 diagonals. Each
-    column's rho^2 phase and azimuth inside its cell are random, as the hybrid's rotations
-    make them."""
+    direction lies anywhere in its cell (rho^2 and azimuth at random), as the hybrid's
+    multi-jittered directions may."""
     import pyopencl as cl
     import pyopencl.array as cla
     from voxao_cl.bvh import BVH
@@ -159,13 +155,17 @@ def grid_and_single(runtime, rows, cols, receivers):
     org4, frame = np.zeros((receivers, 4), np.float32), np.zeros((receivers, 3, 4), np.float32)
     org4[:, :3] = bvh.to_local(pos)
     frame[:, 0, :3], frame[:, 1, :3], frame[:, 2, :3] = t, b, normal
-    u = rng.random((receivers, cols))
-    rho2 = (np.arange(rows)[None, None, :] + u[:, :, None]) / rows  # (receivers, cols, rows)
-    phi = -np.pi + 2 * np.pi * (np.arange(cols) + rng.random((receivers, cols))) / cols
-    min_elev = np.sqrt((1.0 - u.max(1)) / rows)
-    grid = np.concatenate([np.sqrt(rho2).reshape(receivers, -1),
-                           np.sqrt(1 - rho2).reshape(receivers, -1), np.cos(phi), np.sin(phi),
-                           min_elev[:, None]], axis=1).astype(np.float32)
+    # (receivers, cols, rows): each direction anywhere in its cell, as the hybrid's
+    # multi-jittered directions are
+    rho2 = (np.arange(rows)[None, None, :] + rng.random((receivers, cols, rows))) / rows
+    phi = -np.pi + 2 * np.pi * (np.arange(cols)[None, :, None] +
+                                rng.random((receivers, cols, rows))) / cols
+    rho = np.sqrt(rho2)
+    min_elev = np.sqrt(1 - rho2.reshape(receivers, -1).max(1))
+    grid = np.concatenate([(rho * np.cos(phi)).reshape(receivers, -1),
+                           (rho * np.sin(phi)).reshape(receivers, -1),
+                           np.sqrt(1 - rho2).reshape(receivers, -1), min_elev[:, None]],
+                          axis=1).astype(np.float32)
     q = runtime.queue
     out = cla.empty(q, 2 * rows * cols * receivers, np.int32)
     kern(q, (receivers,), None, *bvh.to_device(runtime), cla.to_device(q, org4).data,
