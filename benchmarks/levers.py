@@ -29,7 +29,8 @@ nothing, since they judge the empty children with the rest.
 
 Configurations are as benchmarks/accuracy.py's (a CONFIGS name or NAME:key=value,...); a key
 D_NAME sets the kernel define NAME (variants with no setting), xlocal the hybrid's local size,
-xnear (0/1) voxao_cl.hybrid.NEAR_BINS_PER_ITEM.
+xnear (0/1) voxao_cl.hybrid.NEAR_BINS_PER_ITEM, xcw voxao_cl.denoise.CHECKER_MIN_WEIGHT (the
+checkerboard's fill weight below which a receiver on an odd square traces its own).
 """
 from __future__ import annotations
 
@@ -50,25 +51,31 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import MESH_DIR, meshes, parse_config  # noqa: E402
 
 
-def render_with(scene, camera, xdef, xlocal, xnear=None):
+def render_with(scene, camera, xdef, xlocal, xnear=None, xcw=None):
     """scene.render(camera) with extra kernel defines (xdef: {NAME: value}, merged over the
     estimator's own) and the hybrid's local size (xlocal), for A/B runs of kernel variants
-    that have no setting; xnear: voxao_cl.hybrid.NEAR_BINS_PER_ITEM. The estimator is rebuilt when the view carves air, so it is patched
-    before every render."""
+    that have no setting; xnear: voxao_cl.hybrid.NEAR_BINS_PER_ITEM; xcw:
+    voxao_cl.denoise.CHECKER_MIN_WEIGHT. The estimator is rebuilt when the view carves air, so
+    it is patched before every render."""
     import voxao_cl.hybrid as hybrid
+    import voxao_cl.denoise as denoise
     est = scene.estimator
     if xdef and not getattr(est, '_xdef', False):
         own = est._defines
         est._defines = lambda *a, **k: {**own(*a, **k), **xdef}
         est._xdef = True
     keep = hybrid.HYBRID_LOCAL_SIZE, getattr(hybrid, 'NEAR_BINS_PER_ITEM', None)
+    keep_cw = denoise.CHECKER_MIN_WEIGHT
     hybrid.HYBRID_LOCAL_SIZE = xlocal or keep[0]
     if xnear is not None:
         hybrid.NEAR_BINS_PER_ITEM = bool(xnear)
+    if xcw is not None:
+        denoise.CHECKER_MIN_WEIGHT = float(xcw)
     try:
         return scene.render(camera)
     finally:
         hybrid.HYBRID_LOCAL_SIZE, hybrid.NEAR_BINS_PER_ITEM = keep
+        denoise.CHECKER_MIN_WEIGHT = keep_cw
 
 
 def run_scene(name, mesh, configs, size, cache, repeats, log):
@@ -82,12 +89,12 @@ def run_scene(name, mesh, configs, size, cache, repeats, log):
     for cname, kw in configs:
         kw = dict(kw)
         xdef, xlocal = dict(kw.pop('xdef', {})), kw.pop('xlocal', None)
-        xnear = kw.pop('xnear', None)
+        xnear, xcw = kw.pop('xnear', None), kw.pop('xcw', None)
         for key in [k for k in kw if k.startswith('D_')]:  # D_NAME=value: a kernel define
             xdef[key[2:]] = kw.pop(key)
         scene = vx.Scene(mesh, **kw)
-        render = lambda c, s=scene, d=xdef, l=xlocal, q=xnear: render_with(  # noqa: E731
-            s, c, d, l, q)
+        render = lambda c, s=scene, d=xdef, l=xlocal, q=xnear, w=xcw: render_with(  # noqa: E731
+            s, c, d, l, q, w)
         render(vx.Camera.default_for_bounds(mesh.bounds, 32, 32))  # builds kernels
         render(cam)  # the view's seen air carved (which may rebuild the estimator)
         r = render(cam)

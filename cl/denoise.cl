@@ -195,7 +195,7 @@ __kernel void voxao_denoise(__global const float *vis, __global const float *dep
  * same pair rule and weights), since the denoise then fills it from them. traced[k]: 1 or 0;
  * *traced_count counts the 1s. */
 #ifndef VOXAO_CHECKER_MIN_WEIGHT
-#define VOXAO_CHECKER_MIN_WEIGHT 0.05f
+#define VOXAO_CHECKER_MIN_WEIGHT 0.5f
 #endif
 inline real voxao_dn_even_weight(int i2, int j2, int width, int height, real3 p, real3 n,
                                  real sigma, __global const int *receiver_at,

@@ -10,20 +10,28 @@ from __future__ import annotations
 
 import numpy as np
 
-#: a neighbour whose normal is rotated by theta weighs cos(theta)^NORMAL_POWER (0.78 at 5
-#: degrees, 0.37 at 10, 0.02 at 20). Measured on the nine scenes at 512x512 (rays of 6 voxels,
-#: the Sobel gradient, elements inset 0.2): 64 gives mean RMSE 0.0102 and foreground SSIM 0.984
-#: against 0.0106 and 0.980 with 256, better on seven scenes and within 0.0001 on the demo and
-#: fandisk (the first sessions' rays of 4 voxels had measured 256 best on four scenes)
-NORMAL_POWER = 64.0
+#: a neighbour whose normal is rotated by theta weighs cos(theta)^NORMAL_POWER (0.86 at 2
+#: degrees, 0.38 at 5, 0.02 at 10). 256 with CHECKER_MIN_WEIGHT 0.5 (the eleventh session,
+#: the near grid's multi-jittered directions): mean RMSE 0.0062 -> 0.0059 over the nine
+#: scenes against 64 and 1.0, the bunny 0.0076 -> 0.0066, homer 0.0068 -> 0.0061, at 5-14%
+#: more receivers traced (a sharper weight leaves more holes without support, which then
+#: trace); 64 had been best (mean 0.0102 against 0.0106) while the near field's noise was
+#: high, and 1024 traced up to 0.86 of the bunny's receivers for no lower error
+NORMAL_POWER = 256.0
 #: ... and exp(-(off-plane distance / (PLANE_FOOTPRINTS pixel footprints))^2)
 PLANE_FOOTPRINTS = 0.5
 #: the value of a pixel with no estimate of its own (the hybrid's checkerboard): no sample
 HOLE = -1.0
 #: a receiver on an odd square of the hybrid's checkerboard traces its own near rays when
 #: its neighbours on the even squares weigh less than this in the denoise (the pixel itself
-#: weighs 1 there): a hole is filled only from neighbours on its own surface
-CHECKER_MIN_WEIGHT = 0.05
+#: weighs 1 there; the two opposite pairs of neighbours on the even squares weigh up to 2
+#: each): a hole is filled only from neighbours on its own surface. 0.05 (any neighbour at
+#: all) left the filled holes the largest error on the bunny and homer once the near grid's
+#: noise fell. With NORMAL_POWER 256 (benchmarks/levers.py xcw and host patches, nine
+#: scenes): 0.25, 0.5 and 1.0 gave mean RMSE 0.0059, 0.0059, 0.0058 with the bunny's
+#: receivers 0.614, 0.649 and 0.710 traced (0.518 at 0.05 and NORMAL_POWER 64); 0.5 is the
+#: least err^2 x time on the bunny and homer
+CHECKER_MIN_WEIGHT = 0.5
 
 
 def denoise(visibility, pos_world, normals, footprint_world, radius_px=1) -> np.ndarray:
