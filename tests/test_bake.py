@@ -176,6 +176,12 @@ def test_buried_receivers_are_traced(runtime):
     assert stats['buried'] == n_inner and stats['buried_samples'] == 256
     assert (vis[:n_inner] == 0).all()
     assert vis[n_inner:].min() > 0.99  # the outside sees nothing
+    # at R = 1 a disc of the radius holds ~370 of its triangles: the rays take the whole
+    # radius (constants.HYBRID_WHOLE_RADIUS_TRIS), ask no voxel, and nothing is buried
+    vis, stats = bake_vertices(mesh, radius=1.0, resolution=48, device=runtime,
+                               return_stats=True)
+    assert 'buried' not in stats and (vis[:n_inner] == 0).all()
+    assert vis[n_inner:].min() > 0.99
 
 
 # -- API ---------------------------------------------------------------------------------------

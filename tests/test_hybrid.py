@@ -24,13 +24,16 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error around the apex, resolution 64, R = 0.4, rays of 8 voxels: 0.0304 at 60
-# degrees, 0.021 at 90, 0.015 at 120 (the default's 8 x 16 bins, one grid direction each; of
-# 6 voxels 0.029, 0.022, 0.015; with 4 random rays in each of 4 x 8 bins, rays of 6 voxels,
-# 0.034, 0.024, 0.015; elements 0.5 voxel inside the
-# solid, with the mesh's normals; with the gradient's and 0.2 inside: 0.047, 0.021, 0.021;
-# 0.064 at 60 degrees 0.5 inside). The rest is the far field seeing the walls' voxel
-# staircases edge-on beyond the rays' reach (central differences: -0.16).
+# Measured max error around the apex, resolution 64, R = 0.4: 0.031 at 60 degrees, 0.027 at
+# 90, 0.022 at 120. The groove's few triangles take the rays over the whole radius
+# (constants.HYBRID_WHOLE_RADIUS_TRIS): the 128 directions' sampling error alone, in steps of
+# 1/128 (seeds 1-3 at 60 degrees: 0.031, 0.039, 0.016). With rays of 8 voxels and the far
+# field: 0.0300, 0.025, 0.023 (seeds 1-3 at 60: 0.036, 0.045, 0.017); with one azimuth per
+# grid column 0.0304, 0.021, 0.015; with rays of 6 voxels 0.029, 0.022, 0.015; with 4 random
+# rays in each of 4 x 8 bins, rays of 6 voxels, 0.034, 0.024, 0.015; elements 0.5 voxel
+# inside the solid, with the mesh's normals; with the gradient's and 0.2 inside: 0.047,
+# 0.021, 0.021; 0.064 at 60 degrees 0.5 inside (there the far field saw the walls' voxel
+# staircases edge-on beyond the rays' reach; central differences: -0.16).
 @pytest.mark.parametrize('opening_deg', [60.0, 90.0, 120.0])
 def test_v_groove_apex(runtime, opening_deg):
     """At the apex of a V-groove V = sin(beta/2): a crease no voxel resolves."""
@@ -52,8 +55,9 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, one grid direction
-# each, rays of 8 voxels): 0.025 at 64, 0.023 at 128; beyond d = 0.25 0.013 at both (rays of
+# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, one multi-jittered
+# grid direction each, rays of 8 voxels): 0.019 at 64, 0.020 at 128; beyond d = 0.25 0.015
+# and 0.013 (one azimuth per column: 0.025 and 0.023, beyond d = 0.25 0.013 at both; rays of
 # 6 voxels: 0.025 and 0.029). With 2 random rays in each of 4 x 8 bins, rays of 6 voxels:
 # 0.052 and 0.023, beyond d = 0.25 0.018 and 0.013 (the elements 0.5 voxel inside the solid with
 # the mesh's normals; 0.2 inside with the gradient's: 0.038 and 0.022, beyond d = 0.25 0.029
@@ -134,17 +138,25 @@ def test_hybrid_is_deterministic_and_seeded(runtime):
 def test_room_seen_from_inside(runtime, inward, ceiling):
     """A closed room viewed from inside: the solid fill fills its air, and the fill regions
     the camera sees into are carved back, whichever way the walls face."""
+    from voxao_cl.constants import HYBRID_NEAR_RADIUS_VOX
     mesh = room(inward=inward, ceiling=ceiling)
     cam = room_camera(64, 48)
-    scene = Scene(mesh, resolution=96, device=runtime)
+    # the carving guards the voxel far field: rays of 8 voxels and the far field beyond them
+    # (by default a room this coarse takes the exact near field over the whole radius)
+    far = dict(near_radius_vox=HYBRID_NEAR_RADIUS_VOX)
+    scene = Scene(mesh, resolution=96, device=runtime, **far)
     result = scene.render(cam)
     ref = reference_ao(mesh, cam, radius=scene.radius, samples=256, runtime=runtime)
     err = rmse(result.visibility, ref.visibility)
     assert err <= 0.03, (inward, ceiling, err, result.stats['air_carved_voxels'])
-    solid = Scene(mesh, resolution=96, device=runtime, fill='solid').render(cam)
+    solid = Scene(mesh, resolution=96, device=runtime, fill='solid', **far).render(cam)
     # the defect, without the carving: measured 0.059-0.065 with rays of 8 voxels (of 6:
     # 0.088-0.094; the binned method: 0.9), against 0.016-0.019 carved
     assert rmse(solid.visibility, ref.visibility) > max(0.05, 2.5 * err)
+    # by default the room's few triangles take the whole radius, and no voxel can fill it
+    auto = Scene(mesh, resolution=96, device=runtime, fill='solid').render(cam)
+    assert auto.stats['near_radius_world'] == pytest.approx(scene.radius)
+    assert rmse(auto.visibility, ref.visibility) <= 0.03
 
 
 def test_fill_modes(runtime):
@@ -234,6 +246,31 @@ def test_near_rays_of_a_receiver_in_one_traversal_hit_as_one_by_one(runtime, ray
     packet, single = packet_and_single(runtime, rays, 1500, leaf_size)
     assert 0.02 < single.mean() < 0.9  # hits and misses both
     assert np.array_equal(packet, single)
+
+
+def test_default_reach_takes_the_whole_radius_where_triangles_are_few(runtime):
+    """near_radius_vox None: the rays take the whole radius, with no voxel far field, when a
+    disc of the radius on the mesh's surface holds at most HYBRID_WHOLE_RADIUS_TRIS of its
+    triangles (count / area x pi R^2), else 8 voxels. Either side of the threshold on one mesh,
+    and an explicit reach kept."""
+    from voxao_cl.constants import HYBRID_NEAR_RADIUS_VOX, HYBRID_WHOLE_RADIUS_TRIS
+    mesh = sphere_over_plane(0.3, 0.35, half_size=0.8, thickness=0.05, subdivisions=3)
+    t = mesh.triangles
+    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
+    r_threshold = np.sqrt(HYBRID_WHOLE_RADIUS_TRIS * area / (np.pi * len(t)))
+    below = Scene(mesh, resolution=64, radius=0.9 * r_threshold, device=runtime)
+    assert below.estimator.radius_vox > 1.5 * HYBRID_NEAR_RADIUS_VOX  # beyond the default
+    assert below.estimator.near_radius_vox == pytest.approx(below.estimator.radius_vox)
+    cam = below.default_camera(48, 48)
+    stats = below.render(cam).stats
+    assert stats.voxel_lookups == 0 and stats['near_radius_world'] == pytest.approx(
+        0.9 * r_threshold)
+    above = Scene(mesh, resolution=64, radius=1.1 * r_threshold, device=runtime)
+    assert above.estimator.radius_vox > HYBRID_NEAR_RADIUS_VOX
+    assert above.estimator.near_radius_vox == HYBRID_NEAR_RADIUS_VOX
+    assert above.render(cam).stats.voxel_lookups > 0
+    kept = below.with_settings(near_radius_vox=5.0)
+    assert kept.near_radius_vox == 5.0 and kept.radius_vox > 5.0
 
 
 def test_near_rays_stop_at_the_ao_radius(runtime):
@@ -405,8 +442,9 @@ def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, ne
 
 @pytest.mark.parametrize('rows,cols', [(8, 16), (4, 8), (16, 32)])
 def test_near_grid_hits_as_rays_one_by_one(runtime, rows, cols):
-    """cl/bvh.h voxao_bvh_cells (the near grid: each triangle rasterised into the directions
-    its bounding cone holds, by three multiply-adds a direction) hits what voxao_bvh_any
+    """cl/bvh.h voxao_bvh_cells (the near grid: each triangle rasterised into the cells its
+    elevation and azimuth ranges reach, voxao_tri_cells, and their directions tested by
+    multiply-adds) hits what voxao_bvh_any
     hits along each of the same directions, from the root, but for the directions that
     graze a triangle's edge or end at the rays' length, where the two tests round apart (see
     packet_check.py for the scene)."""

@@ -117,6 +117,10 @@ def test_scene_device_must_be_a_spec_not_an_int():
     (dict(near_grid=-1), 'near_grid must be'), (dict(near_grid=True), 'near_grid must be'),
     (dict(near_grid=1.0), 'near_grid must be'),
     (dict(near_rays=2), 'near_rays=2 sets random rays per bin, which only near_grid=0'),
+    (dict(near_radius_vox=0.0), 'near_radius_vox must be a positive number of voxels, or None'),
+    (dict(near_radius_vox='8'), 'near_radius_vox must be'),
+    (dict(near_radius_vox=True), 'near_radius_vox must be'),
+    (dict(near_radius_vox=np.inf), 'near_radius_vox must be'),
 ])
 def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern):
     with pytest.raises(VoxaoError, match=pattern):

@@ -239,6 +239,15 @@ class BVH:
             self._device[runtime] = bufs
         return bufs
 
+    @property
+    def surface_area(self) -> float:
+        """The triangles' total area, world units squared (float64 from the stored corners)."""
+        if getattr(self, '_surface_area', None) is None:
+            t = self.tri_vertices.astype(np.float64)
+            self._surface_area = float(0.5 * np.linalg.norm(
+                np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+        return self._surface_area
+
     def grid_frame(self, grid) -> np.ndarray:
         """(4,) float32: a voxel grid's origin in the local frame, then its voxel size (what
         the kernels that turn voxel coordinates into BVH positions take)."""

@@ -100,6 +100,21 @@ HYBRID_BIN_SECTORS = 16
 #: The hybrid's near directions: a grid of HYBRID_NEAR_GRID^2 per bin (cl/bvh.h
 #: voxao_bvh_cells), turned per pixel; 0 traces near_rays random rays per bin instead.
 HYBRID_NEAR_GRID = 1
+#: The hybrid's near rays' reach in voxels where the voxel far field takes the rest of the
+#: radius (settings.near_radius_vox None, the default)...
+HYBRID_NEAR_RADIUS_VOX = 8.0
+#: ... unless a disc of the AO radius on the mesh's surface holds at most this many of its
+#: triangles (its triangles per unit area x pi R^2): then the rays take the whole radius and
+#: there is no voxel far field. Why: the near field's cost goes with the triangles within
+#: reach, and where they are few the exact field over the whole radius costs little more than
+#: rays of 8 voxels and the far field together, without the far field's error at the seam.
+#: The nine scenes at 512x512 (triangles in the disc; RMSE, then RMSE^2 x frame against rays
+#: of 8 voxels, in one process): suzanne 35 (0.0090 -> 0.0062, 0.42x), the demo 130
+#: (0.0089 -> 0.0036, 0.25x), the spot 216 (0.0041 -> 0.0037, 0.93x), the teapot 254
+#: (0.0072 -> 0.0039, 0.37x), the cow 271 (0.0052 -> 0.0046, 1.09x), the fandisk 389
+#: (0.56x); the far field pays beyond: homer 571 (0.0061 -> 0.0056, 1.47x), the rocker arm
+#: 661 (1.22x), the bunny 2392 (0.0066 -> 0.0057, 1.94x).
+HYBRID_WHOLE_RADIUS_TRIS = 450.0
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
 #: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny

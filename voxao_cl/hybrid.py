@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS,
-                        FAR_SHARE_DIST_VOX, FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL)
+                        FAR_SHARE_DIST_VOX, FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL,
+                        HYBRID_NEAR_RADIUS_VOX, HYBRID_WHOLE_RADIUS_TRIS)
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import checker_plan_device, denoise_device
 from .runtime import event_ms
@@ -111,11 +112,23 @@ class HybridEstimator(AOEstimator):
         super().__init__(runtime, volume, settings)
         self.bvh = bvh
         grid = volume.grid
-        #: the rays' reach: near_radius_vox, but never past the AO radius (a longer ray would
-        #: count occluders the radius excludes)
-        self.near_radius_vox = float(min(settings.near_radius_vox, self.radius_vox))
+        #: the rays' reach: near_radius_vox (None: auto_near_radius_vox), but never past the AO
+        #: radius (a longer ray would count occluders the radius excludes)
+        reach = settings.near_radius_vox
+        if reach is None:
+            reach = self.auto_near_radius_vox(bvh, float(grid.voxel_size))
+        self.near_radius_vox = float(min(reach, self.radius_vox))
         self.near_world = self.near_radius_vox * float(grid.voxel_size)
         self.grid_local = bvh.grid_frame(grid)
+
+    def auto_near_radius_vox(self, bvh, voxel_size: float) -> float:
+        """The default reach in voxels: the whole radius when a disc of it on the mesh's surface
+        holds at most HYBRID_WHOLE_RADIUS_TRIS triangles, else HYBRID_NEAR_RADIUS_VOX."""
+        area = bvh.surface_area
+        if not area > 0.0:
+            return HYBRID_NEAR_RADIUS_VOX
+        in_disc = len(bvh.tri_vertices) / area * np.pi * (self.radius_vox * voxel_size) ** 2
+        return self.radius_vox if in_disc <= HYBRID_WHOLE_RADIUS_TRIS else HYBRID_NEAR_RADIUS_VOX
 
     @property
     def kappa(self) -> float:

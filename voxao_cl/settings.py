@@ -65,9 +65,12 @@ class AOSettings:
     far_field: Barnes-Hut opening parameter kappa; a brick farther than kappa times its size is
     summed as its group aggregates (0 = off, exact). Needs ``skip``.
     near_radius_vox, near_grid, near_rays: the hybrid method's exact near field
-    (cl/hybrid.cl): rays against the triangles out to this many voxels (default 8: on the
-    grid's low noise, the nine benchmark scenes' mean RMSE 0.0077 -> 0.0069 against 6 voxels,
-    the teapot 0.0121 -> 0.0078, for 1.06x the frame), on a grid of
+    (cl/hybrid.cl): rays against the triangles out to this many voxels (default None: the
+    whole AO radius when a disc of it on the mesh's surface holds at most
+    constants.HYBRID_WHOLE_RADIUS_TRIS triangles, with no voxel far field, else 8 voxels,
+    HYBRID_NEAR_RADIUS_VOX: on the grid's low noise, the nine benchmark scenes' mean RMSE
+    0.0077 -> 0.0069 against 6 voxels, the teapot 0.0121 -> 0.0078, for 1.06x the frame), on
+    a grid of
     ``near_grid`` x ``near_grid`` directions per direction bin turned per pixel (default 1;
     each triangle rasterised into the directions it may cover, cl/bvh.h voxao_bvh_cells), or
     with ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
@@ -109,7 +112,7 @@ class AOSettings:
     element_fold_area: float = None
     skip: bool = True
     far_field: float = 2.0
-    near_radius_vox: float = 8.0
+    near_radius_vox: float = None
     near_overlap_vox: float = 1.0
     near_rays: int = 1
     near_grid: int = None
@@ -187,8 +190,12 @@ class AOSettings:
         if self.far_field > 0 and not self.skip and self.method != 'hybrid':
             raise VoxaoError('the far field needs the pyramid: use skip=True or far_field=0')
         if self.method == 'hybrid':
-            if not (np.isfinite(self.near_radius_vox) and self.near_radius_vox > 0):
-                raise VoxaoError('near_radius_vox must be a positive number of voxels')
+            if self.near_radius_vox is not None and not (
+                    isinstance(self.near_radius_vox, (int, float, np.integer, np.floating)) and
+                    not isinstance(self.near_radius_vox, (bool, np.bool_)) and
+                    np.isfinite(self.near_radius_vox) and self.near_radius_vox > 0):
+                raise VoxaoError('near_radius_vox must be a positive number of voxels, or None '
+                                 'for the default')
             if not (isinstance(self.denoise_px, (int, np.integer)) and 0 <= self.denoise_px <= 8):
                 raise VoxaoError(f'denoise_px must be a whole number from 0 to 8, got '
                                  f'{self.denoise_px!r}')
