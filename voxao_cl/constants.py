@@ -109,11 +109,11 @@ HYBRID_NEAR_RADIUS_VOX = 8.0
 #: reach, and where they are few the exact field over the whole radius costs little more than
 #: rays of 8 voxels and the far field together, without the far field's error at the seam.
 #: The nine scenes at 512x512 (triangles in the disc; RMSE, then RMSE^2 x frame against rays
-#: of 8 voxels, in one process): suzanne 35 (0.0090 -> 0.0062, 0.42x), the demo 130
-#: (0.0089 -> 0.0036, 0.25x), the spot 216 (0.0041 -> 0.0037, 0.93x), the teapot 254
-#: (0.0072 -> 0.0039, 0.37x), the cow 271 (0.0052 -> 0.0046, 1.09x), the fandisk 389
-#: (0.56x); the far field pays beyond: homer 571 (0.0061 -> 0.0056, 1.47x), the rocker arm
-#: 661 (1.22x), the bunny 2392 (0.0066 -> 0.0057, 1.94x).
+#: of 8 voxels, in one process: benchmarks/results/levers_whole_radius.*): suzanne 35
+#: (0.0090 -> 0.0062, 0.42x), the demo 130 (0.0089 -> 0.0036, 0.25x), the spot 216 (0.0041
+#: -> 0.0037, 1.01x), the teapot 254 (0.0072 -> 0.0039, 0.32x), the cow 271 (0.0052 ->
+#: 0.0046, 0.98x), the fandisk 389 (0.59x); the far field pays beyond: homer 571 (0.0061 ->
+#: 0.0056, 1.47x), the rocker arm 661 (1.21x), the bunny 2392 (0.0066 -> 0.0057, 2.12x).
 HYBRID_WHOLE_RADIUS_TRIS = 450.0
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
