@@ -69,7 +69,7 @@ def make_estimator(mesh_or_scene, method='hybrid', radius=None, resolution=None,
     traced = None
     # rays over the whole radius (the hybrid's default on coarse meshes) ask no voxel, so no
     # receiver is buried from them
-    if buried_samples and not (method == 'hybrid' and est.near_radius_vox >= est.radius_vox):
+    if buried_samples and not (method == 'hybrid' and est.covers_radius):
         # seeded apart from a reference bake at the same seed, so checks stay independent
         traced, _ = _reference_estimator(scene.casting_bvh, radius, buried_samples,
                                          seed + BURIED_SEED_OFFSET, scene.runtime, {})

@@ -29,6 +29,7 @@ Device layout (``cl/bvh.h`` reads it):
 """
 from __future__ import annotations
 
+import functools
 import time
 import weakref
 
@@ -239,14 +240,10 @@ class BVH:
             self._device[runtime] = bufs
         return bufs
 
-    @property
+    @functools.cached_property
     def surface_area(self) -> float:
-        """The triangles' total area, world units squared (float64 from the stored corners)."""
-        if getattr(self, '_surface_area', None) is None:
-            t = self.tri_vertices.astype(np.float64)
-            self._surface_area = float(0.5 * np.linalg.norm(
-                np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
-        return self._surface_area
+        """Its mesh's total area, world units squared (once: estimators ask at each rebuild)."""
+        return self.mesh.area()
 
     def grid_frame(self, grid) -> np.ndarray:
         """(4,) float32: a voxel grid's origin in the local frame, then its voxel size (what

@@ -127,8 +127,13 @@ class HybridEstimator(AOEstimator):
         area = bvh.surface_area
         if not area > 0.0:
             return HYBRID_NEAR_RADIUS_VOX
-        in_disc = len(bvh.tri_vertices) / area * np.pi * (self.radius_vox * voxel_size) ** 2
+        in_disc = len(bvh.mesh.faces) / area * np.pi * (self.radius_vox * voxel_size) ** 2
         return self.radius_vox if in_disc <= HYBRID_WHOLE_RADIUS_TRIS else HYBRID_NEAR_RADIUS_VOX
+
+    @property
+    def covers_radius(self) -> bool:
+        """Do the near rays reach the whole AO radius, so no voxel is asked?"""
+        return self.near_radius_vox >= self.radius_vox
 
     @property
     def kappa(self) -> float:
@@ -142,8 +147,8 @@ class HybridEstimator(AOEstimator):
         d.update(VOXAO_SPREAD_RINGS=self._spread(self.settings.rings, BIN_RINGS),
                  VOXAO_SPREAD_SECTORS=self._spread(self.settings.sectors, BIN_SECTORS))
         far_start = max(0.0, self.near_radius_vox - self.settings.near_overlap_vox)
-        if self.near_radius_vox >= self.radius_vox:  # the rays cover the whole radius: no
-            far_start = self.radius_vox + 1.0        # voxel sum (every element is nearer)
+        if self.covers_radius:  # no voxel sum: every element is nearer than the start
+            far_start = self.radius_vox + 1.0
         # the one-traversal near rays only where one item traces all its bins (their private
         # arrays of rays would otherwise weigh on every GPU work-item that never uses them)
         d.update(VOXAO_FAR_START=float(far_start), VOXAO_FAR_OWN_HITS=self.far_own_hits(),

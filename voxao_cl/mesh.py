@@ -108,12 +108,20 @@ class Mesh:
         b = self.bounds
         return float(np.linalg.norm(b[1] - b[0]))
 
+    def _face_crosses(self) -> np.ndarray:
+        """(F, 3) float64 (v1 - v0) x (v2 - v0): twice each face's area times its normal."""
+        t = self.triangles
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
     def face_normals(self) -> np.ndarray:
         """(F, 3) unit geometric normals (zero for degenerate triangles)."""
-        t = self.triangles
-        n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        n = self._face_crosses()
         length = np.linalg.norm(n, axis=1, keepdims=True)
         return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+    def area(self) -> float:
+        """The faces' total area, world units squared."""
+        return float(0.5 * np.linalg.norm(self._face_crosses(), axis=1).sum())
 
     def to_trimesh(self):
         trimesh = import_trimesh()

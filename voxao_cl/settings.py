@@ -70,10 +70,9 @@ class AOSettings:
     constants.HYBRID_WHOLE_RADIUS_TRIS triangles, with no voxel far field, else 8 voxels,
     HYBRID_NEAR_RADIUS_VOX: on the grid's low noise, the nine benchmark scenes' mean RMSE
     0.0077 -> 0.0069 against 6 voxels, the teapot 0.0121 -> 0.0078, for 1.06x the frame), on
-    a grid of
-    ``near_grid`` x ``near_grid`` directions per direction bin turned per pixel (default 1;
-    each triangle rasterised into the directions it may cover, cl/bvh.h voxao_bvh_cells), or
-    with ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
+    a grid of ``near_grid`` x ``near_grid`` directions per direction bin turned per pixel
+    (default 1; each triangle rasterised into the directions it may cover, cl/bvh.h
+    voxao_bvh_cells), or with ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
     sum covers the rest of the radius from the true surface point (no lift), starting
     ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
     front of the true surface, so an occluder just beyond the rays has its elements just
