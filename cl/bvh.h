@@ -563,7 +563,10 @@ VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, in
         *r_hi = voxao_floori((rho2_max + 1e-4f) * (float)rows);
         *r_hi = *r_hi >= rows ? rows - 1 : *r_hi;
     }
-    if (all(eu >= 0.0f) || all(eu <= 0.0f)) return; /* over the pole */
+    /* over the pole, or within rounding of it (an edge's cross near 0: the pole on the
+     * edge's line, a corner right above org), where the corners' azimuths bound nothing */
+    const float pole_tol = 1e-4f * voxao_maxf(voxao_maxf(len2.x, len2.y), len2.z);
+    if (all(eu >= -pole_tol) || all(eu <= pole_tol)) return;
     /* each edge P -> Q (v = Q - P): f(t)^2 peaks at t = (a d - b g) / (b d - a e), with
      * a = P.up, b = v.up, g = |P|^2, d = P.v, e = |v|^2 */
     const float3 pq = at * at.yzx + ab * ab.yzx + an * an.yzx;
@@ -606,6 +609,47 @@ VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, in
  * nearer than tmax when |det| < tmax |d.N|, N = (B - A) x (C - A) = the sum of the three
  * crosses. The crosses are taken in the frame (tx, bx, up), so a direction costs nine
  * multiply-adds of its three components, where a ray costs a watertight test. */
+/* 1: a grid of 8 or 16 rows (the 8 x 16 bins, with 1 or 2 x 2 cells each) tests a column's
+ * rows eight at a time in the lanes of a float8 (voxao_rows8_hits), all of them, where 0
+ * tests row by row over the triangle's rows alone: PoCL does not vectorise that loop across
+ * its work-items, and the lanes cost less than the branches (nine scenes, the near rays
+ * 0.92x at 8 rows). Not float16: its return changes the ABI without AVX-512, and PoCL
+ * warns. */
+#ifndef VOXAO_CELLS_ROWS8
+#define VOXAO_CELLS_ROWS8 1
+#endif
+
+/* A x B, B x C, C x A of the corners A, B, C given per frame axis (at, ab, an: one float3
+ * each, over A, B, C; .yzx is the next corner), axis by axis, with no multiply-adds: two
+ * triangles that share an edge then get exactly opposite crosses along it, so a direction
+ * on the edge lies in the cone of one of them (with contracted products, the two roundings
+ * differed and a direction grazing a shared corner could slip between the triangles of a
+ * closed mesh, as one of 512 did on a sphere's vertex). */
+VOXAO_INLINE void voxao_corner_crosses(float3 at, float3 ab, float3 an, float3 *et,
+                                       float3 *eb, float3 *eu) {
+#pragma OPENCL FP_CONTRACT OFF
+    *et = ab * an.yzx - an * ab.yzx;
+    *eb = an * at.yzx - at * an.yzx;
+    *eu = at * ab.yzx - ab * at.yzx;
+}
+
+/* Bit r set for each of the eight directions (dir_t[r], dir_b[r], dir_u[r]) in the cone over
+ * a triangle nearer than tmax: its crosses et, eb, eu per frame axis and near_det =
+ * |det| / tmax, as voxao_bvh_cells' row loop. */
+VOXAO_INLINE uint voxao_rows8_hits(const float *dir_t, const float *dir_b,
+                                   const float *dir_u, float3 et, float3 eb, float3 eu,
+                                   float near_det) {
+    const float8 dt = vload8(0, dir_t), db = vload8(0, dir_b), du = vload8(0, dir_u);
+    const float8 sx = dt * et.x + db * eb.x + du * eu.x;
+    const float8 sy = dt * et.y + db * eb.y + du * eu.y;
+    const float8 sz = dt * et.z + db * eb.z + du * eu.z;
+    const int8 hit = (sx >= 0.0f) & (sy >= 0.0f) & (sz >= 0.0f) & (sx + sy + sz > near_det);
+    const int8 w = hit & (int8)(1, 2, 4, 8, 16, 32, 64, 128);
+    const int4 w4 = w.lo | w.hi;
+    const int2 w2 = w4.lo | w4.hi;
+    return (uint)(w2.x | w2.y);
+}
+
 inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 *tris,
                             int root, float3 org, float3 up, float3 tx, float3 bx,
                             float below, float reach, float min_elevation, int rows,
@@ -633,9 +677,8 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
             const float3 at = (float3)(voxao_dot(A, tx), voxao_dot(B, tx), voxao_dot(C, tx));
             const float3 ab = (float3)(voxao_dot(A, bx), voxao_dot(B, bx), voxao_dot(C, bx));
             const float3 an = (float3)(voxao_dot(A, up), voxao_dot(B, up), voxao_dot(C, up));
-            /* A x B, B x C, C x A in that frame, axis by axis (.yzx: the next corner) */
-            const float3 et0 = ab * an.yzx - an * ab.yzx, eb0 = an * at.yzx - at * an.yzx,
-                         eu0 = at * ab.yzx - ab * at.yzx;
+            float3 et0, eb0, eu0;
+            voxao_corner_crosses(at, ab, an, &et0, &eb0, &eu0);
             const float det = at.x * et0.y + ab.x * eb0.y + an.x * eu0.y; /* A . (B x C) */
             if (det == 0.0f) continue; /* org in the triangle's plane: no ray meets it */
             int r_lo, r_hi, c_lo, c_hi;
@@ -652,9 +695,23 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
             for (int cc = c_lo; cc <= c_hi; ++cc) {
                 const int c = cc < 0 ? cc + cols : (cc >= cols ? cc - cols : cc);
                 if ((mask[c] & row_bits) == row_bits) continue;
-                /* its rows, branch-free */
                 uint bits = 0u;
-                for (int r = r_lo; r <= r_hi; ++r) {
+#if VOXAO_CELLS_ROWS8
+                if (rows == 8) {
+                    bits = voxao_rows8_hits(dir_t + 8 * c, dir_b + 8 * c, dir_u + 8 * c, et, eb,
+                                            eu, near_det) & row_bits;
+                } else if (rows == 16) { /* in two halves, those the triangle reaches */
+                    const int d = 16 * c;
+                    if (row_bits & 0xFFu)
+                        bits = voxao_rows8_hits(dir_t + d, dir_b + d, dir_u + d, et, eb, eu,
+                                                near_det);
+                    if (row_bits >> 8)
+                        bits |= voxao_rows8_hits(dir_t + d + 8, dir_b + d + 8, dir_u + d + 8,
+                                                 et, eb, eu, near_det) << 8;
+                    bits &= row_bits;
+                } else
+#endif
+                for (int r = r_lo; r <= r_hi; ++r) { /* its rows, branch-free */
                     const int d = c * rows + r;
                     const float3 s = dir_t[d] * et + dir_b[d] * eb + dir_u[d] * eu;
                     bits |= (uint)(s.x >= 0.0f && s.y >= 0.0f && s.z >= 0.0f &&

@@ -43,13 +43,19 @@
 #ifndef VOXAO_NEAR_GRID
 #define VOXAO_NEAR_GRID 0
 #endif
+#ifndef VOXAO_NEAR_GRID_ROWS
+#define VOXAO_NEAR_GRID_ROWS VOXAO_NEAR_GRID
+#endif
+#ifndef VOXAO_NEAR_GRID_COLS
+#define VOXAO_NEAR_GRID_COLS VOXAO_NEAR_GRID
+#endif
 #if VOXAO_NEAR_GRID > 0
-#define VOXAO_GRID_ROWS (VOXAO_BIN_RINGS * VOXAO_NEAR_GRID)
-#define VOXAO_GRID_COLS (VOXAO_BIN_SECTORS * VOXAO_NEAR_GRID)
+#define VOXAO_GRID_ROWS (VOXAO_BIN_RINGS * VOXAO_NEAR_GRID_ROWS)
+#define VOXAO_GRID_COLS (VOXAO_BIN_SECTORS * VOXAO_NEAR_GRID_COLS)
 #if VOXAO_GRID_COLS > 32 || VOXAO_GRID_ROWS > 32
 #error "the near grid needs sectors x grid and rings x grid <= 32 (a column's bits)"
 #endif
-#if VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID * VOXAO_NEAR_GRID
+#if VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID_ROWS * VOXAO_NEAR_GRID_COLS
 #error "the near grid counts VOXAO_NEAR_RAYS_PER_BIN = grid^2 directions per bin"
 #endif
 #endif
@@ -232,12 +238,13 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
     voxao_bvh_cells(nodes, tris, root, org, n, t, b, below, reach, min_elevation,
                     VOXAO_GRID_ROWS, dir_t, dir_b, dir_u, VOXAO_GRID_COLS, -VOXAO_PI, step,
                     near_world, mask);
-    const uint cell_bits = (1u << VOXAO_NEAR_GRID) - 1u;
+    const uint cell_bits = (1u << VOXAO_NEAR_GRID_ROWS) - 1u;
     for (int q = 0; q < VOXAO_BINS; ++q) {
         const int ring = q / VOXAO_BIN_SECTORS, sector = q % VOXAO_BIN_SECTORS;
         uint count = 0u;
-        for (int c = sector * VOXAO_NEAR_GRID; c < (sector + 1) * VOXAO_NEAR_GRID; ++c)
-            count += popcount((mask[c] >> (ring * VOXAO_NEAR_GRID)) & cell_bits);
+        for (int c = sector * VOXAO_NEAR_GRID_COLS; c < (sector + 1) * VOXAO_NEAR_GRID_COLS;
+             ++c)
+            count += popcount((mask[c] >> (ring * VOXAO_NEAR_GRID_ROWS)) & cell_bits);
         hits[q] = (uchar)count;
     }
 }

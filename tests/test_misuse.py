@@ -128,11 +128,11 @@ def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern)
 
 
 def test_bins_and_near_grid_follow_the_method():
-    """The hybrid's bins are 8 x 16 with one grid direction each; the voxel methods keep
+    """The hybrid's bins are 8 x 16 with 2 x 2 grid directions each; the voxel methods keep
     4 x 8 and have no near field; a new method brings its own unless they are given."""
     from voxao_cl.settings import AOSettings
     h = AOSettings(radius_world=1.0)
-    assert (h.rings, h.sectors, h.near_grid) == (8, 16, 1)
+    assert (h.rings, h.sectors, h.near_grid) == (8, 16, 2)
     b = h.replace(method='binned')
     assert (b.rings, b.sectors, b.near_grid) == (4, 8, 0)
     assert (b.replace(method='hybrid').rings, AOSettings(1.0, rings=4).sectors) == (8, 16)

@@ -98,8 +98,14 @@ BIN_SECTORS = 8
 HYBRID_BIN_RINGS = 8
 HYBRID_BIN_SECTORS = 16
 #: The hybrid's near directions: a grid of HYBRID_NEAR_GRID^2 per bin (cl/bvh.h
-#: voxao_bvh_cells), turned per pixel; 0 traces near_rays random rays per bin instead.
-HYBRID_NEAR_GRID = 1
+#: voxao_bvh_cells), turned per pixel; 0 traces near_rays random rays per bin instead. 2 (512
+#: directions, 16 rows x 32 columns; the twelfth session): a receiver's traversal and its
+#: triangles' set-up are shared by all its directions, and a column's rows are tested in one
+#: float8 or float16, so four times the directions cost 1.34x the near rays (nine scenes at
+#: 512x512, three alternating repeats in one process: mean RMSE 0.0045 -> 0.0033, the worst,
+#: the bunny, 0.0066 -> 0.0057, frame 1.22x; RMSE^2 x frame 0.34x on the demo to 0.95x on
+#: the rocker arm, docs/accuracy.md "Tenth round")
+HYBRID_NEAR_GRID = 2
 #: The hybrid's near rays' reach in voxels where the voxel far field takes the rest of the
 #: radius (settings.near_radius_vox None, the default)...
 HYBRID_NEAR_RADIUS_VOX = 8.0
@@ -114,7 +120,11 @@ HYBRID_NEAR_RADIUS_VOX = 8.0
 #: -> 0.0037, 1.01x), the teapot 254 (0.0072 -> 0.0039, 0.32x), the cow 271 (0.0052 ->
 #: 0.0046, 0.98x), the fandisk 389 (0.59x); the far field pays beyond: homer 571 (0.0061 ->
 #: 0.0056, 1.47x), the rocker arm 661 (1.21x), the bunny 2392 (0.0066 -> 0.0057, 2.12x).
-HYBRID_WHOLE_RADIUS_TRIS = 450.0
+#: With the 512 directions of HYBRID_NEAR_GRID 2 the near field's noise fell below the far
+#: field's seam, and the whole radius pays up to more triangles: homer 571 (0.0050 -> 0.0029,
+#: 0.58x), the rocker arm 661 (0.0045 -> 0.0025, 0.47x), the bunny 2392 (0.0057 -> 0.0036,
+#: 1.14x; frame 2.86x); 1000 stays well below where it stops paying.
+HYBRID_WHOLE_RADIUS_TRIS = 1000.0
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
 #: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny
