@@ -609,9 +609,9 @@ VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, in
  * nearer than tmax when |det| < tmax |d.N|, N = (B - A) x (C - A) = the sum of the three
  * crosses. The crosses are taken in the frame (tx, bx, up), so a direction costs nine
  * multiply-adds of its three components, where a ray costs a watertight test. */
-/* 1: a grid of 8 or 16 rows (the 8 x 16 bins, with 1 or 2 x 2 cells each) tests a column's
- * rows eight at a time in the lanes of a float8 (voxao_rows8_hits), all of them, where 0
- * tests row by row over the triangle's rows alone: PoCL does not vectorise that loop across
+/* 1: a grid of rows in eights (the 8 x 16 bins, with 1 or 2 x 2 cells each) tests a
+ * column's rows eight at a time in the lanes of a float8 (voxao_rows8_hits), each eight the
+ * triangle's rows meet, where 0 tests row by row over the triangle's rows alone: PoCL does not vectorise that loop across
  * its work-items, and the lanes cost less than the branches (nine scenes, the near rays
  * 0.92x at 8 rows). Not float16: its return changes the ABI without AVX-512, and PoCL
  * warns. */
@@ -697,17 +697,12 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
                 if ((mask[c] & row_bits) == row_bits) continue;
                 uint bits = 0u;
 #if VOXAO_CELLS_ROWS8
-                if (rows == 8) {
-                    bits = voxao_rows8_hits(dir_t + 8 * c, dir_b + 8 * c, dir_u + 8 * c, et, eb,
-                                            eu, near_det) & row_bits;
-                } else if (rows == 16) { /* in two halves, those the triangle reaches */
-                    const int d = 16 * c;
-                    if (row_bits & 0xFFu)
-                        bits = voxao_rows8_hits(dir_t + d, dir_b + d, dir_u + d, et, eb, eu,
-                                                near_det);
-                    if (row_bits >> 8)
-                        bits |= voxao_rows8_hits(dir_t + d + 8, dir_b + d + 8, dir_u + d + 8,
-                                                 et, eb, eu, near_det) << 8;
+                if ((rows & 7) == 0) { /* eight rows at a time, those the triangle reaches */
+                    for (int r8 = r_lo & ~7; r8 <= r_hi; r8 += 8) {
+                        const int d = c * rows + r8;
+                        bits |= voxao_rows8_hits(dir_t + d, dir_b + d, dir_u + d, et, eb, eu,
+                                                 near_det) << r8;
+                    }
                     bits &= row_bits;
                 } else
 #endif

@@ -10,7 +10,7 @@
  * For receiver x on the true surface (the G-buffer position) with unit normal n:
  *   near:  per direction bin k (VOXAO_BIN_RINGS x VOXAO_BIN_SECTORS cells of equal
  *          cosine-weighted measure: 8 x 16 by default, voxao_cl/constants.py), the
- *          directions of a VOXAO_NEAR_GRID^2 grid in the cell (VOXAO_NEAR_GRID 0:
+ *          directions of a rows x columns grid in the cell (VOXAO_NEAR_GRID 0:
  *          VOXAO_NEAR_RAYS_PER_BIN random rays), any hit with 0 < t < r0:
  *          h_k = hits / directions.
  *   far:   the form factors f_k of the voxel elements at distances in [VOXAO_FAR_START, R]
@@ -36,10 +36,11 @@
 #error "the hybrid estimator needs the direction bins (VOXAO_METHOD 1)"
 #endif
 
-/* The near field on a grid (the near_grid setting): each bin's cell split into
- * VOXAO_NEAR_GRID x VOXAO_NEAR_GRID cells of equal measure, one direction per cell (the
- * grid turned per pixel by the rotation), all tested by voxao_bvh_cells; near_hits then
- * counts the bin's cells hit, VOXAO_NEAR_RAYS_PER_BIN (= VOXAO_NEAR_GRID^2) of them. */
+/* The near field on a grid (the near_grid setting, VOXAO_NEAR_GRID 1): each bin's cell
+ * split into VOXAO_NEAR_GRID_ROWS (in rho^2) x VOXAO_NEAR_GRID_COLS (in azimuth) cells of
+ * equal measure, one direction per cell (the grid turned per pixel by the rotation), all
+ * tested by voxao_bvh_cells; near_hits then counts the bin's cells hit,
+ * VOXAO_NEAR_RAYS_PER_BIN (= rows x columns) of them. */
 #ifndef VOXAO_NEAR_GRID
 #define VOXAO_NEAR_GRID 0
 #endif
@@ -53,10 +54,10 @@
 #define VOXAO_GRID_ROWS (VOXAO_BIN_RINGS * VOXAO_NEAR_GRID_ROWS)
 #define VOXAO_GRID_COLS (VOXAO_BIN_SECTORS * VOXAO_NEAR_GRID_COLS)
 #if VOXAO_GRID_COLS > 32 || VOXAO_GRID_ROWS > 32
-#error "the near grid needs sectors x grid and rings x grid <= 32 (a column's bits)"
+#error "the near grid needs sectors x its columns and rings x its rows <= 32 (a column's bits)"
 #endif
 #if VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID_ROWS * VOXAO_NEAR_GRID_COLS
-#error "the near grid counts VOXAO_NEAR_RAYS_PER_BIN = grid^2 directions per bin"
+#error "the near grid counts VOXAO_NEAR_RAYS_PER_BIN = rows x columns directions per bin"
 #endif
 #endif
 

@@ -24,10 +24,11 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error around the apex, resolution 64, R = 0.4: 0.031 at 60 degrees, 0.027 at
-# 90, 0.022 at 120. The groove's few triangles take the rays over the whole radius
-# (constants.HYBRID_WHOLE_RADIUS_TRIS): the 128 directions' sampling error alone, in steps of
-# 1/128 (seeds 1-3 at 60 degrees: 0.031, 0.039, 0.016). With rays of 8 voxels and the far
+# Measured max error around the apex, resolution 64, R = 0.4: 0.0098 at 60 degrees, 0.0038
+# at 90, 0.0047 at 120 (seeds 1-3 at 60: 0.0078, 0.0107, 0.0107). The groove's few triangles
+# take the rays over the whole radius (constants.HYBRID_WHOLE_RADIUS_TRIS): the 1024
+# directions' sampling error alone. With 128 directions: 0.031, 0.027, 0.022 (seeds 1-3 at
+# 60: 0.031, 0.039, 0.016), the target 0.03 missed. With rays of 8 voxels and the far
 # field: 0.0300, 0.025, 0.023 (seeds 1-3 at 60: 0.036, 0.045, 0.017); with one azimuth per
 # grid column 0.0304, 0.021, 0.015; with rays of 6 voxels 0.029, 0.022, 0.015; with 4 random
 # rays in each of 4 x 8 bins, rays of 6 voxels, 0.034, 0.024, 0.015; elements 0.5 voxel
@@ -43,7 +44,7 @@ def test_v_groove_apex(runtime, opening_deg):
     pts = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
     occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(x), 1)))
     expected = np.sin(np.radians(opening_deg) / 2)
-    assert np.abs((1.0 - occ) - expected).max() < 0.05, (1.0 - occ, expected)
+    assert np.abs((1.0 - occ) - expected).max() < 0.03, (1.0 - occ, expected)
 
 
 def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
@@ -55,9 +56,10 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, one multi-jittered
-# grid direction each, rays of 8 voxels): 0.019 at 64, 0.020 at 128; beyond d = 0.25 0.015
-# and 0.013 (one azimuth per column: 0.025 and 0.023, beyond d = 0.25 0.013 at both; rays of
+# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, 4 x 2 multi-jittered
+# grid directions each, rays of 8 voxels): 0.013 at 64, 0.023 at 128 (seeds 1-3: 0.021,
+# 0.022, 0.023), beyond d = 0.25 0.013 at both. With one direction per bin: 0.019 and 0.020,
+# beyond d = 0.25 0.015 and 0.013 (one azimuth per column: 0.025 and 0.023, beyond d = 0.25 0.013 at both; rays of
 # 6 voxels: 0.025 and 0.029). With 2 random rays in each of 4 x 8 bins, rays of 6 voxels:
 # 0.052 and 0.023, beyond d = 0.25 0.018 and 0.013 (the elements 0.5 voxel inside the solid with
 # the mesh's normals; 0.2 inside with the gradient's: 0.038 and 0.022, beyond d = 0.25 0.029
@@ -76,7 +78,7 @@ def test_sphere_resting_on_a_plane_contact(runtime, resolution):
     pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
     occ = scene.estimator.occlusion_at(pts, np.tile([0.0, 1.0, 0.0], (len(d), 1)))
     err = np.abs((1.0 - occ) - sphere_over_plane_visibility(d, a, a))
-    assert err.max() <= 0.06, (resolution, err.round(3))
+    assert err.max() <= 0.03, (resolution, err.round(3))
     assert err[:2].max() <= 0.02 and err[6:].max() <= 0.03, (resolution, err.round(3))
 
 
@@ -440,7 +442,7 @@ def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, ne
         assert errors[1] < 0.93 * errors[0] and max(errors) < 0.02, (seed, errors)
 
 
-@pytest.mark.parametrize('rows,cols', [(8, 16), (4, 8), (16, 32)])
+@pytest.mark.parametrize('rows,cols', [(8, 16), (4, 8), (16, 32), (32, 32), (24, 16)])
 def test_near_grid_hits_as_rays_one_by_one(runtime, rows, cols):
     """cl/bvh.h voxao_bvh_cells (the near grid: each triangle rasterised into the cells its
     elevation and azimuth ranges reach, voxao_tri_cells, and their directions tested by

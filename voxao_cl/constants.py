@@ -97,15 +97,17 @@ BIN_SECTORS = 8
 #: (docs/accuracy.md, "Eighth round").
 HYBRID_BIN_RINGS = 8
 HYBRID_BIN_SECTORS = 16
-#: The hybrid's near directions: a grid of HYBRID_NEAR_GRID^2 per bin (cl/bvh.h
-#: voxao_bvh_cells), turned per pixel; 0 traces near_rays random rays per bin instead. 2 (512
-#: directions, 16 rows x 32 columns; the twelfth session): a receiver's traversal and its
-#: triangles' set-up are shared by all its directions, and a column's rows are tested in one
-#: float8 or float16, so four times the directions cost 1.34x the near rays (nine scenes at
-#: 512x512, three alternating repeats in one process: mean RMSE 0.0045 -> 0.0033, the worst,
-#: the bunny, 0.0066 -> 0.0057, frame 1.22x; RMSE^2 x frame 0.34x on the demo to 0.95x on
-#: the rocker arm, docs/accuracy.md "Tenth round")
-HYBRID_NEAR_GRID = 2
+#: The hybrid's near directions: a grid of (rows, columns) per bin, rows in rho^2 and
+#: columns in azimuth (cl/bvh.h voxao_bvh_cells), turned per pixel; 0 traces near_rays random
+#: rays per bin instead. (4, 2): 1024 directions, 32 rows x 32 columns (the twelfth session;
+#: docs/accuracy.md "Tenth round"). Why so many: a receiver's traversal and its triangles'
+#: set-up are shared by all its directions, and a column's rows are tested eight at a time in
+#: float8 lanes, so rows cost little and columns more. Nine scenes at 512x512, three
+#: alternating repeats in one process: 2 x 2 (512) against 1 x 1 (128) gave mean RMSE
+#: 0.0045 -> 0.0033 (the bunny, the worst, 0.0066 -> 0.0057) for 1.22x the frame; then (4, 2)
+#: against 2 x 2: 0.0028 -> 0.0026 (with the whole radius below) for 1.02x, and (4, 1) (512)
+#: the same error as 2 x 2 at 0.91x.
+HYBRID_NEAR_GRID = (4, 2)
 #: The hybrid's near rays' reach in voxels where the voxel far field takes the rest of the
 #: radius (settings.near_radius_vox None, the default)...
 HYBRID_NEAR_RADIUS_VOX = 8.0

@@ -154,7 +154,9 @@ class HybridEstimator(AOEstimator):
         d.update(VOXAO_FAR_START=float(far_start), VOXAO_FAR_OWN_HITS=self.far_own_hits(),
                  VOXAO_FAR_SHARE_COS=self.far_share_cos(),
                  VOXAO_NEAR_RAYS_PER_BIN=self.rays_per_bin(),
-                 VOXAO_NEAR_GRID=int(self.settings.near_grid),
+                 VOXAO_NEAR_GRID=int(any(self.settings.near_grid_cells)),
+                 VOXAO_NEAR_GRID_ROWS=self.settings.near_grid_cells[0],
+                 VOXAO_NEAR_GRID_COLS=self.settings.near_grid_cells[1],
                  VOXAO_NEAR_CHECKER=int(checker),
                  VOXAO_NEAR_INTERLEAVE=self.near_interleave(),
                  VOXAO_NEAR_PACKET=int(self._near_per_item()))
@@ -198,15 +200,16 @@ class HybridEstimator(AOEstimator):
         return float(np.cos(np.arccos(FAR_SHARE_COS) / fine))
 
     def rays_per_bin(self) -> int:
-        """Near-field directions tested per bin: ``near_grid``^2 on the grid, else
+        """Near-field directions tested per bin: the grid's rows x columns, else
         ``near_rays``."""
-        g = int(self.settings.near_grid)
-        return g * g if g else int(self.settings.near_rays)
+        rows, cols = self.settings.near_grid_cells
+        return rows * cols if rows else int(self.settings.near_rays)
 
     def _near_per_item(self) -> bool:
         """Does one near-ray work-item trace all the bins of its receiver (CPU devices, and
         the grid everywhere: its cells are rasterised per triangle)?"""
-        return bool((NEAR_BINS_PER_ITEM and self.runtime.is_cpu) or self.settings.near_grid)
+        return bool((NEAR_BINS_PER_ITEM and self.runtime.is_cpu) or
+                    any(self.settings.near_grid_cells))
 
     def eps_world(self, eye_distance_world: float) -> float:
         """Ray origin offset for receivers up to ``eye_distance_world`` from the eye."""

@@ -70,9 +70,11 @@ class AOSettings:
     constants.HYBRID_WHOLE_RADIUS_TRIS triangles, with no voxel far field, else 8 voxels,
     HYBRID_NEAR_RADIUS_VOX: on the grid's low noise, the nine benchmark scenes' mean RMSE
     0.0077 -> 0.0069 against 6 voxels, the teapot 0.0121 -> 0.0078, for 1.06x the frame), on
-    a grid of ``near_grid`` x ``near_grid`` directions per direction bin turned per pixel
-    (default 1; each triangle rasterised into the directions it may cover, cl/bvh.h
-    voxao_bvh_cells), or with ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
+    a grid of directions per direction bin turned per pixel, ``near_grid`` = (rows,
+    columns) in rho^2 and azimuth, or g for g x g (default
+    constants.HYBRID_NEAR_GRID, (4, 2): 1024 directions in the 8 x 16 bins; each triangle
+    rasterised into the directions it may cover, cl/bvh.h voxao_bvh_cells), or with
+    ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
     sum covers the rest of the radius from the true surface point (no lift), starting
     ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
     front of the true surface, so an occluder just beyond the rays has its elements just
@@ -114,7 +116,7 @@ class AOSettings:
     near_radius_vox: float = None
     near_overlap_vox: float = 1.0
     near_rays: int = 1
-    near_grid: int = None
+    near_grid: object = None
     denoise_px: int = 1
     near_checker: bool = True
     seed: int = 0
@@ -127,6 +129,8 @@ class AOSettings:
                                  ('near_grid', HYBRID_NEAR_GRID, 0)):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, own if hybrid else other)
+                if name == 'near_grid' and hybrid:  # the default, within the bins given
+                    object.__setattr__(self, name, self._default_near_grid())
         if self.lift_vox is None:
             object.__setattr__(self, 'lift_vox', 0.0 if hybrid else LIFT_VOX)
         if self.element_inset_vox is None:
@@ -204,21 +208,57 @@ class AOSettings:
             if not isinstance(self.near_checker, (bool, np.bool_)):
                 raise VoxaoError(f'near_checker must be True or False, got '
                                  f'{self.near_checker!r}')
+            self._check_near_grid()
             g = self.near_grid
-            if not (isinstance(g, (int, np.integer)) and not isinstance(g, bool) and 0 <= g and
-                    g * max(self.sectors, self.rings) <= 32 and g * g <= 255):
-                raise VoxaoError(f'near_grid must be a whole number from 0 to '
-                                 f'{32 // max(self.sectors, self.rings, 1)} (sectors and rings '
-                                 f'times near_grid at most 32), got {g!r}')
-            if g and self.near_rays != 1:
+            if any(self.near_grid_cells) and self.near_rays != 1:
                 raise VoxaoError(f'near_rays={self.near_rays!r} sets random rays per bin, which '
-                                 f'only near_grid=0 traces; the grid tests near_grid^2 '
-                                 f'directions per bin (near_grid={g!r})')
+                                 f'only near_grid=0 traces; the grid tests its rows x columns '
+                                 f'of directions per bin (near_grid={g!r})')
             if not (isinstance(self.near_rays, (int, np.integer)) and 1 <= self.near_rays <= 64):
                 raise VoxaoError(f'near_rays must be a whole number from 1 to 64, got '
                                  f'{self.near_rays!r}')
         if not (self.lift_vox >= 0 and self.tangent_slab_vox >= 0):
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
+
+    def _default_near_grid(self) -> tuple:
+        """HYBRID_NEAR_GRID, clipped to what the bins leave room for (32 rows and columns in
+        all)."""
+        rows, cols = HYBRID_NEAR_GRID
+        bins = (self.rings, self.sectors)
+        if not all(isinstance(b, (int, np.integer)) and not isinstance(b, bool) and b >= 1
+                   for b in bins):
+            return HYBRID_NEAR_GRID  # the bins' own check reports them
+        return max(1, min(rows, 32 // bins[0])), max(1, min(cols, 32 // bins[1]))
+
+    def _check_near_grid(self):
+        """near_grid: 0, a whole number g (g x g) or a pair (rows, columns) of directions per
+        bin, with rings x rows and sectors x columns at most 32 (a column of the grid is one
+        32-bit word, cl/bvh.h voxao_bvh_cells). A pair is kept as a tuple."""
+        g = self.near_grid
+        if isinstance(g, (list, tuple)) and len(g) == 2:  # a list from JSON, say
+            g = tuple(g)
+            object.__setattr__(self, 'near_grid', g)
+        cells = g if isinstance(g, tuple) else (g, g)
+        whole = len(cells) == 2 and all(
+            isinstance(c, (int, np.integer)) and not isinstance(c, (bool, np.bool_))
+            for c in cells)
+        # a bin's hits are counted in a uchar: at most 255 directions per bin
+        if not (whole and (cells == (0, 0) or (min(cells) >= 1 and
+                                                cells[0] * self.rings <= 32 and
+                                                cells[1] * self.sectors <= 32 and
+                                                cells[0] * cells[1] <= 255))):
+            raise VoxaoError(f'near_grid must be 0, a whole number g (g x g directions per '
+                             f'bin) or a pair (rows, columns) of them, with rings x rows and '
+                             f'sectors x columns at most 32 (here {self.rings} x '
+                             f'{self.sectors} bins: rows up to {32 // self.rings}, columns up '
+                             f'to {32 // self.sectors}), got {g!r}')
+
+    @property
+    def near_grid_cells(self) -> tuple:
+        """(rows, columns) of the near grid's directions per bin ((0, 0): near_rays random
+        rays per bin instead)."""
+        g = self.near_grid
+        return tuple(int(c) for c in g) if isinstance(g, tuple) else (int(g), int(g))
 
     def pyramid_placement(self, bvh=None) -> tuple:
         """The arguments of :meth:`voxao_cl.gradient.GradientVolume.pyramid_for` for the
