@@ -23,7 +23,7 @@ radius from 5 to 80 voxels. Device memory (``device_bytes_scene``, ``device_byte
 the sizes of the pyopencl buffers held) comes from the render stats.
 
     python benchmarks/vs_embree.py [--meshes stanford-bunny spot homer teapot] [--size 512]
-        [--spp 1,2,...,256] [--rt-spp 4,...,64] [--workers N] [--repeats 3] [--quick]
+        [--spp 1,2,...,1024] [--rt-spp 4,...,256] [--workers N] [--repeats 3] [--quick]
         [--out benchmarks/results]
 
 Writes OUT/vs_embree.json and OUT/vs_embree.md.
@@ -43,8 +43,10 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 MESH_DIR = os.path.join(HERE, '..', '..', 'shared', 'meshes')
 DEFAULT_MESHES = ('stanford-bunny', 'spot', 'homer', 'teapot')
-DEFAULT_SPP = (1, 2, 4, 8, 16, 32, 64, 128, 256)
-DEFAULT_RT_SPP = (4, 8, 16, 32, 64)
+#: up to 1024 (and 256 for the ray tracer): the default's RMSE, 0.002-0.006, lies beyond 256
+#: spp's on three of the four meshes, where the curves would be extrapolated
+DEFAULT_SPP = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
+DEFAULT_RT_SPP = (4, 8, 16, 32, 64, 128, 256)
 RADII_VOX = (5, 10, 20, 40, 80)
 ORBIT_VIEWS = 36
 #: rays one worker hands to Embree per call (bounds the direction arrays' memory)

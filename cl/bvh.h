@@ -278,9 +278,11 @@ VOXAO_INLINE int voxao_boxes_meet(float3 alo, float3 ahi, float3 blo, float3 bhi
  * other child's triangles lie inside its own bounds, so outside the box). Many short rays
  * from one point then share one descent: the near rays of a receiver spent about 90% of
  * their time getting from the root to the receiver's own leaves (bunny: 613 ms for rays of
- * 4 voxels, 549 ms for rays of a quarter voxel). */
-inline int voxao_bvh_start_node(__global const float4 *nodes, float3 qlo, float3 qhi) {
-    int node = 0;
+ * 4 voxels, 549 ms for rays of a quarter voxel). From inner node root down (the root of
+ * one of several trees in one pair of buffers: cl/hybrid.cl's clustered levels). */
+inline int voxao_bvh_start_node_from(__global const float4 *nodes, int root, float3 qlo,
+                                     float3 qhi) {
+    int node = root;
     for (int depth = 0; depth < VOXAO_BVH_STACK_SIZE; ++depth) { /* deeper than any path */
         const float4 l0 = nodes[4 * node + 0], l1 = nodes[4 * node + 1];
         const float4 r0 = nodes[4 * node + 2], r1 = nodes[4 * node + 3];
@@ -292,6 +294,11 @@ inline int voxao_bvh_start_node(__global const float4 *nodes, float3 qlo, float3
         else break;
     }
     return node;
+}
+
+/* voxao_bvh_start_node_from the tree's root, node 0. */
+inline int voxao_bvh_start_node(__global const float4 *nodes, float3 qlo, float3 qhi) {
+    return voxao_bvh_start_node_from(nodes, 0, qlo, qhi);
 }
 
 /* Any hit with tmin < t < tmax below inner node root (0: the whole tree; or
@@ -345,15 +352,19 @@ VOXAO_INLINE int voxao_rays_reach(float top, float dist2, float below, float rea
 /* Can a ray of voxao_rays_reach's (from org, up, below, reach, min_elevation) meet anything
  * in the box [b0.xyz, b1.xyz]? Its corner highest along up, and its nearest point. */
 VOXAO_INLINE int voxao_box_reachable(float4 b0, float4 b1, float3 org, float3 up,
-                                     float below, float reach, float min_elevation) {
+                                     float below, float reach, float min_elevation,
+                                     float inner2) {
     const float3 corner = (float3)(up.x >= 0.0f ? b1.x : b0.x, up.y >= 0.0f ? b1.y : b0.y,
                                    up.z >= 0.0f ? b1.z : b0.z);
     float3 gap = b0.xyz - org;
     const float3 over = org - b1.xyz;
+    /* the box's farthest corner: wholly within sqrt(inner2) of org, no ray segment that
+     * starts there meets it */
+    const float3 far = fmax(fabs(gap), fabs(over));
     gap = over > gap ? over : gap;
     gap = gap > 0.0f ? gap : (float3)(0.0f);
     return voxao_rays_reach(voxao_dot(corner - org, up), voxao_dot(gap, gap), below, reach,
-                            min_elevation);
+                            min_elevation) && voxao_dot(far, far) >= inner2;
 }
 
 /* The next leaf below the nodes on the stack (stack[0, *sp)) that a ray of voxao_rays_reach's
@@ -363,7 +374,7 @@ VOXAO_INLINE int voxao_box_reachable(float4 b0, float4 b1, float3 org, float3 up
  * them. The near rays' one traversal and the near grid's walk the tree through it. */
 VOXAO_INLINE int voxao_next_leaf(__global const float4 *nodes, int *stack, int *sp, float3 org,
                                  float3 up, float below, float reach, float min_elevation,
-                                 int *first, int *count) {
+                                 float inner2, int *first, int *count) {
     while (*sp > 0) {
         const int entry = stack[--*sp];
         if (entry < 0) { /* a leaf put off: its node's child */
@@ -376,7 +387,8 @@ VOXAO_INLINE int voxao_next_leaf(__global const float4 *nodes, int *stack, int *
         for (int side = 0; side < 2; ++side) {
             const float4 b0 = nodes[4 * entry + 2 * side], b1 = nodes[4 * entry + 2 * side + 1];
             const int cnt = VOXAO_BVH_INT(b1.w), ref = VOXAO_BVH_INT(b0.w);
-            if (cnt < 0 || !voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation))
+            if (cnt < 0 || !voxao_box_reachable(b0, b1, org, up, below, reach, min_elevation,
+                                                inner2))
                 continue;
             if (cnt == 0) {
                 stack[(*sp)++] = ref;
@@ -453,7 +465,7 @@ inline ulong voxao_bvh_any_rays(__global const float4 *nodes, __global const flo
     int sp = 0, first, count;
     stack[sp++] = root;
     while (hit != all_rays && voxao_next_leaf(nodes, stack, &sp, org, up, below, reach,
-                                              min_elevation, &first, &count)) {
+                                              min_elevation, 0.0f, &first, &count)) {
         for (int k = first; k < first + count && hit != all_rays; ++k) {
             const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
             /* the nearest point: no nearer than the centroid less the bounding radius
@@ -564,7 +576,9 @@ VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, in
         *r_hi = *r_hi >= rows ? rows - 1 : *r_hi;
     }
     /* over the pole, or within rounding of it (an edge's cross near 0: the pole on the
-     * edge's line, a corner right above org), where the corners' azimuths bound nothing */
+     * edge's line, a corner right above org), where the corners' azimuths bound nothing:
+     * compared with 0 alone, a vertex of a sphere right above a receiver on a sphere inside
+     * it had its triangles' columns cut short, and 1/256 of the sky showed through them */
     const float pole_tol = 1e-4f * voxao_maxf(voxao_maxf(len2.x, len2.y), len2.z);
     if (all(eu >= -pole_tol) || all(eu <= pole_tol)) return;
     /* each edge P -> Q (v = Q - P): f(t)^2 peaks at t = (a d - b g) / (b d - a e), with
@@ -595,9 +609,52 @@ VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, in
     }
 }
 
+/* 1: a grid whose rows come in eights (the default's 32: 8 rings of 4 rows) tests a
+ * column's rows eight at a time in the lanes of a float8 (voxao_rows8_hits), each eight
+ * that the triangle's rows meet; 0 tests them one by one, over the triangle's rows alone.
+ * Why: PoCL does not vectorise that loop across its work-items, and the lanes cost less
+ * than the branches (the near rays 0.92x at 8 rows, 0.79x at 16, on the bunny, the teapot
+ * and homer). Not float16: returning one changes the ABI without AVX-512, and PoCL warns. */
+#ifndef VOXAO_CELLS_ROWS8
+#define VOXAO_CELLS_ROWS8 1
+#endif
+
+/* A x B, B x C, C x A of the corners A, B, C given per frame axis (at, ab, an: one float3
+ * each, over A, B, C; .yzx is the next corner), axis by axis, with no multiply-adds: two
+ * triangles that share an edge then get exactly opposite crosses for it (a contracted
+ * product rounds one of the two products and not the other), so a direction along the
+ * edge lies in the cone of one of them at least. */
+VOXAO_INLINE void voxao_corner_crosses(float3 at, float3 ab, float3 an, float3 *et,
+                                       float3 *eb, float3 *eu) {
+#pragma OPENCL FP_CONTRACT OFF
+    *et = ab * an.yzx - an * ab.yzx;
+    *eb = an * at.yzx - at * an.yzx;
+    *eu = at * ab.yzx - ab * at.yzx;
+}
+
+/* Bit r set for each of the eight directions (dir_t[r], dir_b[r], dir_u[r]) in the cone over
+ * a triangle between tmin and tmax: its crosses et, eb, eu per frame axis, near_det =
+ * |det| / tmax and far_det = |det| / tmin, as voxao_bvh_cells' row loop. */
+VOXAO_INLINE uint voxao_rows8_hits(const float *dir_t, const float *dir_b,
+                                   const float *dir_u, float3 et, float3 eb, float3 eu,
+                                   float near_det, float far_det) {
+    const float8 dt = vload8(0, dir_t), db = vload8(0, dir_b), du = vload8(0, dir_u);
+    const float8 sx = dt * et.x + db * eb.x + du * eu.x;
+    const float8 sy = dt * et.y + db * eb.y + du * eu.y;
+    const float8 sz = dt * et.z + db * eb.z + du * eu.z;
+    const float8 sum = sx + sy + sz;
+    const int8 hit = (sx >= 0.0f) & (sy >= 0.0f) & (sz >= 0.0f) & (sum > near_det) &
+                     (sum < far_det);
+    const int8 w = hit & (int8)(1, 2, 4, 8, 16, 32, 64, 128);
+    const int4 w4 = w.lo | w.hi;
+    const int2 w2 = w4.lo | w4.hi;
+    return (uint)(w2.x | w2.y);
+}
+
 /* The near field on a grid of directions (VOXAO_NEAR_GRID, cl/hybrid.cl): which of the
- * rows x cols directions from org meet a triangle with 0 < t < tmax, bit r of mask[c] for
- * the direction of row r and column c (rows <= 32). Direction (r, c) is
+ * rows x cols directions from org meet a triangle with tmin < t < tmax, set as bit r of
+ * mask[c] for the direction of row r and column c (rows <= 32; the bits already set stay,
+ * and their directions are not tested again). Direction (r, c) is
  * dir_t[d] tx + dir_b[d] bx + dir_u[d] up, d = c rows + r, unit, its rho^2 = 1 - dir_u^2
  * in [r, r + 1) / rows and its azimuth in phi0 + step [c, c + 1): rows stratify rho^2 and
  * columns the azimuth, the direction bins' cells subdivided. One traversal below root,
@@ -609,67 +666,30 @@ VOXAO_INLINE void voxao_tri_cells(float3 at, float3 ab, float3 an, float3 eu, in
  * nearer than tmax when |det| < tmax |d.N|, N = (B - A) x (C - A) = the sum of the three
  * crosses. The crosses are taken in the frame (tx, bx, up), so a direction costs nine
  * multiply-adds of its three components, where a ray costs a watertight test. */
-/* 1: a grid of rows in eights (the 8 x 16 bins, with 1 or 2 x 2 cells each) tests a
- * column's rows eight at a time in the lanes of a float8 (voxao_rows8_hits), each eight the
- * triangle's rows meet, where 0 tests row by row over the triangle's rows alone: PoCL does not vectorise that loop across
- * its work-items, and the lanes cost less than the branches (nine scenes, the near rays
- * 0.92x at 8 rows). Not float16: its return changes the ABI without AVX-512, and PoCL
- * warns. */
-#ifndef VOXAO_CELLS_ROWS8
-#define VOXAO_CELLS_ROWS8 1
-#endif
-
-/* A x B, B x C, C x A of the corners A, B, C given per frame axis (at, ab, an: one float3
- * each, over A, B, C; .yzx is the next corner), axis by axis, with no multiply-adds: two
- * triangles that share an edge then get exactly opposite crosses along it, so a direction
- * on the edge lies in the cone of one of them (with contracted products, the two roundings
- * differed and a direction grazing a shared corner could slip between the triangles of a
- * closed mesh, as one of 512 did on a sphere's vertex). */
-VOXAO_INLINE void voxao_corner_crosses(float3 at, float3 ab, float3 an, float3 *et,
-                                       float3 *eb, float3 *eu) {
-#pragma OPENCL FP_CONTRACT OFF
-    *et = ab * an.yzx - an * ab.yzx;
-    *eb = an * at.yzx - at * an.yzx;
-    *eu = at * ab.yzx - ab * at.yzx;
-}
-
-/* Bit r set for each of the eight directions (dir_t[r], dir_b[r], dir_u[r]) in the cone over
- * a triangle nearer than tmax: its crosses et, eb, eu per frame axis and near_det =
- * |det| / tmax, as voxao_bvh_cells' row loop. */
-VOXAO_INLINE uint voxao_rows8_hits(const float *dir_t, const float *dir_b,
-                                   const float *dir_u, float3 et, float3 eb, float3 eu,
-                                   float near_det) {
-    const float8 dt = vload8(0, dir_t), db = vload8(0, dir_b), du = vload8(0, dir_u);
-    const float8 sx = dt * et.x + db * eb.x + du * eu.x;
-    const float8 sy = dt * et.y + db * eb.y + du * eu.y;
-    const float8 sz = dt * et.z + db * eb.z + du * eu.z;
-    const int8 hit = (sx >= 0.0f) & (sy >= 0.0f) & (sz >= 0.0f) & (sx + sy + sz > near_det);
-    const int8 w = hit & (int8)(1, 2, 4, 8, 16, 32, 64, 128);
-    const int4 w4 = w.lo | w.hi;
-    const int2 w2 = w4.lo | w4.hi;
-    return (uint)(w2.x | w2.y);
-}
-
 inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 *tris,
                             int root, float3 org, float3 up, float3 tx, float3 bx,
                             float below, float reach, float min_elevation, int rows,
                             const float *dir_t, const float *dir_b, const float *dir_u,
-                            int cols, float phi0, float step, float tmax, uint *mask) {
+                            int cols, float phi0, float step, float tmin, float tmax,
+                            uint *mask) {
     const uint full_col = rows >= 32 ? ~0u : (1u << rows) - 1u;
     const float inv_step = 1.0f / step;
-    for (int c = 0; c < cols; ++c) mask[c] = 0u;
-    int open_cols = cols;
+    int open_cols = 0;
+    for (int c = 0; c < cols; ++c) open_cols += mask[c] != full_col;
     int stack[VOXAO_BVH_STACK_SIZE];
     int sp = 0, first, count;
     stack[sp++] = root;
+    /* segments start at tmin: boxes and triangles wholly nearer are passed over (margins of
+     * 0.1% for the rounding) */
+    const float inner = 0.999f * tmin;
     while (open_cols > 0 && voxao_next_leaf(nodes, stack, &sp, org, up, below, reach,
-                                            min_elevation, &first, &count)) {
+                                            min_elevation, inner * inner, &first, &count)) {
         for (int k = first; k < first + count; ++k) {
             const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
             float h_max, oc_len;
             float3 oc;
             if (!voxao_tri_reachable(v0, v1, v2, org, up, below, reach, min_elevation,
-                                     &h_max, &oc, &oc_len))
+                                     &h_max, &oc, &oc_len) || oc_len + v1.w < inner)
                 continue;
             /* the corners A, B, C (less org) in the frame (tx, bx, up): one float3 per axis,
              * over (A, B, C) */
@@ -690,6 +710,8 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
             const float side_sign = det > 0.0f ? 1.0f : -1.0f;
             const float3 et = side_sign * et0, eb = side_sign * eb0, eu = side_sign * eu0;
             const float near_det = voxao_absf(det) / tmax;
+            /* ... and farther than tmin when |det| > tmin |d.N| (none nearer for tmin 0) */
+            const float far_det = tmin > 0.0f ? voxao_absf(det) / tmin : INFINITY;
             /* the rows it may cover, as bits of a column's word */
             const uint row_bits = (r_hi >= 31 ? ~0u : (2u << r_hi) - 1u) & ~((1u << r_lo) - 1u);
             for (int cc = c_lo; cc <= c_hi; ++cc) {
@@ -701,7 +723,7 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
                     for (int r8 = r_lo & ~7; r8 <= r_hi; r8 += 8) {
                         const int d = c * rows + r8;
                         bits |= voxao_rows8_hits(dir_t + d, dir_b + d, dir_u + d, et, eb, eu,
-                                                 near_det) << r8;
+                                                 near_det, far_det) << r8;
                     }
                     bits &= row_bits;
                 } else
@@ -709,8 +731,9 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
                 for (int r = r_lo; r <= r_hi; ++r) { /* its rows, branch-free */
                     const int d = c * rows + r;
                     const float3 s = dir_t[d] * et + dir_b[d] * eb + dir_u[d] * eu;
+                    const float sum = s.x + s.y + s.z;
                     bits |= (uint)(s.x >= 0.0f && s.y >= 0.0f && s.z >= 0.0f &&
-                                   s.x + s.y + s.z > near_det) << r;
+                                   sum > near_det && sum < far_det) << r;
                 }
                 mask[c] |= bits;
                 if (mask[c] == full_col) --open_cols;

@@ -77,6 +77,22 @@
 #ifndef VOXAO_NEAR_CHECKER
 #define VOXAO_NEAR_CHECKER 0
 #endif
+/* The clustered meshes beyond the rays (the far_mesh_vox setting, voxao_cl/hybrid.py
+ * HybridEstimator.far_levels): on the grid, the directions the triangles left open within
+ * near_world are then tested, shell by shell out to the AO radius, against the mesh with
+ * its vertices merged per cube (voxao_cl.mesh.Mesh.clustered), the cube doubling with each
+ * shell's distance: level l is mid_levels[l] = (start, end, root as int bits), its shell's
+ * distances in world units and its BVH's root in mid_nodes and mid_tris (all levels' BVHs
+ * in one pair of buffers, in the local frame of nodes and tris). There is no voxel far
+ * field then. Why: the rays' cost goes with the triangles within their reach, and a
+ * clustered mesh holds about one per cube where a dense mesh holds many, so each shell costs
+ * about the same; its corners lie within a cube of the surface, a small angle from the
+ * shell's distance, where the voxel far field's form factors were off by up to 0.03 beside
+ * large occluders (the bunny's ears). 0 levels: the voxel far field, and mid_nodes,
+ * mid_tris and mid_levels are never read. */
+#ifndef VOXAO_MID_LEVELS
+#define VOXAO_MID_LEVELS 0
+#endif
 #define VOXAO_CHECKER_CELLS 5
 
 /* Is receiver k a hole of the checkerboard (traced: its plan; never read without it)? */
@@ -205,8 +221,11 @@ inline int voxao_grid_perm(int i, int n, uint key) {
  * radius exact, against Embree's 0.0069 from 128 Hammersley rays). */
 inline void voxao_near_grid_hits(__global const float4 *nodes, __global const float4 *tris,
                                  int root, float3 org, float3 n, float3 t, float3 b,
-                                 float below, float reach, float near_world, float ru,
-                                 float rv, uint key, __global uchar *hits) {
+                                 float below, float reach, float near_world,
+                                 __global const float4 *mid_nodes,
+                                 __global const float4 *mid_tris,
+                                 __global const float4 *mid_levels, float ru, float rv,
+                                 uint key, __global uchar *hits) {
     float dir_t[VOXAO_GRID_CELLS], dir_b[VOXAO_GRID_CELLS], dir_u[VOXAO_GRID_CELLS];
     float rho2_in_row[VOXAO_GRID_COLS], cos_r[VOXAO_GRID_ROWS], sin_r[VOXAO_GRID_ROWS];
     const float step = 2.0f * VOXAO_PI / VOXAO_GRID_COLS;
@@ -236,9 +255,22 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
     const float min_elevation = voxao_sqrt(voxao_maxf(
         (1.0f - max_in_row) * (1.0f / VOXAO_GRID_ROWS), 0.0f));
     uint mask[VOXAO_GRID_COLS];
+    for (int c = 0; c < VOXAO_GRID_COLS; ++c) mask[c] = 0u;
     voxao_bvh_cells(nodes, tris, root, org, n, t, b, below, reach, min_elevation,
                     VOXAO_GRID_ROWS, dir_t, dir_b, dir_u, VOXAO_GRID_COLS, -VOXAO_PI, step,
-                    near_world, mask);
+                    0.0f, near_world, mask);
+    /* then the directions still open, level by level against the clustered meshes
+     * (VOXAO_MID_LEVELS), each below its own start node */
+    for (int level = 0; level < VOXAO_MID_LEVELS; ++level) {
+        const float4 shell = mid_levels[level]; /* start, end, root */
+        const float3 pad = (float3)(1.001f * shell.y) + 1e-6f * fabs(org);
+        const int root_l = voxao_bvh_start_node_from(mid_nodes, as_int(shell.z), org - pad,
+                                                     org + pad);
+        voxao_bvh_cells(mid_nodes, mid_tris, root_l, org, n, t, b, below,
+                        max(max(pad.x, pad.y), pad.z), min_elevation, VOXAO_GRID_ROWS,
+                        dir_t, dir_b, dir_u, VOXAO_GRID_COLS, -VOXAO_PI, step, shell.x,
+                        shell.y, mask);
+    }
     const uint cell_bits = (1u << VOXAO_NEAR_GRID_ROWS) - 1u;
     for (int q = 0; q < VOXAO_BINS; ++q) {
         const int ring = q / VOXAO_BIN_SECTORS, sector = q % VOXAO_BIN_SECTORS;
@@ -280,7 +312,9 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                               const float4 grid_local, const float near_world,
                               const float eps_world, const uint seed,
                               const int pattern_width, __global const uchar *traced,
-                              __global uchar *near_hits) {
+                              __global const float4 *mid_nodes,
+                              __global const float4 *mid_tris,
+                              __global const float4 *mid_levels, __global uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     /* launched (n, bins): this item's bin; launched (n, 1): every bin of receiver k, so its
@@ -308,7 +342,8 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
 #if VOXAO_NEAR_GRID > 0
     /* the grid of directions (launched (n, 1)): every bin's cells in one traversal */
     voxao_near_grid_hits(nodes, tris, root, org, n, t, b, 0.5f * eps_world,
-                         max(max(reach.x, reach.y), reach.z), near_world, ru, rv,
+                         max(max(reach.x, reach.y), reach.z), near_world, mid_nodes,
+                         mid_tris, mid_levels, ru, rv,
                          voxao_hash(as_uint(ru) ^ voxao_hash(as_uint(rv))),
                          near_hits + (size_t)k * VOXAO_BINS);
     return;

@@ -100,8 +100,8 @@ NEAR_GRID_KERNEL = r'''
  * tx, bx and up components, in receiver i's frame tx, bx, up) from org[i] */
 __kernel void cells_vs_single(__global const float4 *nodes, __global const float4 *tris,
                               __global const float4 *org, __global const float4 *frame,
-                              __global const float *grid, const float reach,
-                              const float below, __global int *out) {
+                              __global const float *grid, const float tmin,
+                              const float reach, const float below, __global int *out) {
     const int i = get_global_id(0);
     const float3 o = org[i].xyz, tx = frame[3 * i].xyz, bx = frame[3 * i + 1].xyz,
                  n = frame[3 * i + 2].xyz;
@@ -115,24 +115,26 @@ __kernel void cells_vs_single(__global const float4 *nodes, __global const float
     const float3 pad = (float3)(1.001f * reach) + 1e-6f * fabs(o);
     const int root = voxao_bvh_start_node(nodes, o - pad, o + pad);
     uint mask[COLS];
+    for (int c = 0; c < COLS; ++c) mask[c] = 0u;
     voxao_bvh_cells(nodes, tris, root, o, n, tx, bx, below, max(max(pad.x, pad.y), pad.z),
                     g[3 * ROWS * COLS], ROWS, dt, db, du, COLS, -3.14159265358979f,
-                    2.0f * 3.14159265358979f / COLS, reach, mask);
+                    2.0f * 3.14159265358979f / COLS, tmin, reach, mask);
     for (int c = 0; c < COLS; ++c)
         for (int r = 0; r < ROWS; ++r) {
             const int j = ROWS * COLS * i + c * ROWS + r, d = c * ROWS + r;
             const float3 dir = dt[d] * tx + db[d] * bx + du[d] * n;
             out[2 * j] = (int)((mask[c] >> r) & 1u);
-            out[2 * j + 1] = voxao_bvh_any(nodes, tris, o, dir, 0.0f, reach);
+            out[2 * j + 1] = voxao_bvh_any(nodes, tris, o, dir, tmin, reach);
         }
 }
 '''
 
 
-def grid_and_single(runtime, rows, cols, receivers):
+def grid_and_single(runtime, rows, cols, receivers, tmin_frac=0.0):
     """(grid, single): int arrays (receivers * rows * cols,) of the hits of
     voxao_bvh_cells and of voxao_bvh_any along the same directions, from points on
-    two_spheres_over_a_bumpy_floor (offset as the hybrid's) out to 0.1 diagonals. Each
+    two_spheres_over_a_bumpy_floor (offset as the hybrid's) out to 0.1 diagonals, from
+    tmin_frac of that on (the clustered mesh's pass beyond the near rays). Each
     direction lies anywhere in its cell (rho^2 and azimuth at random), as the hybrid's
     multi-jittered directions may."""
     import pyopencl as cl
@@ -170,5 +172,6 @@ def grid_and_single(runtime, rows, cols, receivers):
     out = cla.empty(q, 2 * rows * cols * receivers, np.int32)
     kern(q, (receivers,), None, *bvh.to_device(runtime), cla.to_device(q, org4).data,
          cla.to_device(q, frame.reshape(-1, 4)).data, cla.to_device(q, grid.ravel()).data,
-         np.float32(0.1 * bvh.diagonal), np.float32(0.5 * eps), out.data)
+         np.float32(tmin_frac * 0.1 * bvh.diagonal), np.float32(0.1 * bvh.diagonal),
+         np.float32(0.5 * eps), out.data)
     return out.get().reshape(-1, 2).T

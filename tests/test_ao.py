@@ -266,11 +266,11 @@ def test_far_field_keeps_the_error_of_the_exact_sum(runtime):
     from voxao_cl.metrics import rmse
     from voxao_cl.reference import reference_ao
     from voxao_cl.shapes import demo_scene
-    # rays of 8 voxels, so the voxels carry the rest of the radius (the demo's triangles are
+    # rays of 8 voxels and the voxels for the rest of the radius (the demo's triangles are
     # few enough for the default to take the whole radius exactly, constants.
     # HYBRID_WHOLE_RADIUS_TRIS)
     scene = Scene(demo_scene(), resolution=96, radius=0.8, device=runtime,  # 31 voxels
-                  near_radius_vox=8.0)
+                  near_radius_vox=8.0, far_mesh_vox=0)
     cam = scene.default_camera(64, 64)
     ref = reference_ao(scene.bvh, cam, radius=0.8, samples=512, runtime=runtime,
                        progress=False).visibility

@@ -172,10 +172,15 @@ def test_buried_receivers_are_traced(runtime):
     mesh = Mesh(np.vstack([inner.vertices, outer.vertices]),
                 np.vstack([inner.faces, np.asarray(outer.faces) + n_inner]), name='nested')
     vis, stats = bake_vertices(mesh, radius=2.5, resolution=48, device=runtime,
-                               return_stats=True)
+                               return_stats=True, far_mesh_vox=0)
     assert stats['buried'] == n_inner and stats['buried_samples'] == 256
     assert (vis[:n_inner] == 0).all()
     assert vis[n_inner:].min() > 0.99  # the outside sees nothing
+    # by default the clustered mesh takes the radius beyond the rays: nothing is buried
+    vis, stats = bake_vertices(mesh, radius=2.5, resolution=48, device=runtime,
+                               return_stats=True)
+    assert 'buried' not in stats and (vis[:n_inner] == 0).all()
+    assert vis[n_inner:].min() > 0.99
     # at R = 1 a disc of the radius holds ~370 of its triangles: the rays take the whole
     # radius (constants.HYBRID_WHOLE_RADIUS_TRIS), ask no voxel, and nothing is buried
     vis, stats = bake_vertices(mesh, radius=1.0, resolution=48, device=runtime,

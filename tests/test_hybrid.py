@@ -145,7 +145,7 @@ def test_room_seen_from_inside(runtime, inward, ceiling):
     cam = room_camera(64, 48)
     # the carving guards the voxel far field: rays of 8 voxels and the far field beyond them
     # (by default a room this coarse takes the exact near field over the whole radius)
-    far = dict(near_radius_vox=HYBRID_NEAR_RADIUS_VOX)
+    far = dict(near_radius_vox=HYBRID_NEAR_RADIUS_VOX, far_mesh_vox=0)
     scene = Scene(mesh, resolution=96, device=runtime, **far)
     result = scene.render(cam)
     ref = reference_ao(mesh, cam, radius=scene.radius, samples=256, runtime=runtime)
@@ -253,8 +253,8 @@ def test_near_rays_of_a_receiver_in_one_traversal_hit_as_one_by_one(runtime, ray
 def test_default_reach_takes_the_whole_radius_where_triangles_are_few(runtime):
     """near_radius_vox None: the rays take the whole radius, with no voxel far field, when a
     disc of the radius on the mesh's surface holds at most HYBRID_WHOLE_RADIUS_TRIS of its
-    triangles (count / area x pi R^2), else 8 voxels. Either side of the threshold on one mesh,
-    and an explicit reach kept."""
+    triangles (count / area x pi R^2), else 8 voxels and the clustered mesh beyond them. Either
+    side of the threshold on one mesh, and an explicit reach kept."""
     from voxao_cl.constants import HYBRID_NEAR_RADIUS_VOX, HYBRID_WHOLE_RADIUS_TRIS
     mesh = sphere_over_plane(0.3, 0.35, half_size=0.8, thickness=0.05, subdivisions=3)
     t = mesh.triangles
@@ -270,9 +270,54 @@ def test_default_reach_takes_the_whole_radius_where_triangles_are_few(runtime):
     above = Scene(mesh, resolution=64, radius=1.1 * r_threshold, device=runtime)
     assert above.estimator.radius_vox > HYBRID_NEAR_RADIUS_VOX
     assert above.estimator.near_radius_vox == HYBRID_NEAR_RADIUS_VOX
-    assert above.render(cam).stats.voxel_lookups > 0
+    # beyond the rays, the clustered mesh (far_mesh_vox), or with 0 the voxel far field
+    assert above.estimator.far_levels and above.render(cam).stats.voxel_lookups == 0
+    voxels = above.with_settings(far_mesh_vox=0)
+    assert not voxels.far_levels and above.render(cam, voxels).stats.voxel_lookups > 0
     kept = below.with_settings(near_radius_vox=5.0)
     assert kept.near_radius_vox == 5.0 and kept.radius_vox > 5.0
+
+
+def test_clustered_mesh_keeps_the_surface():
+    """Mesh.clustered (the far mesh): far fewer faces; every point of a sphere's clustering on
+    its surface to a tenth of a cube (the quadrics' point, where the mean of a cube's vertices
+    would sit up to half a cube inside), its area kept; both sides of a slab thinner than a
+    cube kept apart (per facing), not merged into one sheet between them."""
+    import trimesh
+    from voxao_cl.mesh import Mesh
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    mesh = Mesh(ball.vertices, ball.faces)
+    coarse = mesh.clustered(0.1)
+    assert len(coarse.faces) < len(mesh.faces) / 3
+    assert np.abs(np.linalg.norm(coarse.vertices, axis=1) - 1.0).max() < 0.01
+    assert abs(coarse.area() / mesh.area() - 1.0) < 0.03
+    slab = trimesh.creation.box((1.0, 0.02, 1.0))
+    thin = Mesh(slab.vertices, slab.faces).clustered(0.1)
+    assert np.allclose(np.unique(thin.vertices[:, 1].round(6)), [-0.01, 0.01])
+    assert abs(thin.area() - 2.0) < 0.1  # its top and bottom, the rims gone
+
+
+def test_far_mesh_shells_double_and_match_the_exact_rays(runtime):
+    """Beyond the near rays (far_mesh_vox), shells out to R, each twice the last one's reach
+    and asking a mesh clustered per a cube twice as large; under a sphere resting on a plane
+    the result stays within 0.01 of the exact rays over the whole radius, where the voxel far
+    field, from rays of 4 voxels, is off by far more (measured: 0.002 against 0.080; cubes of
+    2 and 3 voxels: 0.0049, 0.0088)."""
+    mesh = sphere_over_plane(0.3, 0.3, half_size=0.8, thickness=0.05, subdivisions=6)
+    scene = Scene(mesh, resolution=128, radius=1.0, device=runtime, near_radius_vox=4.0,
+                  far_mesh_vox=1.0)
+    est = scene.estimator
+    cubes, starts, ends = zip(*est.far_levels)
+    assert cubes[:2] == (1.0, 2.0) and ends[0] == 8.0 and ends[-1] == est.radius_vox
+    assert starts[0] == 3.0 and starts[1] == 8.0 - 1.0 and est.covers_radius
+    d = np.linspace(0.02, 0.7, 18)
+    pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
+    up = np.tile([0.0, 1.0, 0.0], (len(d), 1))
+    exact = scene.with_settings(near_radius_vox=1e3).occlusion_at(pts, up)
+    shells = est.occlusion_at(pts, up)
+    voxels = scene.with_settings(far_mesh_vox=0).occlusion_at(pts, up)
+    assert np.abs(shells - exact).max() < 0.01 < np.abs(voxels - exact).max(), (
+        np.abs(shells - exact).max(), np.abs(voxels - exact).max())
 
 
 def test_near_rays_stop_at_the_ao_radius(runtime):
@@ -303,7 +348,8 @@ def test_far_field_in_lanes_sums_as_one_at_a_time(runtime, method, lanes):
     mesh = sphere_over_plane(0.3, 0.3, half_size=0.8, thickness=0.05)
     # 78 x 33 x 78 voxels: odd node counts along y (9, 5, 3) with the sphere's top in the last
     # row, so some judged children lie outside the grid
-    scene = Scene(mesh, resolution=75, radius=0.6, device=runtime)
+    scene = Scene(mesh, resolution=75, radius=0.6, device=runtime,
+                  far_mesh_vox=0)  # the voxel far field beyond the rays
     rng = np.random.default_rng(7)
     faces = rng.integers(0, len(mesh.faces), 3000)
     bary = rng.dirichlet(np.ones(3), len(faces))
@@ -442,15 +488,18 @@ def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, ne
         assert errors[1] < 0.93 * errors[0] and max(errors) < 0.02, (seed, errors)
 
 
-@pytest.mark.parametrize('rows,cols', [(8, 16), (4, 8), (16, 32), (32, 32), (24, 16)])
-def test_near_grid_hits_as_rays_one_by_one(runtime, rows, cols):
+@pytest.mark.parametrize('rows,cols,tmin_frac', [(8, 16, 0.0), (4, 8, 0.0), (16, 32, 0.0),
+                                                (32, 32, 0.0), (24, 16, 0.0), (32, 32, 0.4),
+                                                (4, 8, 0.4)])
+def test_near_grid_hits_as_rays_one_by_one(runtime, rows, cols, tmin_frac):
     """cl/bvh.h voxao_bvh_cells (the near grid: each triangle rasterised into the cells its
     elevation and azimuth ranges reach, voxao_tri_cells, and their directions tested by
     multiply-adds) hits what voxao_bvh_any
     hits along each of the same directions, from the root, but for the directions that
     graze a triangle's edge or end at the rays' length, where the two tests round apart (see
-    packet_check.py for the scene)."""
+    packet_check.py for the scene); from tmin_frac of the rays' length on, as the clustered
+    mesh's pass beyond the near rays tests them."""
     from packet_check import grid_and_single
-    grid, single = grid_and_single(runtime, rows, cols, 600)
+    grid, single = grid_and_single(runtime, rows, cols, 600, tmin_frac)
     assert 0.02 < single.mean() < 0.9  # hits and misses both
     assert (grid != single).mean() < 1e-3, ((grid != single).sum(), single.sum())

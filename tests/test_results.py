@@ -44,8 +44,9 @@ def test_mapping_behaviour():
 def test_render_stats_are_typed(method, runtime):
     # N = 64: R is 9.5 voxels, beyond the hybrid's near rays of 8 voxels (at N = 32, 4.7
     # voxels, they cover R and no voxel is read); the demo's few triangles would otherwise
-    # take the whole radius by default (constants.HYBRID_WHOLE_RADIUS_TRIS)
-    reach = dict(near_radius_vox=8.0) if method == 'hybrid' else {}
+    # take the whole radius by default (constants.HYBRID_WHOLE_RADIUS_TRIS), and far_mesh_vox 0
+    # asks the voxels beyond the rays
+    reach = dict(near_radius_vox=8.0, far_mesh_vox=0) if method == 'hybrid' else {}
     scene = Scene(demo_scene(), resolution=64, device=runtime, method=method, **reach)
     s = scene.render(scene.default_camera(40, 32)).stats
     assert isinstance(s, FrameStats) and s.method == method

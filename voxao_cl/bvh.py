@@ -93,7 +93,8 @@ class BVH:
     * ``build_ms``: host build time in milliseconds.
     """
 
-    def __init__(self, mesh, name: str = 'mesh', leaf_size: int = LEAF_SIZE):
+    def __init__(self, mesh, name: str = 'mesh', leaf_size: int = LEAF_SIZE,
+                 origin_world=None):
         t0 = time.perf_counter()
         self.leaf_size = int(leaf_size)
         if self.leaf_size < 1:
@@ -102,7 +103,8 @@ class BVH:
         self.mesh = mesh
         self.bounds_world = mesh.bounds
         self.diagonal = float(np.linalg.norm(self.bounds_world[1] - self.bounds_world[0]))
-        self.origin_world = self.bounds_world.mean(axis=0)
+        self.origin_world = self.bounds_world.mean(axis=0) if origin_world is None else \
+            np.asarray(origin_world, np.float64).reshape(3)
         tris64 = mesh.triangles - self.origin_world            # float64 subtraction first
         tris = tris64.astype(np.float32)
         n = len(tris)
@@ -121,6 +123,8 @@ class BVH:
         self._build(codes, tmin, tmax)
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self._device = weakref.WeakKeyDictionary()
+        self._clustered = {}
+        self._stacks = weakref.WeakKeyDictionary()
 
     # -- build ---------------------------------------------------------------------------
     def _build(self, codes, tmin, tmax):
@@ -239,6 +243,49 @@ class BVH:
                     cl.Buffer(runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tris))
             self._device[runtime] = bufs
         return bufs
+
+    def clustered(self, cell_world: float) -> 'BVH':
+        """The BVH of this mesh clustered per cube of ``cell_world`` (:meth:`Mesh.clustered`),
+        in this BVH's local frame (the same ``origin_world``, so one ray origin serves both);
+        itself when clustering leaves no face. Built once per cube size."""
+        key = float(cell_world)
+        if key not in self._clustered:
+            coarse = self.mesh.clustered(key)
+            self._clustered[key] = self if coarse is None else BVH(
+                coarse, leaf_size=self.leaf_size, origin_world=self.origin_world)
+        return self._clustered[key]
+
+    def clustered_stack(self, runtime, cells_world) -> tuple:
+        """The BVHs of :meth:`clustered` at each of ``cells_world`` in one pair of device
+        buffers, as cl/hybrid.cl's clustered levels read them: ``(nodes, tris, roots)``,
+        roots the (L,) int node index of each level's root (its nodes and triangles follow
+        the previous level's, their references moved along). Cached per runtime."""
+        key = tuple(float(c) for c in cells_world)
+        per_runtime = self._stacks.setdefault(runtime, {})
+        if key not in per_runtime:
+            parts = [self.clustered(c) for c in key]
+            node_off = np.cumsum([0] + [b.node_count for b in parts])
+            tri_off = np.cumsum([0] + [b.triangle_count for b in parts])
+            nodes, tris = [], []
+            for b, n0, t0 in zip(parts, node_off, tri_off):
+                nd, tr = b.device_arrays()
+                nd = nd.reshape(-1, 2, 2, 4)
+                ref = b.child_ref + np.where(b.child_count == 0, n0,
+                                             np.where(b.child_count > 0, t0, 0))
+                nd.view(np.int32)[:, :, 0, 3] = ref.astype(np.int32) ^ INT_TAG
+                nodes.append(nd.reshape(-1, 4))
+                tris.append(tr)
+            import pyopencl as cl
+            mf = cl.mem_flags
+            per_runtime[key] = tuple(
+                cl.Buffer(runtime.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+                for a in (np.concatenate(nodes), np.concatenate(tris))) + (
+                node_off[:-1].astype(np.int64),)
+        return per_runtime[key]
+
+    def stacked_buffers(self, runtime) -> list:
+        """The device buffers of every :meth:`clustered_stack` held on ``runtime``."""
+        return [m for stack in self._stacks.get(runtime, {}).values() for m in stack[:2]]
 
     @functools.cached_property
     def surface_area(self) -> float:

@@ -127,6 +127,11 @@ HYBRID_NEAR_RADIUS_VOX = 8.0
 #: 0.58x), the rocker arm 661 (0.0045 -> 0.0025, 0.47x), the bunny 2392 (0.0057 -> 0.0036,
 #: 1.14x; frame 2.86x); 1000 stays well below where it stops paying.
 HYBRID_WHOLE_RADIUS_TRIS = 1000.0
+#: Beyond that, past the rays of HYBRID_NEAR_RADIUS_VOX, the same directions are tested to
+#: the AO radius against the mesh clustered per cube of this many voxels
+#: (voxao_cl.mesh.Mesh.clustered; the far_mesh_vox setting, cl/hybrid.cl VOXAO_MID_MESH),
+#: not against the voxel far field.
+HYBRID_FAR_MESH_VOX = 3.0
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
 #: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny

@@ -37,6 +37,9 @@ NEAR_INTERLEAVE = True
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
 NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
+#: shells of clustered meshes beyond the near rays at most (the last takes the rest of the
+#: radius): from rays of 8 voxels, 6 shells reach 512 voxels
+MAX_FAR_LEVELS = 6
 
 
 def far_sources(pixels, pos_voxel, normals, near_total, width, height, stride,
@@ -120,6 +123,11 @@ class HybridEstimator(AOEstimator):
         self.near_radius_vox = float(min(reach, self.radius_vox))
         self.near_world = self.near_radius_vox * float(grid.voxel_size)
         self.grid_local = bvh.grid_frame(grid)
+        #: the clustered meshes' shells that the grid's directions ask beyond the rays'
+        #: reach (settings.far_mesh_vox; :meth:`far_levels`), or (): the voxel far field
+        self.far_levels = self._far_levels() if (
+            settings.far_mesh_vox and any(settings.near_grid_cells) and
+            self.near_radius_vox < self.radius_vox) else ()
 
     def auto_near_radius_vox(self, bvh, voxel_size: float) -> float:
         """The default reach in voxels: the whole radius when a disc of it on the mesh's surface
@@ -130,10 +138,43 @@ class HybridEstimator(AOEstimator):
         in_disc = len(bvh.mesh.faces) / area * np.pi * (self.radius_vox * voxel_size) ** 2
         return self.radius_vox if in_disc <= HYBRID_WHOLE_RADIUS_TRIS else HYBRID_NEAR_RADIUS_VOX
 
+    def _far_levels(self) -> tuple:
+        """The shells beyond the near rays, ((cube_vox, start_vox, end_vox), ...): shell l
+        ends at twice the previous one's end (the first's is the rays' reach), the last at
+        the AO radius, and asks the mesh clustered per cube of far_mesh_vox x 2^l voxels, so
+        the cube keeps its angle from the shell's distance; it starts half a cube inside the
+        previous end (the first: near_overlap_vox inside the rays' reach, as the voxel far
+        field would), where a clustered corner may stand in front of the surface."""
+        levels, inner, cube = [], self.near_radius_vox, float(self.settings.far_mesh_vox)
+        while inner < self.radius_vox and len(levels) < MAX_FAR_LEVELS:
+            last = len(levels) == MAX_FAR_LEVELS - 1
+            outer = self.radius_vox if last else min(2.0 * inner, self.radius_vox)
+            back = self.settings.near_overlap_vox if not levels else 0.5 * cube
+            levels.append((cube, max(0.0, inner - back), outer))
+            inner, cube = outer, 2.0 * cube
+        return tuple(levels)
+
     @property
     def covers_radius(self) -> bool:
-        """Do the near rays reach the whole AO radius, so no voxel is asked?"""
-        return self.near_radius_vox >= self.radius_vox
+        """Do the rays reach the whole AO radius (the near rays, or they and the clustered
+        meshes beyond them), so no voxel is asked?"""
+        return self.near_radius_vox >= self.radius_vox or bool(self.far_levels)
+
+    def far_mesh_buffers(self):
+        """``(nodes, tris, levels)`` for cl/hybrid.cl's clustered levels: the stacked BVHs
+        (:meth:`voxao_cl.bvh.BVH.clustered_stack`) and the (L, 4) float32 device array of
+        each shell's (start, end) in world units and its root (int bits); the BVH's own
+        buffers and one unread row without levels."""
+        rt, voxel = self.runtime, float(self.volume.grid.voxel_size)
+        table = np.zeros((max(len(self.far_levels), 1), 4), np.float32)
+        if not self.far_levels:
+            return self.bvh.to_device(rt) + (cla.to_device(rt.queue, table),)
+        nodes, tris, roots = self.bvh.clustered_stack(
+            rt, [cube * voxel for cube, _, _ in self.far_levels])
+        table[:, 0] = [start * voxel for _, start, _ in self.far_levels]
+        table[:, 1] = [end * voxel for _, _, end in self.far_levels]
+        table.view(np.int32)[:, 2] = roots
+        return nodes, tris, cla.to_device(rt.queue, table)
 
     @property
     def kappa(self) -> float:
@@ -158,6 +199,7 @@ class HybridEstimator(AOEstimator):
                  VOXAO_NEAR_GRID_ROWS=self.settings.near_grid_cells[0],
                  VOXAO_NEAR_GRID_COLS=self.settings.near_grid_cells[1],
                  VOXAO_NEAR_CHECKER=int(checker),
+                 VOXAO_MID_LEVELS=len(self.far_levels),
                  VOXAO_NEAR_INTERLEAVE=self.near_interleave(),
                  VOXAO_NEAR_PACKET=int(self._near_per_item()))
         return d
@@ -230,7 +272,8 @@ class HybridEstimator(AOEstimator):
         work = cla.zeros(queue, max(n, 1) * 4, np.uint32)
         stats = {'schedule': 'item', 'radius_voxels': float(self.radius_vox), 'ao_ms': 0.0,
                  'skip': bool(self.settings.skip), 'far_field': self.kappa,
-                 'near_radius_world': self.near_world}
+                 'near_radius_world': self.near_world,
+                 'far_levels': [list(level) for level in self.far_levels]}
         if n == 0:
             return occlusion, stats
         own_pixel_list = pixel_list is None
@@ -298,6 +341,7 @@ class HybridEstimator(AOEstimator):
         pos_voxel, normal_list, pixel_list, near_hits, occlusion, work = buffers
         storage, pyramid = self.volume.storage, self.pyramid
         nodes, tris = self.bvh.to_device(rt)
+        mid_nodes, mid_tris, mid_levels = self.far_mesh_buffers()
         bins = self.settings.rings * self.settings.sectors
         near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
         far = rt.kernel('hybrid.cl', 'voxao_ao_hybrid', **defines)
@@ -317,7 +361,7 @@ class HybridEstimator(AOEstimator):
             return rt.launch(near, (m, 1 if per_item else bins), (near_local, 1), pos, nrm,
                              np.int32(m), nodes, tris, pix, self.grid_local,
                              np.float32(self.near_world), eps, seed, np.int32(pattern_width),
-                             plan, hits)
+                             plan, mid_nodes, mid_tris, mid_levels.data, hits)
 
         def launch_near(k0, m):
             e = enqueue_near(k0, m)

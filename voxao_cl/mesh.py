@@ -30,6 +30,12 @@ SUPPORTED = ('.obj', '.ply', '.stl', '.off', '.glb', '.gltf')
 MIN_DIAGONAL, MAX_DIAGONAL = 1e-10, 1e10
 
 
+#: Mesh.clustered's pull of a cell's point towards its vertices' mean, against the planes of
+#: their faces (per unit of their area): small, so a cell's point follows the surface's
+#: planes, yet enough to fix it where they are parallel
+CLUSTER_PULL = 1e-2
+
+
 @dataclass
 class Mesh:
     """A triangle soup in the mesh's own world units.
@@ -122,6 +128,69 @@ class Mesh:
     def area(self) -> float:
         """The faces' total area, world units squared."""
         return float(0.5 * np.linalg.norm(self._face_crosses(), axis=1).sum())
+
+    def clustered(self, cell_world: float):
+        """This mesh with its vertices merged per cube of side ``cell_world`` (world units; a
+        grid from the vertices' minimum corner) and facing (the main axis of their normal,
+        and its sign), by vertex clustering (Rossignac & Borrel 1993): each cluster's
+        vertices become one point (:meth:`_cluster_points`); the faces whose corners fall
+        into fewer than three clusters, and repeats of a face, are dropped. A coarse stand-in for
+        rays that only ask whether they hit: every corner moves by at most a cube's
+        diagonal, and the surface keeps its cover (a thin part's two sides become one).
+        Returns a :class:`Mesh` (no objects), or None when no face is left."""
+        v = self.vertices
+        cube = np.floor((v - v.min(axis=0)) / float(cell_world)).astype(np.int64)
+        dims = cube.max(axis=0) + 1
+        key = (cube[:, 0] * dims[1] + cube[:, 1]) * dims[2] + cube[:, 2]
+        # ... and per facing (the vertex normal's main axis and its sign): the two sides of
+        # a part thinner than a cube stay apart, where one point between them would move
+        # both surfaces by half its thickness (the demo's walls: the hits near R lost)
+        normal = np.zeros_like(v)
+        for corner in range(3):
+            np.add.at(normal, self.faces[:, corner], self._face_crosses())
+        axis = np.abs(normal).argmax(axis=1)
+        facing = 2 * axis + (normal[np.arange(len(v)), axis] > 0)
+        cells, inverse = np.unique(key * 6 + facing, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        rep = self._cluster_points(inverse, len(cells), float(cell_world))
+        f = inverse[self.faces]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+        if not len(f):
+            return None
+        _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+        return Mesh(rep, f[np.sort(first)], name=f'{self.name} clustered')
+
+    def _cluster_points(self, cell_of, n_cells, cell_world) -> np.ndarray:
+        """(n_cells, 3): each cell's point for :meth:`clustered`, where the squared distances
+        to the planes of its vertices' faces (area-weighted: Garland & Heckbert's quadrics)
+        plus CLUSTER_PULL x their weight x the squared distance to the vertices' mean are
+        least. Why not the mean alone: it cuts every convex edge and fills every concave one
+        by up to a cube, the surface's quadric keeps the cell's point on it."""
+        v, faces = self.vertices, self.faces
+        cross = self._face_crosses()
+        area2 = np.linalg.norm(cross, axis=1)
+        n = np.divide(cross, area2[:, None], out=np.zeros_like(cross), where=area2[:, None] > 0)
+        d = -(n * v[faces[:, 0]]).sum(1)
+        quad = np.concatenate([(area2[:, None, None] * n[:, :, None] * n[:, None, :]).reshape(
+            -1, 9), area2[:, None] * n * d[:, None], area2[:, None]], axis=1)  # A, b, weight
+        per_vertex = np.zeros((len(v), quad.shape[1]))
+        for corner in range(3):
+            np.add.at(per_vertex, faces[:, corner], quad)
+        per_cell = np.stack([np.bincount(cell_of, weights=per_vertex[:, j], minlength=n_cells)
+                             for j in range(quad.shape[1])], axis=1)
+        count = np.bincount(cell_of, minlength=n_cells)
+        mean = np.stack([np.bincount(cell_of, weights=v[:, a], minlength=n_cells)
+                         for a in range(3)], axis=1) / np.maximum(count, 1)[:, None]
+        pull = CLUSTER_PULL * per_cell[:, 12]  # as A's eigenvalues: its faces' area
+        a = per_cell[:, :9].reshape(-1, 3, 3) + pull[:, None, None] * np.eye(3)
+        rhs = pull[:, None] * mean - per_cell[:, 9:12]
+        ok = pull > 0
+        point = mean.copy()
+        point[ok] = np.linalg.solve(a[ok], rhs[ok][:, :, None])[:, :, 0]
+        # where the planes meet far off (a sharp corner's near-parallel faces): the mean
+        off = np.linalg.norm(point - mean, axis=1) > cell_world
+        point[off] = mean[off]
+        return point
 
     def to_trimesh(self):
         trimesh = import_trimesh()

@@ -55,6 +55,9 @@ class FrameStats(MutableMapping):
 
     * ``near_radius_world`` (float), ``near_rays`` (int): the rays' reach, and the
       directions tested (grid directions or random rays, every receiver's bins).
+    * ``far_levels`` (list): the shells beyond the rays that ask the clustered meshes
+      (``far_mesh_vox``), [cube, start, end] in voxels each; empty: none (the rays take the
+      whole radius, or the voxel far field the rest).
     * ``near_checker`` (bool), ``near_traced`` (int): did the frame take the checkerboard
       (``near_checker``), and the receivers that traced near rays and were shaded (the
       denoise filled the others; all of them without the checkerboard).
@@ -104,6 +107,7 @@ class FrameStats(MutableMapping):
     nodes_visited: int = None
     lookups_per_s: float = None
     near_radius_world: float = None
+    far_levels: list = None
     near_rays: int = None
     near_checker: bool = None
     near_traced: int = None

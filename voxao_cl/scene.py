@@ -143,11 +143,12 @@ class Scene:
 
     def device_bytes(self) -> int:
         """Bytes of the device buffers the scene holds across frames (measured sizes of the
-        pyopencl buffers: the BVH, the voxel elements and their storage, the pyramid, and with
+        pyopencl buffers: the BVH and its clustered ones, the voxel elements and their storage, the pyramid, and with
         fill 'auto' the uchar voxels the seen-air test reads)."""
         held = list(self.bvh.to_device(self.runtime))
         if self.casting_bvh is not self.bvh:
             held += self.casting_bvh.to_device(self.runtime)
+        held += self.casting_bvh.stacked_buffers(self.runtime)  # the hybrid's far_mesh_vox
         vol = self.volume
         held.append(vol.elements_buffer.data)
         if vol.storage.mem is not None and vol.storage.mem is not vol.elements_buffer.data:

@@ -13,7 +13,7 @@ import numpy as np
 from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
                         HYBRID_BIN_RINGS, HYBRID_BIN_SECTORS, HYBRID_ELEMENT_FOLD_AREA,
                         HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS, HYBRID_FAR_STRIDE,
-                        HYBRID_NEAR_GRID, LIFT_VOX)
+                        HYBRID_FAR_MESH_VOX, HYBRID_NEAR_GRID, LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
 
@@ -79,6 +79,11 @@ class AOSettings:
     ``near_overlap_vox`` inside the rays' reach: conservative voxels stand up to a voxel in
     front of the true surface, so an occluder just beyond the rays has its elements just
     inside them (the per-bin cap keeps the overlap from counting twice).
+    far_mesh_vox: where the near rays stop short of the AO radius, the hybrid tests the
+    directions they left open on to the radius against the mesh clustered per cube of this
+    many voxels (default None: constants.HYBRID_FAR_MESH_VOX; :meth:`voxao_cl.mesh.Mesh.
+    clustered`), with no voxel far field; 0 sums the voxel far field instead. On the grid
+    only (``near_grid`` not 0).
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
     near_checker: in images with the denoise on, only the receivers on the even squares of a
@@ -117,6 +122,7 @@ class AOSettings:
     near_overlap_vox: float = 1.0
     near_rays: int = 1
     near_grid: object = None
+    far_mesh_vox: float = None
     denoise_px: int = 1
     near_checker: bool = True
     seed: int = 0
@@ -209,6 +215,14 @@ class AOSettings:
                 raise VoxaoError(f'near_checker must be True or False, got '
                                  f'{self.near_checker!r}')
             self._check_near_grid()
+            if self.far_mesh_vox is None:
+                object.__setattr__(self, 'far_mesh_vox', HYBRID_FAR_MESH_VOX)
+            f = self.far_mesh_vox
+            if isinstance(f, (bool, np.bool_)) or not isinstance(
+                    f, (int, float, np.integer, np.floating)) or not (
+                    f == 0 or (np.isfinite(f) and 0.25 <= f <= 64)):
+                raise VoxaoError(f'far_mesh_vox must be 0 (the voxel far field) or a cube size '
+                                 f'from 0.25 to 64 voxels, got {f!r}')
             g = self.near_grid
             if any(self.near_grid_cells) and self.near_rays != 1:
                 raise VoxaoError(f'near_rays={self.near_rays!r} sets random rays per bin, which '
