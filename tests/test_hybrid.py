@@ -310,6 +310,7 @@ def test_far_mesh_shells_double_and_match_the_exact_rays(runtime):
     cubes, starts, ends = zip(*est.far_levels)
     assert cubes[:2] == (1.0, 2.0) and ends[0] == 8.0 and ends[-1] == est.radius_vox
     assert starts[0] == 3.0 and starts[1] == 8.0 - 1.0 and est.covers_radius
+    assert est.rays_reach_vox == est.radius_vox
     d = np.linspace(0.02, 0.7, 18)
     pts = np.stack([d, np.zeros_like(d), np.zeros_like(d)], axis=1)
     up = np.tile([0.0, 1.0, 0.0], (len(d), 1))

@@ -108,8 +108,8 @@ HYBRID_BIN_SECTORS = 16
 #: against 2 x 2: 0.0028 -> 0.0026 (with the whole radius below) for 1.02x, and (4, 1) (512)
 #: the same error as 2 x 2 at 0.91x.
 HYBRID_NEAR_GRID = (4, 2)
-#: The hybrid's near rays' reach in voxels where the voxel far field takes the rest of the
-#: radius (settings.near_radius_vox None, the default)...
+#: The hybrid's near rays' reach in voxels where the clustered shells (HYBRID_FAR_MESH_VOX)
+#: take the rest of the radius (settings.near_radius_vox None, the default)...
 HYBRID_NEAR_RADIUS_VOX = 8.0
 #: ... unless a disc of the AO radius on the mesh's surface holds at most this many of its
 #: triangles (its triangles per unit area x pi R^2): then the rays take the whole radius and
@@ -122,15 +122,19 @@ HYBRID_NEAR_RADIUS_VOX = 8.0
 #: -> 0.0037, 1.01x), the teapot 254 (0.0072 -> 0.0039, 0.32x), the cow 271 (0.0052 ->
 #: 0.0046, 0.98x), the fandisk 389 (0.59x); the far field pays beyond: homer 571 (0.0061 ->
 #: 0.0056, 1.47x), the rocker arm 661 (1.21x), the bunny 2392 (0.0066 -> 0.0057, 2.12x).
-#: With the 512 directions of HYBRID_NEAR_GRID 2 the near field's noise fell below the far
-#: field's seam, and the whole radius pays up to more triangles: homer 571 (0.0050 -> 0.0029,
-#: 0.58x), the rocker arm 661 (0.0045 -> 0.0025, 0.47x), the bunny 2392 (0.0057 -> 0.0036,
-#: 1.14x; frame 2.86x); 1000 stays well below where it stops paying.
-HYBRID_WHOLE_RADIUS_TRIS = 1000.0
+#: With the 1024 directions of HYBRID_NEAR_GRID and, beyond rays of 8 voxels, the shells of
+#: clustered meshes (HYBRID_FAR_MESH_VOX) instead of the voxel far field, the rule still
+#: falls between the fandisk and homer (the twelfth session, one process, three alternating
+#: repeats; RMSE^2 x frame of the shells against the whole radius): suzanne 1.74x, the demo
+#: 1.41x, the spot 1.30x, the teapot 1.32x, the cow 1.17x, the fandisk 1.11x; homer 0.84x,
+#: the rocker arm 0.91x, the bunny 0.62x (at the same RMSE within 0.0005).
+HYBRID_WHOLE_RADIUS_TRIS = 450.0
 #: Beyond that, past the rays of HYBRID_NEAR_RADIUS_VOX, the same directions are tested to
-#: the AO radius against the mesh clustered per cube of this many voxels
-#: (voxao_cl.mesh.Mesh.clustered; the far_mesh_vox setting, cl/hybrid.cl VOXAO_MID_MESH),
-#: not against the voxel far field.
+#: the AO radius against the mesh clustered per cube of this many voxels, in shells each
+#: twice as far with cubes twice as large (voxao_cl.hybrid.HybridEstimator._far_levels), not
+#: against the voxel far field (voxao_cl.mesh.Mesh.clustered; the far_mesh_vox setting,
+#: cl/hybrid.cl VOXAO_MID_LEVELS). 3 voxels on the bunny against 2 and 4: RMSE^2 x frame 0.55x against
+#: 0.63x and 0.69x of the voxel far field (docs/accuracy.md, "Tenth round").
 HYBRID_FAR_MESH_VOX = 3.0
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------

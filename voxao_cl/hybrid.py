@@ -3,9 +3,11 @@
 The pure voxel estimators (:class:`voxao_cl.ao.AOEstimator`) cannot resolve creases and
 contacts narrower than a voxel: the conservative voxels fill them. Here every receiver sits on
 the true surface; rays of ``near_radius_vox`` voxels against the triangles (through the
-scene's BVH) close the directions blocked nearby, per direction bin, and the voxel element
-pyramid adds the occluders from there out to the AO radius, only into the part of each bin
-the near field left open.
+scene's BVH) close the directions blocked nearby, per direction bin. Beyond them, the
+directions still open are tested on to the AO radius against shells of the mesh clustered
+per ever larger cube (``far_mesh_vox``, :meth:`HybridEstimator._far_levels`), or, with
+``far_mesh_vox=0``, the voxel element pyramid adds the occluders from there out to the AO
+radius, only into the part of each bin the near field left open.
 """
 from __future__ import annotations
 
@@ -37,8 +39,11 @@ NEAR_INTERLEAVE = True
 NEAR_OFFSET = 1e-5
 #: plus this many float32 ulps of the eye distance, for positions unprojected in float32
 NEAR_OFFSET_ULPS = 8.0 * 2.0 ** -24
-#: shells of clustered meshes beyond the near rays at most (the last takes the rest of the
-#: radius): from rays of 8 voxels, 6 shells reach 512 voxels
+#: shells of clustered meshes beyond the near rays at most, the last taking the rest of the
+#: radius: from rays of 8 voxels, five double to 256 voxels. Not fewer with the voxel far field
+#: beyond them: with two shells (to 32 voxels) the seam between them and the voxels put the
+#: floating sphere's error at 0.035 (0.024 with the voxels from the rays on, 0.002 with
+#: shells only), as the voxels behind a shell's hits still counted in its bin
 MAX_FAR_LEVELS = 6
 
 
@@ -140,11 +145,12 @@ class HybridEstimator(AOEstimator):
 
     def _far_levels(self) -> tuple:
         """The shells beyond the near rays, ((cube_vox, start_vox, end_vox), ...): shell l
-        ends at twice the previous one's end (the first's is the rays' reach), the last at
-        the AO radius, and asks the mesh clustered per cube of far_mesh_vox x 2^l voxels, so
-        the cube keeps its angle from the shell's distance; it starts half a cube inside the
+        ends at twice the previous one's end (the first's is the rays' reach) or at the AO
+        radius, and asks the mesh clustered per cube of far_mesh_vox x 2^l voxels, so the
+        cube keeps its angle from the shell's distance; it starts half a cube inside the
         previous end (the first: near_overlap_vox inside the rays' reach, as the voxel far
-        field would), where a clustered corner may stand in front of the surface."""
+        field would), where a clustered corner may stand in front of the surface. At most
+        MAX_FAR_LEVELS, the last taking the rest of the radius."""
         levels, inner, cube = [], self.near_radius_vox, float(self.settings.far_mesh_vox)
         while inner < self.radius_vox and len(levels) < MAX_FAR_LEVELS:
             last = len(levels) == MAX_FAR_LEVELS - 1
@@ -155,10 +161,15 @@ class HybridEstimator(AOEstimator):
         return tuple(levels)
 
     @property
+    def rays_reach_vox(self) -> float:
+        """How far the rays reach, in voxels: the last shell's end, else the near rays'."""
+        return self.far_levels[-1][2] if self.far_levels else self.near_radius_vox
+
+    @property
     def covers_radius(self) -> bool:
         """Do the rays reach the whole AO radius (the near rays, or they and the clustered
-        meshes beyond them), so no voxel is asked?"""
-        return self.near_radius_vox >= self.radius_vox or bool(self.far_levels)
+        meshes' shells beyond them), so no voxel is asked?"""
+        return self.rays_reach_vox >= self.radius_vox
 
     def far_mesh_buffers(self):
         """``(nodes, tris, levels)`` for cl/hybrid.cl's clustered levels: the stacked BVHs
@@ -187,7 +198,7 @@ class HybridEstimator(AOEstimator):
         d['VOXAO_AGGREGATE_FILL'] = float(HYBRID_AGGREGATE_FILL)
         d.update(VOXAO_SPREAD_RINGS=self._spread(self.settings.rings, BIN_RINGS),
                  VOXAO_SPREAD_SECTORS=self._spread(self.settings.sectors, BIN_SECTORS))
-        far_start = max(0.0, self.near_radius_vox - self.settings.near_overlap_vox)
+        far_start = max(0.0, self.rays_reach_vox - self.settings.near_overlap_vox)
         if self.covers_radius:  # no voxel sum: every element is nearer than the start
             far_start = self.radius_vox + 1.0
         # the one-traversal near rays only where one item traces all its bins (their private

@@ -145,9 +145,7 @@ class Mesh:
         # ... and per facing (the vertex normal's main axis and its sign): the two sides of
         # a part thinner than a cube stay apart, where one point between them would move
         # both surfaces by half its thickness (the demo's walls: the hits near R lost)
-        normal = np.zeros_like(v)
-        for corner in range(3):
-            np.add.at(normal, self.faces[:, corner], self._face_crosses())
+        normal = _corner_sums(self.faces, self._face_crosses(), len(v))
         axis = np.abs(normal).argmax(axis=1)
         facing = 2 * axis + (normal[np.arange(len(v)), axis] > 0)
         cells, inverse = np.unique(key * 6 + facing, return_inverse=True)
@@ -173,11 +171,7 @@ class Mesh:
         d = -(n * v[faces[:, 0]]).sum(1)
         quad = np.concatenate([(area2[:, None, None] * n[:, :, None] * n[:, None, :]).reshape(
             -1, 9), area2[:, None] * n * d[:, None], area2[:, None]], axis=1)  # A, b, weight
-        per_vertex = np.zeros((len(v), quad.shape[1]))
-        for corner in range(3):
-            np.add.at(per_vertex, faces[:, corner], quad)
-        per_cell = np.stack([np.bincount(cell_of, weights=per_vertex[:, j], minlength=n_cells)
-                             for j in range(quad.shape[1])], axis=1)
+        per_cell = _corner_sums(cell_of[faces], quad, n_cells)
         count = np.bincount(cell_of, minlength=n_cells)
         mean = np.stack([np.bincount(cell_of, weights=v[:, a], minlength=n_cells)
                          for a in range(3)], axis=1) / np.maximum(count, 1)[:, None]
@@ -216,6 +210,13 @@ class Mesh:
             raise VoxaoError(f'{name}: not a triangle mesh ({type(geometry).__name__}); '
                              'give a file with faces (OBJ, PLY, STL, OFF, GLB)')
         return cls(np.asarray(geometry.vertices), np.asarray(geometry.faces), name=name)
+
+
+def _corner_sums(corners, per_face, n) -> np.ndarray:
+    """(n, k): per_face (F, k) summed into each of the (F, 3) corner indices (< n) of its
+    face (np.bincount per column, where np.add.at is slow)."""
+    return np.stack([sum(np.bincount(corners[:, c], weights=per_face[:, j], minlength=n)
+                         for c in range(3)) for j in range(per_face.shape[1])], axis=1)
 
 
 def _as_array(value, what, name, layout) -> np.ndarray:

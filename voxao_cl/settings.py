@@ -81,9 +81,10 @@ class AOSettings:
     inside them (the per-bin cap keeps the overlap from counting twice).
     far_mesh_vox: where the near rays stop short of the AO radius, the hybrid tests the
     directions they left open on to the radius against the mesh clustered per cube of this
-    many voxels (default None: constants.HYBRID_FAR_MESH_VOX; :meth:`voxao_cl.mesh.Mesh.
-    clustered`), with no voxel far field; 0 sums the voxel far field instead. On the grid
-    only (``near_grid`` not 0).
+    many voxels, in shells each twice as far with cubes twice as large (default None:
+    constants.HYBRID_FAR_MESH_VOX; :meth:`voxao_cl.mesh.Mesh.clustered`), with no voxel far
+    field; 0 sums the voxel far field from the rays on instead. On the grid only
+    (``near_grid`` not 0).
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
     pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
     near_checker: in images with the denoise on, only the receivers on the even squares of a

@@ -246,7 +246,8 @@ def test_hybrid_far_field_in_lanes(strict, reference):
     # R of 10.6 voxels from rays of 1.5: inner nodes to open, aggregates and brick lists
     mesh = demo_scene()
     kw = dict(resolution=24, storage='buffer', denoise_px=0, near_radius_vox=1.5,
-              radius=0.3 * float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0])))
+              far_mesh_vox=0, radius=0.3 * float(np.linalg.norm(mesh.bounds[1] -
+                                                               mesh.bounds[0])))
     scene = Scene(mesh, device=strict, **kw)
     est = scene.with_settings()
     own = est._defines
@@ -256,6 +257,26 @@ def test_hybrid_far_field_in_lanes(strict, reference):
     res = scene.render(small_camera(), estimator=est)
     assert np.isfinite(res.visibility).sum() > 10
     assert res.stats['voxel_lookups'] > 0 and res.stats['far_terms'] > 0
+    if reference is not None:
+        want = Scene(mesh, device=reference, **kw).render(small_camera())
+        assert_rays_agree(res.visibility, want.visibility)
+
+
+def test_hybrid_far_mesh_shells(strict, reference):
+    """Beyond the near rays, the shells of clustered meshes (cl/hybrid.cl VOXAO_MID_LEVELS:
+    every shell's BVH in one pair of buffers, each walked from its own root, over its
+    [start, end]), built for this device: within bounds (Oclgrind) and as the CPU driver
+    renders."""
+    from voxao_cl.scene import Scene
+    # R of 10.6 voxels from rays of 1.5: shells to 3, 6 and 10.6 voxels
+    mesh = demo_scene()
+    kw = dict(resolution=24, storage='buffer', denoise_px=0, near_radius_vox=1.5,
+              far_mesh_vox=0.5, radius=0.3 * float(np.linalg.norm(mesh.bounds[1] -
+                                                                  mesh.bounds[0])))
+    scene = Scene(mesh, device=strict, **kw)
+    assert len(scene.estimator.far_levels) == 3
+    res = scene.render(small_camera())
+    assert np.isfinite(res.visibility).sum() > 10 and res.stats['voxel_lookups'] == 0
     if reference is not None:
         want = Scene(mesh, device=reference, **kw).render(small_camera())
         assert_rays_agree(res.visibility, want.visibility)
