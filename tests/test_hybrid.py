@@ -57,8 +57,9 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
 
 
 # Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, 4 x 2 multi-jittered
-# grid directions each, rays of 8 voxels): 0.013 at 64, 0.023 at 128 (seeds 1-3: 0.021,
-# 0.022, 0.023), beyond d = 0.25 0.013 at both. With one direction per bin: 0.019 and 0.020,
+# grid directions each, rays of 8 voxels, then the clustered shells to R): 0.0040 at 64 and
+# 128 (seeds 1-3: 0.0038-0.0048). With the voxel far field beyond the rays: 0.013 and 0.023,
+# beyond d = 0.25 0.013 at both. With one direction per bin: 0.019 and 0.020,
 # beyond d = 0.25 0.015 and 0.013 (one azimuth per column: 0.025 and 0.023, beyond d = 0.25 0.013 at both; rays of
 # 6 voxels: 0.025 and 0.029). With 2 random rays in each of 4 x 8 bins, rays of 6 voxels:
 # 0.052 and 0.023, beyond d = 0.25 0.018 and 0.013 (the elements 0.5 voxel inside the solid with
@@ -82,8 +83,10 @@ def test_sphere_resting_on_a_plane_contact(runtime, resolution):
     assert err[:2].max() <= 0.02 and err[6:].max() <= 0.03, (resolution, err.round(3))
 
 
-# Measured max error over d in [0, 0.7] at resolution 128, R = 1: 0.023 at d = 0, the centre
-# of the shadow (too bright). An aggregate lands in one direction bin, capped at its share, so
+# Measured max error over d in [0, 0.7] at resolution 128, R = 1: 0.0045 (seeds 1-3: 0.0054,
+# 0.0046, 0.0037), the clustered shells beyond rays of 8 voxels. With the voxel far field
+# there: 0.023 at d = 0, the centre of the shadow (too bright); two shells and the voxels
+# beyond 32 voxels: 0.035. An aggregate lands in one direction bin, capped at its share, so
 # the far-field aggregates under-counted the sphere's underside (0.048) until the aggregates
 # that fill their bin were opened (constants.HYBRID_AGGREGATE_FILL; 0.039 at a fill of 1);
 # kappa 3 gave 0.017 at about 3x the far-field cost. The target is 0.03.
