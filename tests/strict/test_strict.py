@@ -237,17 +237,23 @@ def test_hybrid_checkerboard(strict, reference):
         assert_rays_agree(res.visibility, other.render(cam).visibility)
 
 
+def short_rays_long_radius(**settings):
+    """The demo scene and Scene keywords for R of 10.6 voxels from near rays of 1.5, on
+    buffer storage with no denoise: what lies beyond the rays dominates."""
+    mesh = demo_scene()
+    diagonal = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+    return mesh, dict(resolution=24, storage='buffer', denoise_px=0, near_radius_vox=1.5,
+                      radius=0.3 * diagonal, **settings)
+
+
 def test_hybrid_far_field_in_lanes(strict, reference):
     """The CPU build's far field in vector lanes (cl/ao.h: four brick-list elements per step,
     an inner node's eight children judged together, a node's group aggregates together, the
     coordinate stack), built for this device: within bounds (Oclgrind) and as the CPU driver
     renders."""
     from voxao_cl.scene import Scene
-    # R of 10.6 voxels from rays of 1.5: inner nodes to open, aggregates and brick lists
-    mesh = demo_scene()
-    kw = dict(resolution=24, storage='buffer', denoise_px=0, near_radius_vox=1.5,
-              far_mesh_vox=0, radius=0.3 * float(np.linalg.norm(mesh.bounds[1] -
-                                                               mesh.bounds[0])))
+    # inner nodes to open, aggregates and brick lists
+    mesh, kw = short_rays_long_radius(far_mesh_vox=0)
     scene = Scene(mesh, device=strict, **kw)
     est = scene.with_settings()
     own = est._defines
@@ -268,11 +274,7 @@ def test_hybrid_far_mesh_shells(strict, reference):
     [start, end]), built for this device: within bounds (Oclgrind) and as the CPU driver
     renders."""
     from voxao_cl.scene import Scene
-    # R of 10.6 voxels from rays of 1.5: shells to 3, 6 and 10.6 voxels
-    mesh = demo_scene()
-    kw = dict(resolution=24, storage='buffer', denoise_px=0, near_radius_vox=1.5,
-              far_mesh_vox=0.5, radius=0.3 * float(np.linalg.norm(mesh.bounds[1] -
-                                                                  mesh.bounds[0])))
+    mesh, kw = short_rays_long_radius(far_mesh_vox=0.5)  # shells to 3, 6 and 10.6 voxels
     scene = Scene(mesh, device=strict, **kw)
     assert len(scene.estimator.far_levels) == 3
     res = scene.render(small_camera())
