@@ -11,6 +11,8 @@ radius, only into the part of each bin the near field left open.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS,
@@ -129,7 +131,7 @@ class HybridEstimator(AOEstimator):
         self.near_world = self.near_radius_vox * float(grid.voxel_size)
         self.grid_local = bvh.grid_frame(grid)
         #: the clustered meshes' shells that the grid's directions ask beyond the rays'
-        #: reach (settings.far_mesh_vox; :meth:`far_levels`), or (): the voxel far field
+        #: reach (settings.far_mesh_vox; :meth:`_far_levels`), or (): the voxel far field
         self.far_levels = self._far_levels() if (
             settings.far_mesh_vox and any(settings.near_grid_cells) and
             self.near_radius_vox < self.radius_vox) else ()
@@ -171,11 +173,12 @@ class HybridEstimator(AOEstimator):
         meshes' shells beyond them), so no voxel is asked?"""
         return self.rays_reach_vox >= self.radius_vox
 
+    @functools.cached_property
     def far_mesh_buffers(self):
         """``(nodes, tris, levels)`` for cl/hybrid.cl's clustered levels: the stacked BVHs
         (:meth:`voxao_cl.bvh.BVH.clustered_stack`) and the (L, 4) float32 device array of
         each shell's (start, end) in world units and its root (int bits); the BVH's own
-        buffers and one unread row without levels."""
+        buffers and one unread row without levels. Made once per estimator, not per frame."""
         rt, voxel = self.runtime, float(self.volume.grid.voxel_size)
         table = np.zeros((max(len(self.far_levels), 1), 4), np.float32)
         if not self.far_levels:
@@ -352,7 +355,7 @@ class HybridEstimator(AOEstimator):
         pos_voxel, normal_list, pixel_list, near_hits, occlusion, work = buffers
         storage, pyramid = self.volume.storage, self.pyramid
         nodes, tris = self.bvh.to_device(rt)
-        mid_nodes, mid_tris, mid_levels = self.far_mesh_buffers()
+        mid_nodes, mid_tris, mid_levels = self.far_mesh_buffers
         bins = self.settings.rings * self.settings.sectors
         near = rt.kernel('hybrid.cl', 'voxao_near_rays', **defines)
         far = rt.kernel('hybrid.cl', 'voxao_ao_hybrid', **defines)

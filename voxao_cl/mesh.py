@@ -136,7 +136,7 @@ class Mesh:
         vertices become one point (:meth:`_cluster_points`); the faces whose corners fall
         into fewer than three clusters, and repeats of a face, are dropped. A coarse stand-in for
         rays that only ask whether they hit: every corner moves by at most a cube's
-        diagonal, and the surface keeps its cover (a thin part's two sides become one).
+        diagonal, and the surface keeps its cover (a thin part keeps both its sides).
         Returns a :class:`Mesh` (no objects), or None when no face is left."""
         v = self.vertices
         cube = np.floor((v - v.min(axis=0)) / float(cell_world)).astype(np.int64)
@@ -145,12 +145,13 @@ class Mesh:
         # ... and per facing (the vertex normal's main axis and its sign): the two sides of
         # a part thinner than a cube stay apart, where one point between them would move
         # both surfaces by half its thickness (the demo's walls: the hits near R lost)
-        normal = _corner_sums(self.faces, self._face_crosses(), len(v))
+        cross = self._face_crosses()
+        normal = _corner_sums(self.faces, cross, len(v))
         axis = np.abs(normal).argmax(axis=1)
         facing = 2 * axis + (normal[np.arange(len(v)), axis] > 0)
         cells, inverse = np.unique(key * 6 + facing, return_inverse=True)
         inverse = inverse.reshape(-1)
-        rep = self._cluster_points(inverse, len(cells), float(cell_world))
+        rep = self._cluster_points(inverse, len(cells), float(cell_world), cross)
         f = inverse[self.faces]
         f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
         if not len(f):
@@ -158,14 +159,14 @@ class Mesh:
         _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
         return Mesh(rep, f[np.sort(first)], name=f'{self.name} clustered')
 
-    def _cluster_points(self, cell_of, n_cells, cell_world) -> np.ndarray:
+    def _cluster_points(self, cell_of, n_cells, cell_world, cross) -> np.ndarray:
         """(n_cells, 3): each cell's point for :meth:`clustered`, where the squared distances
         to the planes of its vertices' faces (area-weighted: Garland & Heckbert's quadrics)
         plus CLUSTER_PULL x their weight x the squared distance to the vertices' mean are
         least. Why not the mean alone: it cuts every convex edge and fills every concave one
-        by up to a cube, the surface's quadric keeps the cell's point on it."""
+        by up to a cube, the surface's quadric keeps the cell's point on it. cross: (F, 3)
+        :meth:`_face_crosses`, as :meth:`clustered` computed them."""
         v, faces = self.vertices, self.faces
-        cross = self._face_crosses()
         area2 = np.linalg.norm(cross, axis=1)
         n = np.divide(cross, area2[:, None], out=np.zeros_like(cross), where=area2[:, None] > 0)
         d = -(n * v[faces[:, 0]]).sum(1)
