@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 
@@ -23,7 +24,7 @@ import numpy as np
 
 import voxao_cl as vx
 from voxao_cl.baselines import GTAO
-from voxao_cl.refcache import cached_reference, mesh_hash
+from voxao_cl.refcache import BENCH_REF_SAMPLES, cached_reference, mesh_hash
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
 from voxao_cl.report import save_figure, subplots, table, write_results
@@ -40,12 +41,13 @@ CONFIGS = {            # name -> Scene keywords (resolution plus AOSettings)
 
 
 def parse_config(text):
-    """NAME or NAME:key=value,key=value (values as Python literals)."""
+    """NAME or NAME:key=value,key=value (values as Python literals; a tuple's commas in
+    parentheses or brackets stay in its value: near_grid=(4,1))."""
     name, _, rest = text.partition(':')
     if not rest:
         return name, CONFIGS[name]
     kw = {}
-    for item in rest.split(','):
+    for item in re.split(r',(?![^()\[\]]*[)\]])', rest):
         k, _, v = item.partition('=')
         try:
             kw[k] = eval(v, {}, {})  # numbers and strings from the command line
@@ -80,6 +82,7 @@ def run_mesh(name, mesh, configs, size, cache, ref_se, image_dir, log):
     radius = 0.1 * bvh.diagonal
     gb = render_gbuffer(bvh, cam, runtime=rt)
     ref, se, info = cached_reference(cache, name, mesh_hash(mesh), bvh, cam, radius, gb,
+                                     ref_samples=None if ref_se else BENCH_REF_SAMPLES,
                                      ref_se=ref_se, runtime=rt, log=log)
     rows = []
     gtao = GTAO(slices=8, steps=16, runtime=rt)
@@ -144,7 +147,9 @@ def main(argv=None):
     p.add_argument('--meshes', nargs='*')
     p.add_argument('--mesh-dir', default=MESH_DIR, help='default: ../shared/meshes')
     p.add_argument('--cache', default=os.path.expanduser('~/.cache/voxao/refcache'))
-    p.add_argument('--ref-se', type=float, default=0.004)
+    p.add_argument('--ref-se', type=float, default=None,
+                   help='stop the references at this mean standard error (default: '
+                        'voxao_cl.refcache.BENCH_REF_SAMPLES rays per pixel)')
     p.add_argument('--out', default=os.path.join(HERE, 'results'))
     p.add_argument('--images', action='store_true')
     a = p.parse_args(argv)

@@ -37,7 +37,8 @@ def sweep(mesh, radii_vox, rounds, size):
     for k in range(rounds):
         for i, est in enumerate(estimators):
             s = scene.render(camera, est).stats
-            times[k, i] = (s['near_ms'] + s['far_ms'] + s['denoise_ms'], s['near_ms'], s['far_ms'])
+            times[k, i] = (s['near_ms'] + s['far_ms'] + s.get('denoise_ms', 0.0), s['near_ms'],
+                           s['far_ms'])  # no denoise_ms with the denoise off
     med = np.median(times, axis=0)
     rows = []
     for i, r in enumerate(radii_vox):

@@ -43,9 +43,10 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 MESH_DIR = os.path.join(HERE, '..', '..', 'shared', 'meshes')
 DEFAULT_MESHES = ('stanford-bunny', 'spot', 'homer', 'teapot')
-#: up to 1024 (and 256 for the ray tracer): the default's RMSE, 0.002-0.006, lies beyond 256
-#: spp's on three of the four meshes, where the curves would be extrapolated
-DEFAULT_SPP = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
+#: up to 2048 (and 256 for the ray tracer): the default's RMSE against the references of 8192
+#: spp, 0.0010-0.0016, lies at 1024 spp's or beyond on all four meshes, where the curves
+#: would be extrapolated
+DEFAULT_SPP = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048)
 DEFAULT_RT_SPP = (4, 8, 16, 32, 64, 128, 256)
 RADII_VOX = (5, 10, 20, 40, 80)
 ORBIT_VIEWS = 36
@@ -229,7 +230,7 @@ def estimator_frames(scene, cam, repeats):
 # -- the measurements --------------------------------------------------------------------------------
 def run_mesh(name, mesh, pool, args, log):
     import voxao_cl as vx
-    from voxao_cl.refcache import cached_reference, mesh_hash
+    from voxao_cl.refcache import BENCH_REF_SAMPLES, cached_reference, mesh_hash
     from voxao_cl.gbuffer import render_gbuffer
     from voxao_cl.metrics import compare
     from voxao_cl.reference import reference_ao
@@ -241,7 +242,8 @@ def run_mesh(name, mesh, pool, args, log):
     radius = 0.1 * bvh.diagonal
     gb = render_gbuffer(bvh, cam, runtime=rt)
     ref, se, info = cached_reference(args.cache, name, mesh_hash(mesh), bvh, cam, radius, gb,
-                                     runtime=rt, log=log)
+                                     ref_samples=BENCH_REF_SAMPLES, ref_se=None, runtime=rt,
+                                     log=log)
     row = dict(mesh=name, pixels=int(gb.mask.sum()), faces=int(len(mesh.faces)), **info)
 
     t0 = time.perf_counter()

@@ -53,8 +53,8 @@
 #if VOXAO_NEAR_GRID > 0
 #define VOXAO_GRID_ROWS (VOXAO_BIN_RINGS * VOXAO_NEAR_GRID_ROWS)
 #define VOXAO_GRID_COLS (VOXAO_BIN_SECTORS * VOXAO_NEAR_GRID_COLS)
-#if VOXAO_GRID_COLS > 32 || VOXAO_GRID_ROWS > 32
-#error "the near grid needs sectors x its columns and rings x its rows <= 32 (a column's bits)"
+#if VOXAO_GRID_COLS > 128 || VOXAO_GRID_ROWS > 32
+#error "the near grid needs rings x its rows <= 32 (a column's bits), sectors x its columns <= 128"
 #endif
 #if VOXAO_NEAR_RAYS_PER_BIN != VOXAO_NEAR_GRID_ROWS * VOXAO_NEAR_GRID_COLS
 #error "the near grid counts VOXAO_NEAR_RAYS_PER_BIN = rows x columns directions per bin"

@@ -123,11 +123,12 @@ def test_device_checker_plan_is_the_numpy_plan(demo):
 
 
 def test_checkerboard_frame_against_every_receiver(demo):
-    """The default frame traces about half its receivers and is close to the frame in which
-    every receiver traces; the background stays NaN and nothing is left a hole."""
+    """The checkerboard frame (with the denoise) traces about half its receivers and is close
+    to the frame in which every receiver traces; the background stays NaN and nothing is left
+    a hole."""
     cam = demo.default_camera(96, 80)
-    checker = demo.render(cam)
-    full = demo.render(cam, demo.with_settings(near_checker=False))
+    checker = demo.render(cam, demo.with_settings(near_checker=True, denoise_px=1))
+    full = demo.render(cam, demo.with_settings(near_checker=False, denoise_px=1))
     s = checker.stats
     assert s['near_checker'] and not full.stats['near_checker']
     assert 0.5 * s.pixels_shaded < s['near_traced'] < 0.7 * s.pixels_shaded
@@ -138,7 +139,7 @@ def test_checkerboard_frame_against_every_receiver(demo):
     d = np.abs(a - b)[np.isfinite(a)]
     assert d.mean() < 0.02, d.mean()
     # without the denoise nothing fills holes: every receiver traces
-    raw = demo.render(cam, demo.with_settings(denoise_px=0)).stats
+    raw = demo.render(cam, demo.with_settings(near_checker=True, denoise_px=0)).stats
     assert not raw['near_checker'] and raw['near_traced'] == raw.pixels_shaded
 
 

@@ -435,8 +435,8 @@ def test_checker_rotations_stratify_every_window(runtime):
     that points take whole."""
     scene = Scene(sphere(0.5), resolution=32, device=runtime)
     width, height, cells_n = 23, 17, 5
-    image = _near_rotations(runtime, scene, width * height, width, checker=True)
-    points = _near_rotations(runtime, scene, width * height, 0, checker=True)
+    image = _near_rotations(runtime, scene, width * height, width, checker=True, denoise_px=1)
+    points = _near_rotations(runtime, scene, width * height, 0, checker=True, denoise_px=1)
     assert ((image >= 0.0) & (image < 1.0)).all()
     cells = np.floor(image * cells_n).astype(int)
     np.testing.assert_allclose(image * cells_n - cells, points, atol=1e-5)  # the same jitter
@@ -483,7 +483,8 @@ def test_interleaved_near_rays_lower_the_denoised_error(runtime, monkeypatch, ne
         for interleave in (False, True):
             monkeypatch.setattr(hybrid, 'NEAR_INTERLEAVE', interleave)
             scene = Scene(mesh, resolution=64, radius=1.0, device=runtime, seed=seed,
-                          near_radius_vox=1e3, near_checker=near_checker, **RAYS_4X8)
+                          near_radius_vox=1e3, near_checker=near_checker, denoise_px=1,
+                          **RAYS_4X8)
             assert scene.estimator.near_interleave() == (3 if interleave else 1)
             result = scene.render(cam)
             assert result.stats['near_checker'] == near_checker

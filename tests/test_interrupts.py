@@ -25,7 +25,7 @@ def test_chunked_ao_equals_one_launch(runtime, monkeypatch, skip, schedule, far_
     from voxao_cl.shapes import demo_scene
     scene = vx.Scene(demo_scene(), resolution=32, device=runtime, skip=skip,
                      far_field=2.0 if skip else 0.0, schedule=schedule, far_stride=far_stride,
-                     near_checker=checker)
+                     near_checker=checker, denoise_px=1)
     cam = scene.default_camera(64, 48)
     monkeypatch.setattr(ao, 'AO_FIRST_CHUNK', 1 << 30)
     one = scene.render(cam)

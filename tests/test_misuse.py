@@ -113,9 +113,9 @@ def test_scene_device_must_be_a_spec_not_an_int():
     (dict(face_offset_vox=-0.5), 'face_offset_vox must be from 0 to 0.5'),
     (dict(near_checker='yes'), 'near_checker must be True or False'),
     (dict(near_checker=1), 'near_checker must be True or False'),
-    (dict(near_grid=3), r'near_grid must be 0, a whole number g .* rows up to 4, '
-                        r'columns up to 2\), got 3'),
-    (dict(near_grid=(5, 1)), 'rows up to 4'), (dict(near_grid=(1, 3)), 'columns up to 2'),
+    (dict(near_grid=5), r'near_grid must be 0, a whole number g .* rows up to 4, '
+                        r'columns up to 8\), got 5'),
+    (dict(near_grid=(5, 1)), 'rows up to 4'), (dict(near_grid=(1, 9)), 'columns up to 8'),
     (dict(near_grid=(2, 0)), 'near_grid must be'), (dict(near_grid=(2,)), 'near_grid must be'),
     (dict(near_grid=(2.0, 1)), 'near_grid must be'),
     (dict(rings=1, sectors=1, near_grid=(16, 16)), 'near_grid must be'),  # 256 > a uchar
@@ -136,14 +136,14 @@ def test_settings_types_are_checked_before_the_compiler(scene, changes, pattern)
 
 
 def test_bins_and_near_grid_follow_the_method():
-    """The hybrid's bins are 8 x 16 with 4 x 2 grid directions each; the voxel methods keep
+    """The hybrid's bins are 8 x 16 with 4 x 4 grid directions each; the voxel methods keep
     4 x 8 and have no near field; a new method brings its own unless they are given. A
     square grid may be given as one number, a pair as a list (from JSON)."""
     from voxao_cl.settings import AOSettings
     h = AOSettings(radius_world=1.0)
-    assert (h.rings, h.sectors, h.near_grid, h.near_grid_cells) == (8, 16, (4, 2), (4, 2))
+    assert (h.rings, h.sectors, h.near_grid, h.near_grid_cells) == (8, 16, (4, 4), (4, 4))
     assert AOSettings(1.0, near_grid=2).near_grid_cells == (2, 2)
-    assert AOSettings(1.0, rings=16, sectors=16).near_grid == (2, 2)  # the default, clipped
+    assert AOSettings(1.0, rings=16, sectors=16).near_grid == (2, 4)  # the default, clipped
     listed = AOSettings(1.0, near_grid=[4, 1])
     assert listed.near_grid == (4, 1) and hash(listed) == hash(AOSettings(1.0, near_grid=(4, 1)))
     b = h.replace(method='binned')

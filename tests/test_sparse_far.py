@@ -119,7 +119,7 @@ def test_device_plan_is_the_numpy_plan(runtime):
     """cl/hybrid.cl voxao_far_plan makes the plan of far_sources, receiver for receiver, on a
     frame with silhouettes, a contact and a floor (the plan a render makes, recorded)."""
     mesh = sphere_over_plane(0.3, 0.3, half_size=0.8)
-    scene = Scene(mesh, resolution=64, device=runtime)
+    scene = Scene(mesh, resolution=64, device=runtime, near_checker=True, denoise_px=1)
     est = scene.estimator
     calls = []
     own = est.far_plan
@@ -154,8 +154,14 @@ def test_sparse_far_field_close_to_dense(runtime):
     sparse = scene.render(cam)
     dense = scene.render(cam, scene.with_settings(far_stride=1))
     assert 0 < sparse.stats['far_receivers'] < sparse.stats['near_traced']
-    # every receiver that traces sums its own far field (the checkerboard fills the others)
-    assert dense.stats['far_receivers'] == dense.stats['near_traced']
+    # every receiver sums its own far field, chained after its near rays: no plan
+    assert dense.stats.get('far_receivers') is None
+    assert dense.stats['near_traced'] == sparse.stats['near_traced'] == dense.stats.pixels_shaded
+    on_checker = scene.render(cam, scene.with_settings(far_stride=1, near_checker=True,
+                                                       denoise_px=1))
+    # on the checkerboard every receiver that traces sums its own (the others are filled)
+    assert on_checker.stats['far_receivers'] == on_checker.stats['near_traced'] < \
+        on_checker.stats.pixels_shaded
     a, b = dense.visibility, sparse.visibility
     assert np.array_equal(np.isfinite(a), np.isfinite(b))
     d = np.abs(a - b)[np.isfinite(a)]

@@ -99,15 +99,20 @@ HYBRID_BIN_RINGS = 8
 HYBRID_BIN_SECTORS = 16
 #: The hybrid's near directions: a grid of (rows, columns) per bin, rows in rho^2 and
 #: columns in azimuth (cl/bvh.h voxao_bvh_cells), turned per pixel; 0 traces near_rays random
-#: rays per bin instead. (4, 2): 1024 directions, 32 rows x 32 columns (the twelfth session;
+#: rays per bin instead. (4, 2) was 1024 directions, 32 rows x 32 columns (the twelfth session;
 #: docs/accuracy.md "Tenth round"). Why so many: a receiver's traversal and its triangles'
 #: set-up are shared by all its directions, and a column's rows are tested eight at a time in
 #: float8 lanes, so rows cost little and columns more. Nine scenes at 512x512, three
 #: alternating repeats in one process: 2 x 2 (512) against 1 x 1 (128) gave mean RMSE
 #: 0.0045 -> 0.0033 (the bunny, the worst, 0.0066 -> 0.0057) for 1.22x the frame; then (4, 2)
 #: against 2 x 2: 0.0028 -> 0.0026 (with the whole radius below) for 1.02x, and (4, 1) (512)
-#: the same error as 2 x 2 at 0.91x.
-HYBRID_NEAR_GRID = (4, 2)
+#: the same error as 2 x 2 at 0.91x. Then (4, 4), 2048 directions in 32 rows x 64 columns (the
+#: thirteenth session), once the denoise was off and the references had 8192 spp: against
+#: (4, 2) the bunny 0.0016 -> 0.0012, homer 0.0016 -> 0.0010, the spot and the teapot 0.0010
+#: -> 0.0006, for 1.17x the frame (two alternating repeats in one process); (4, 1) and (2, 2)
+#: against (4, 2) gave 0.0025 for 0.90-0.94x, and (4, 8), 4096, the bunny 0.0010 and homer
+#: 0.0008 for 1.26-1.29x more, near the references' own error.
+HYBRID_NEAR_GRID = (4, 4)
 #: The hybrid's near rays' reach in voxels where the clustered shells (HYBRID_FAR_MESH_VOX)
 #: take the rest of the radius (settings.near_radius_vox None, the default)...
 HYBRID_NEAR_RADIUS_VOX = 8.0
@@ -122,7 +127,7 @@ HYBRID_NEAR_RADIUS_VOX = 8.0
 #: -> 0.0037, 1.01x), the teapot 254 (0.0072 -> 0.0039, 0.32x), the cow 271 (0.0052 ->
 #: 0.0046, 0.98x), the fandisk 389 (0.59x); the far field pays beyond: homer 571 (0.0061 ->
 #: 0.0056, 1.47x), the rocker arm 661 (1.21x), the bunny 2392 (0.0066 -> 0.0057, 2.12x).
-#: With the 1024 directions of HYBRID_NEAR_GRID and, beyond rays of 8 voxels, the shells of
+#: With the 1024 directions of (4, 2) and, beyond rays of 8 voxels, the shells of
 #: clustered meshes (HYBRID_FAR_MESH_VOX) instead of the voxel far field, the rule still
 #: falls between the fandisk and homer (the twelfth session, one process, three alternating
 #: repeats; RMSE^2 x frame of the shells against the whole radius): suzanne 1.74x, the demo
@@ -136,6 +141,16 @@ HYBRID_WHOLE_RADIUS_TRIS = 450.0
 #: cl/hybrid.cl VOXAO_MID_LEVELS). 3 voxels on the bunny against 2 and 4: RMSE^2 x frame 0.55x against
 #: 0.63x and 0.69x of the voxel far field (docs/accuracy.md, "Tenth round").
 HYBRID_FAR_MESH_VOX = 3.0
+#: The hybrid's default denoise_px and near_checker: no denoise, and every receiver traces its
+#: own near rays. Why: with the 1024 directions of (4, 2) a pixel's own noise is
+#: below the bias of filling the checkerboard's holes from their neighbours and of smoothing
+#: across fine detail. Nine scenes at 512x512 in one process (the thirteenth session) against
+#: the checkerboard with the 3 x 3 denoise: mean RMSE 0.0024 -> 0.0017, the worst 0.0043
+#: (suzanne) -> 0.0020 (the cow), the bunny 0.0034 -> 0.0019, for 1.35x the frame (median
+#: over the scenes); the denoise without the checkerboard gave the bunny 0.0030, the
+#: checkerboard's holes filled without smoothing the rest 0.0031.
+HYBRID_DENOISE_PX = 0
+HYBRID_NEAR_CHECKER = False
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
 #: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny

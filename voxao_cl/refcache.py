@@ -17,6 +17,12 @@ import numpy as np
 from .errors import VoxaoError
 
 DEFAULT_REF_SE = 0.004
+#: The benchmarks' references (benchmarks/accuracy.py, levers.py, vs_embree.py): 8192 rays per
+#: pixel. Why: the default estimator's error, 0.0010-0.0020 on the nine scenes, is as small as
+#: that of a reference stopped at DEFAULT_REF_SE (848-3338 spp): those differed from 8192
+#: spp's by an RMS of 0.0010 (the bunny, homer) to 0.0016 (the spot, the teapot), which hid
+#: half the estimator's error gain (the thirteenth session).
+BENCH_REF_SAMPLES = 8192
 #: rays per pixel the progressive reference may spend to reach its standard error
 REF_BUDGET = 1 << 15
 #: the reference uses seed 0; the bench's ray-traced configurations use seed 1

@@ -12,9 +12,15 @@ import numpy as np
 
 from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
                         HYBRID_BIN_RINGS, HYBRID_BIN_SECTORS, HYBRID_ELEMENT_FOLD_AREA,
-                        HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS, HYBRID_FAR_STRIDE,
+                        HYBRID_DENOISE_PX, HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
+                        HYBRID_FAR_STRIDE, HYBRID_NEAR_CHECKER,
                         HYBRID_FAR_MESH_VOX, HYBRID_NEAR_GRID, LIFT_VOX)
 from .errors import VoxaoError
+
+#: the near grid's rows (a column's 32 bits) and columns (its private arrays: 128 columns of
+#: 32 rows are 48 KiB of directions a work-item, measured on PoCL) at most, over all bins
+NEAR_GRID_MAX_ROWS = 32
+NEAR_GRID_MAX_COLS = 128
 from .estimators import REGISTRY, VOXEL, names
 
 #: the voxel methods (they shade arbitrary points too: bakes, object-space AO); every method,
@@ -72,7 +78,7 @@ class AOSettings:
     0.0077 -> 0.0069 against 6 voxels, the teapot 0.0121 -> 0.0078, for 1.06x the frame), on
     a grid of directions per direction bin turned per pixel, ``near_grid`` = (rows,
     columns) in rho^2 and azimuth, or g for g x g (default
-    constants.HYBRID_NEAR_GRID, (4, 2): 1024 directions in the 8 x 16 bins; each triangle
+    constants.HYBRID_NEAR_GRID, (4, 4): 2048 directions in the 8 x 16 bins; each triangle
     rasterised into the directions it may cover, cl/bvh.h voxao_bvh_cells), or with
     ``near_grid=0`` ``near_rays`` random rays per bin; the voxel
     sum covers the rest of the radius from the true surface point (no lift), starting
@@ -86,12 +92,16 @@ class AOSettings:
     field; 0 sums the voxel far field from the rays on instead. On the grid only
     (``near_grid`` not 0).
     denoise_px: the hybrid's edge-aware smoothing of its near-field noise, the half-width in
-    pixels of the window (0 = off; see :mod:`voxao_cl.denoise`); images only, not points.
+    pixels of the window (0 = off, the default :data:`voxao_cl.constants.HYBRID_DENOISE_PX`:
+    with the default 2048 near directions a pixel's noise is below the smoothing's bias; it
+    pays with fewer directions, ``near_grid=1``; see :mod:`voxao_cl.denoise`); images only,
+    not points.
     near_checker: in images with the denoise on, only the receivers on the even squares of a
     checkerboard trace near rays and are shaded, and the denoise fills the others from them;
     a receiver on an odd square with no neighbour on its surface there traces its own
-    (cl/hybrid.cl VOXAO_NEAR_CHECKER). False: every receiver traces (1.3x the frame, a mean
-    RMSE 10% lower on the nine benchmark scenes).
+    (cl/hybrid.cl VOXAO_NEAR_CHECKER). Default False (every receiver traces; with the default
+    directions the holes' fill cost the nine benchmark scenes a mean RMSE 0.0017 -> 0.0024
+    for 0.74x the frame, :data:`voxao_cl.constants.HYBRID_NEAR_CHECKER`).
     far_stride: the hybrid's sparse far field in images: summed for the receivers on every
     far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
     others blend the bins of those of the four around them on their surface
@@ -124,8 +134,8 @@ class AOSettings:
     near_rays: int = 1
     near_grid: object = None
     far_mesh_vox: float = None
-    denoise_px: int = 1
-    near_checker: bool = True
+    denoise_px: int = HYBRID_DENOISE_PX
+    near_checker: bool = HYBRID_NEAR_CHECKER
     seed: int = 0
     far_stride: int = HYBRID_FAR_STRIDE
 
@@ -236,19 +246,21 @@ class AOSettings:
             raise VoxaoError('lift and tangent slab must be non-negative (in voxels)')
 
     def _default_near_grid(self) -> tuple:
-        """HYBRID_NEAR_GRID, clipped to what the bins leave room for (32 rows and columns in
-        all)."""
+        """HYBRID_NEAR_GRID, clipped to what the bins leave room for (NEAR_GRID_MAX_ROWS rows
+        and NEAR_GRID_MAX_COLS columns in all)."""
         rows, cols = HYBRID_NEAR_GRID
         bins = (self.rings, self.sectors)
         if not all(isinstance(b, (int, np.integer)) and not isinstance(b, bool) and b >= 1
                    for b in bins):
             return HYBRID_NEAR_GRID  # the bins' own check reports them
-        return max(1, min(rows, 32 // bins[0])), max(1, min(cols, 32 // bins[1]))
+        return (max(1, min(rows, NEAR_GRID_MAX_ROWS // bins[0])),
+                max(1, min(cols, NEAR_GRID_MAX_COLS // bins[1])))
 
     def _check_near_grid(self):
         """near_grid: 0, a whole number g (g x g) or a pair (rows, columns) of directions per
-        bin, with rings x rows and sectors x columns at most 32 (a column of the grid is one
-        32-bit word, cl/bvh.h voxao_bvh_cells). A pair is kept as a tuple."""
+        bin, with rings x rows at most NEAR_GRID_MAX_ROWS (a column of the grid is one 32-bit
+        word, cl/bvh.h voxao_bvh_cells) and sectors x columns at most NEAR_GRID_MAX_COLS. A
+        pair is kept as a tuple."""
         g = self.near_grid
         if isinstance(g, (list, tuple)) and len(g) == 2:  # a list from JSON, say
             g = tuple(g)
@@ -259,14 +271,15 @@ class AOSettings:
             for c in cells)
         # a bin's hits are counted in a uchar: at most 255 directions per bin
         if not (whole and (cells == (0, 0) or (min(cells) >= 1 and
-                                                cells[0] * self.rings <= 32 and
-                                                cells[1] * self.sectors <= 32 and
+                                                cells[0] * self.rings <= NEAR_GRID_MAX_ROWS and
+                                                cells[1] * self.sectors <= NEAR_GRID_MAX_COLS and
                                                 cells[0] * cells[1] <= 255))):
             raise VoxaoError(f'near_grid must be 0, a whole number g (g x g directions per '
-                             f'bin) or a pair (rows, columns) of them, with rings x rows and '
-                             f'sectors x columns at most 32 (here {self.rings} x '
-                             f'{self.sectors} bins: rows up to {32 // self.rings}, columns up '
-                             f'to {32 // self.sectors}), got {g!r}')
+                             f'bin) or a pair (rows, columns) of them, with rings x rows at '
+                             f'most {NEAR_GRID_MAX_ROWS} and sectors x columns at most '
+                             f'{NEAR_GRID_MAX_COLS} (here {self.rings} x {self.sectors} bins: '
+                             f'rows up to {NEAR_GRID_MAX_ROWS // self.rings}, columns up to '
+                             f'{NEAR_GRID_MAX_COLS // self.sectors}), got {g!r}')
 
     @property
     def near_grid_cells(self) -> tuple:

@@ -219,13 +219,14 @@ def test_hybrid_kernels(strict, reference, far_stride):
 
 
 def test_hybrid_checkerboard(strict, reference):
-    """The default checkerboard of near rays (cl/denoise.cl voxao_checker_plan, the holes'
+    """The checkerboard of near rays (with the denoise) (cl/denoise.cl voxao_checker_plan, the holes'
     scatter and denoise; cl/hybrid.cl built with VOXAO_NEAR_CHECKER), on buffer storage,
     against the host reference of the plan and the CPU driver's frame."""
     from checker_check import plan_and_reference
     from voxao_cl.scene import Scene
     cam = small_camera(16, 12)  # (at 8 x 6 every receiver of the demo traces its own)
-    scene = Scene(demo_scene(), resolution=24, storage='buffer', device=strict)
+    scene = Scene(demo_scene(), resolution=24, storage='buffer', device=strict,
+                  near_checker=True, denoise_px=1)
     res = scene.render(cam)
     s = res.stats
     assert s['near_checker'] and 0 < s['near_traced'] < s.pixels_shaded
@@ -233,7 +234,8 @@ def test_hybrid_checkerboard(strict, reference):
     _, got, want, count = plan_and_reference(strict, scene.bvh, cam)
     assert np.array_equal(got, want) and count == want.sum()
     if reference is not None:
-        other = Scene(demo_scene(), resolution=24, storage='buffer', device=reference)
+        other = Scene(demo_scene(), resolution=24, storage='buffer', device=reference,
+                      near_checker=True, denoise_px=1)
         assert_rays_agree(res.visibility, other.render(cam).visibility)
 
 
