@@ -144,11 +144,14 @@ HYBRID_FAR_MESH_VOX = 3.0
 #: The hybrid's default denoise_px and near_checker: no denoise, and every receiver traces its
 #: own near rays. Why: with the 1024 directions of (4, 2) a pixel's own noise is
 #: below the bias of filling the checkerboard's holes from their neighbours and of smoothing
-#: across fine detail. Nine scenes at 512x512 in one process (the thirteenth session) against
-#: the checkerboard with the 3 x 3 denoise: mean RMSE 0.0024 -> 0.0017, the worst 0.0043
-#: (suzanne) -> 0.0020 (the cow), the bunny 0.0034 -> 0.0019, for 1.35x the frame (median
-#: over the scenes); the denoise without the checkerboard gave the bunny 0.0030, the
-#: checkerboard's holes filled without smoothing the rest 0.0031.
+#: across fine detail. Nine scenes at 512x512 in one process, three alternating repeats,
+#: references of 8192 spp (the thirteenth session, benchmarks/results/levers_thirteenth.*),
+#: against the checkerboard with the 3 x 3 denoise: mean RMSE 0.0020 -> 0.0012, the worst
+#: 0.0042 (suzanne) -> 0.0016, the bunny 0.0033 -> 0.0016, for 1.42x the frame and 0.79x
+#: RMSE^2 x frame (medians over the scenes; the demo and the fandisk 1.5x, the bunny 0.34x,
+#: suzanne 0.19x). On the bunny, against the older references: the denoise without the
+#: checkerboard 0.0030, the checkerboard's holes filled and the rest left unsmoothed 0.0031,
+#: the default then 0.0034, neither 0.0019.
 HYBRID_DENOISE_PX = 0
 HYBRID_NEAR_CHECKER = False
 

@@ -18,7 +18,7 @@ from .errors import VoxaoError
 
 DEFAULT_REF_SE = 0.004
 #: The benchmarks' references (benchmarks/accuracy.py, levers.py, vs_embree.py): 8192 rays per
-#: pixel. Why: the default estimator's error, 0.0010-0.0020 on the nine scenes, is as small as
+#: pixel. Why: the default estimator's error, 0.0001-0.0012 on the nine scenes, is smaller than
 #: that of a reference stopped at DEFAULT_REF_SE (848-3338 spp): those differed from 8192
 #: spp's by an RMS of 0.0010 (the bunny, homer) to 0.0016 (the spot, the teapot), which hid
 #: half the estimator's error gain (the thirteenth session).

@@ -16,12 +16,13 @@ from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX
                         HYBRID_FAR_STRIDE, HYBRID_NEAR_CHECKER,
                         HYBRID_FAR_MESH_VOX, HYBRID_NEAR_GRID, LIFT_VOX)
 from .errors import VoxaoError
+from .estimators import REGISTRY, VOXEL, names
 
-#: the near grid's rows (a column's 32 bits) and columns (its private arrays: 128 columns of
-#: 32 rows are 48 KiB of directions a work-item, measured on PoCL) at most, over all bins
+#: the near grid's rows (a column's 32 bits) and columns at most, over all bins (its private
+#: arrays: 128 columns of 32 rows are 48 KiB of directions a work-item; near_grid=(4, 8) ran on
+#: PoCL, 1.26-1.29x the frame of (4, 4))
 NEAR_GRID_MAX_ROWS = 32
 NEAR_GRID_MAX_COLS = 128
-from .estimators import REGISTRY, VOXEL, names
 
 #: the voxel methods (they shade arbitrary points too: bakes, object-space AO); every method,
 #: screen-space ones included, is in :data:`voxao_cl.estimators.REGISTRY`
@@ -99,9 +100,10 @@ class AOSettings:
     near_checker: in images with the denoise on, only the receivers on the even squares of a
     checkerboard trace near rays and are shaded, and the denoise fills the others from them;
     a receiver on an odd square with no neighbour on its surface there traces its own
-    (cl/hybrid.cl VOXAO_NEAR_CHECKER). Default False (every receiver traces; with the default
-    directions the holes' fill cost the nine benchmark scenes a mean RMSE 0.0017 -> 0.0024
-    for 0.74x the frame, :data:`voxao_cl.constants.HYBRID_NEAR_CHECKER`).
+    (cl/hybrid.cl VOXAO_NEAR_CHECKER). Default False (every receiver traces; with 1024
+    directions the checkerboard and the denoise together took the nine benchmark scenes' mean
+    RMSE from 0.0012 to 0.0020 for 0.70x the frame,
+    :data:`voxao_cl.constants.HYBRID_NEAR_CHECKER`).
     far_stride: the hybrid's sparse far field in images: summed for the receivers on every
     far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
     others blend the bins of those of the four around them on their surface
