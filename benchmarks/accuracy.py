@@ -24,7 +24,7 @@ import numpy as np
 
 import voxao_cl as vx
 from voxao_cl.baselines import GTAO
-from voxao_cl.refcache import BENCH_REF_SAMPLES, cached_reference, mesh_hash
+from voxao_cl.refcache import bench_reference
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
 from voxao_cl.report import save_figure, subplots, table, write_results
@@ -81,9 +81,8 @@ def run_mesh(name, mesh, configs, size, cache, ref_se, image_dir, log):
     cam = vx.Camera.default_for_bounds(mesh.bounds, size, size)
     radius = 0.1 * bvh.diagonal
     gb = render_gbuffer(bvh, cam, runtime=rt)
-    ref, se, info = cached_reference(cache, name, mesh_hash(mesh), bvh, cam, radius, gb,
-                                     ref_samples=None if ref_se else BENCH_REF_SAMPLES,
-                                     ref_se=ref_se, runtime=rt, log=log)
+    ref, se, info = bench_reference(cache, name, mesh, bvh, cam, radius, gb, ref_se=ref_se,
+                                    runtime=rt, log=log)
     rows = []
     gtao = GTAO(slices=8, steps=16, runtime=rt)
     gtao.run(gb, radius)

@@ -42,7 +42,7 @@ import sys
 import numpy as np
 
 import voxao_cl as vx
-from voxao_cl.refcache import BENCH_REF_SAMPLES, cached_reference, mesh_hash
+from voxao_cl.refcache import bench_reference
 from voxao_cl.report import fmt, table, write_results
 from voxao_cl.gbuffer import render_gbuffer
 from voxao_cl.metrics import compare
@@ -83,9 +83,8 @@ def run_scene(name, mesh, configs, size, cache, repeats, log):
     bvh = vx.BVH(mesh)
     cam = vx.Camera.default_for_bounds(mesh.bounds, size, size)
     gb = render_gbuffer(bvh, cam, runtime=rt)
-    ref, se, _ = cached_reference(cache, name, mesh_hash(mesh), bvh, cam, 0.1 * bvh.diagonal,
-                                  gb, ref_samples=BENCH_REF_SAMPLES, ref_se=None, runtime=rt,
-                                  log=log)
+    ref, se, _ = bench_reference(cache, name, mesh, bvh, cam, 0.1 * bvh.diagonal, gb,
+                                 runtime=rt, log=log)
     scenes = []
     for cname, kw in configs:
         kw = dict(kw)

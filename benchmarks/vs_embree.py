@@ -1,7 +1,7 @@
 """The default estimator against Embree on all cores, at equal error (issue 11).
 
 For each mesh (default view, R = 0.1 x diagonal, 512x512): the project's G-buffer, the cached
-converged reference (``voxao_cl.refcache.cached_reference``), then, side by side in one run:
+converged reference (``voxao_cl.refcache.bench_reference``), then, side by side in one run:
 
 * the default estimator (``Scene(mesh)``: the hybrid), median of ``--repeats`` frames after a
   warm-up: its frame wall time (G-buffer included) and its AO time (near + far kernels and
@@ -230,7 +230,7 @@ def estimator_frames(scene, cam, repeats):
 # -- the measurements --------------------------------------------------------------------------------
 def run_mesh(name, mesh, pool, args, log):
     import voxao_cl as vx
-    from voxao_cl.refcache import BENCH_REF_SAMPLES, cached_reference, mesh_hash
+    from voxao_cl.refcache import bench_reference
     from voxao_cl.gbuffer import render_gbuffer
     from voxao_cl.metrics import compare
     from voxao_cl.reference import reference_ao
@@ -241,9 +241,8 @@ def run_mesh(name, mesh, pool, args, log):
     cam = vx.Camera.default_for_bounds(mesh.bounds, args.size, args.size)
     radius = 0.1 * bvh.diagonal
     gb = render_gbuffer(bvh, cam, runtime=rt)
-    ref, se, info = cached_reference(args.cache, name, mesh_hash(mesh), bvh, cam, radius, gb,
-                                     ref_samples=BENCH_REF_SAMPLES, ref_se=None, runtime=rt,
-                                     log=log)
+    ref, se, info = bench_reference(args.cache, name, mesh, bvh, cam, radius, gb, runtime=rt,
+                                    log=log)
     row = dict(mesh=name, pixels=int(gb.mask.sum()), faces=int(len(mesh.faces)), **info)
 
     t0 = time.perf_counter()

@@ -24,10 +24,11 @@ def test_flat_plane_and_lone_sphere_are_unoccluded(runtime, resolution):
         assert np.nanmin(v[fg]) >= 0.99, (name, resolution, np.nanmin(v[fg]))
 
 
-# Measured max error around the apex, resolution 64, R = 0.4: 0.0098 at 60 degrees, 0.0038
-# at 90, 0.0047 at 120 (seeds 1-3 at 60: 0.0078, 0.0107, 0.0107). The groove's few triangles
-# take the rays over the whole radius (constants.HYBRID_WHOLE_RADIUS_TRIS): the 1024
-# directions' sampling error alone. With 128 directions: 0.031, 0.027, 0.022 (seeds 1-3 at
+# Measured max error around the apex, resolution 64, R = 0.4, with the default's 2048
+# directions: 0.0029 at 60 degrees, 0.0029 at 90, 0.0021 at 120 (seed 1: 0.0020, 0.0038,
+# 0.0031); with 1024: 0.0098, 0.0038, 0.0047 (seeds 1-3 at 60: 0.0078, 0.0107, 0.0107). The
+# groove's few triangles take the rays over the whole radius
+# (constants.HYBRID_WHOLE_RADIUS_TRIS): the directions' sampling error alone. With 128 directions: 0.031, 0.027, 0.022 (seeds 1-3 at
 # 60: 0.031, 0.039, 0.016), the target 0.03 missed. With rays of 8 voxels and the far
 # field: 0.0300, 0.025, 0.023 (seeds 1-3 at 60: 0.036, 0.045, 0.017); with one azimuth per
 # grid column 0.0304, 0.021, 0.015; with rays of 6 voxels 0.029, 0.022, 0.015; with 4 random
@@ -56,9 +57,10 @@ def test_v_groove_is_dark_where_the_voxel_method_is_bright(runtime):
     assert v_voxel > 0.5 + 0.1  # far too bright: the true value is 0.5
 
 
-# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, 4 x 2 multi-jittered
-# grid directions each, rays of 8 voxels, then the clustered shells to R): 0.0040 at 64 and
-# 128 (seeds 1-3: 0.0038-0.0048). With the voxel far field beyond the rays: 0.013 and 0.023,
+# Measured max error over d in [0.02, 0.7] (the default's 8 x 16 bins, 4 x 4 multi-jittered
+# grid directions each, rays of 8 voxels, then the clustered shells to R): 0.0038 at 64 and
+# 128 (seed 1: 0.0039); with 4 x 2, 0.0040 (seeds 1-3: 0.0038-0.0048). With the voxel far
+# field beyond the rays: 0.013 and 0.023,
 # beyond d = 0.25 0.013 at both. With one direction per bin: 0.019 and 0.020,
 # beyond d = 0.25 0.015 and 0.013 (one azimuth per column: 0.025 and 0.023, beyond d = 0.25 0.013 at both; rays of
 # 6 voxels: 0.025 and 0.029). With 2 random rays in each of 4 x 8 bins, rays of 6 voxels:
@@ -83,8 +85,9 @@ def test_sphere_resting_on_a_plane_contact(runtime, resolution):
     assert err[:2].max() <= 0.02 and err[6:].max() <= 0.03, (resolution, err.round(3))
 
 
-# Measured max error over d in [0, 0.7] at resolution 128, R = 1: 0.0045 (seeds 1-3: 0.0054,
-# 0.0046, 0.0037), the clustered shells beyond rays of 8 voxels. With the voxel far field
+# Measured max error over d in [0, 0.7] at resolution 128, R = 1: 0.0054 with 4 x 4
+# directions per bin (seed 1: 0.0034), 0.0045 with 4 x 2 (seeds 1-3: 0.0054, 0.0046,
+# 0.0037), the clustered shells beyond rays of 8 voxels. With the voxel far field
 # there: 0.023 at d = 0, the centre of the shadow (too bright); two shells and the voxels
 # beyond 32 voxels: 0.035. An aggregate lands in one direction bin, capped at its share, so
 # the far-field aggregates under-counted the sphere's underside (0.048) until the aggregates

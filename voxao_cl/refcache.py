@@ -87,6 +87,15 @@ def cached_reference(cache_dir, mesh_name, digest, bvh, camera, radius_world, gb
 CACHE_KEYS = ('V', 'se', 'samples', 'mean_se')
 
 
+def bench_reference(cache_dir, mesh_name, mesh, bvh, camera, radius_world, gbuffer,
+                    ref_se=None, runtime=None, log=print):
+    """:func:`cached_reference` as the benchmarks take it: BENCH_REF_SAMPLES rays per pixel,
+    or stopped at the mean standard error ``ref_se`` when one is given."""
+    return cached_reference(cache_dir, mesh_name, mesh_hash(mesh), bvh, camera, radius_world,
+                            gbuffer, ref_samples=None if ref_se else BENCH_REF_SAMPLES,
+                            ref_se=ref_se, runtime=runtime, log=log)
+
+
 def read_cache_entry(path, camera, log=print):
     """The arrays of one cached reference as a dict, or None (after removing the file) when
     the entry is damaged: truncated or not a zip, keys missing, or images of the wrong shape
