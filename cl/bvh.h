@@ -665,13 +665,16 @@ VOXAO_INLINE uint voxao_rows8_hits(const float *dir_t, const float *dir_b,
  * d.(A x B), d.(B x C) and d.(C x A) all have the sign of det = A.(B x C), and meets it
  * nearer than tmax when |det| < tmax |d.N|, N = (B - A) x (C - A) = the sum of the three
  * crosses. The crosses are taken in the frame (tx, bx, up), so a direction costs nine
- * multiply-adds of its three components, where a ray costs a watertight test. */
+ * multiply-adds of its three components, where a ray costs a watertight test.
+ * cull_back: pass over the triangles turned away from org (det > 0: (tx, bx, up) is
+ * right-handed, so det = (v0 - org) . N, N the winding's normal), whose cells
+ * then cost nothing; voxao_cl/culling.py says when no ray's first hit is among them. */
 inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 *tris,
                             int root, float3 org, float3 up, float3 tx, float3 bx,
                             float below, float reach, float min_elevation, int rows,
                             const float *dir_t, const float *dir_b, const float *dir_u,
                             int cols, float phi0, float step, float tmin, float tmax,
-                            uint *mask) {
+                            int cull_back, uint *mask) {
     const uint full_col = rows >= 32 ? ~0u : (1u << rows) - 1u;
     const float inv_step = 1.0f / step;
     int open_cols = 0;
@@ -686,6 +689,12 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
                                             min_elevation, inner * inner, &first, &count)) {
         for (int k = first; k < first + count; ++k) {
             const float4 v0 = tris[3 * k], v1 = tris[3 * k + 1], v2 = tris[3 * k + 2];
+            /* a back face, (v0 - org) . N > 0, before anything else is asked of it (the
+             * frame's det below settles the faces within rounding of edge-on; this first:
+             * 0.97x the frame on the bunny, homer and the demo) */
+            if (cull_back && voxao_dot(v0.xyz - org, cross(v1.xyz - v0.xyz, v2.xyz - v0.xyz)) >
+                                 0.0f)
+                continue;
             float h_max, oc_len;
             float3 oc;
             if (!voxao_tri_reachable(v0, v1, v2, org, up, below, reach, min_elevation,
@@ -700,7 +709,8 @@ inline void voxao_bvh_cells(__global const float4 *nodes, __global const float4 
             float3 et0, eb0, eu0;
             voxao_corner_crosses(at, ab, an, &et0, &eb0, &eu0);
             const float det = at.x * et0.y + ab.x * eb0.y + an.x * eu0.y; /* A . (B x C) */
-            if (det == 0.0f) continue; /* org in the triangle's plane: no ray meets it */
+            /* det 0: org in the triangle's plane, where no ray meets it */
+            if (det == 0.0f || (cull_back && det > 0.0f)) continue;
             int r_lo, r_hi, c_lo, c_hi;
             voxao_tri_cells(at, ab, an, eu0, rows, cols, phi0, inv_step, &r_lo, &r_hi, &c_lo,
                             &c_hi);

@@ -94,6 +94,9 @@
 #define VOXAO_MID_LEVELS 0
 #endif
 #define VOXAO_CHECKER_CELLS 5
+/* What a receiver's rays may pass over back faces in (voxao_cull_receiver): bits */
+#define VOXAO_CULL_NEAR 1
+#define VOXAO_CULL_SHELLS 2
 
 /* Is receiver k a hole of the checkerboard (traced: its plan; never read without it)? */
 inline int voxao_hole(__global const uchar *traced, int k) {
@@ -225,7 +228,7 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
                                  __global const float4 *mid_nodes,
                                  __global const float4 *mid_tris,
                                  __global const float4 *mid_levels, float ru, float rv,
-                                 uint key, __global uchar *hits) {
+                                 uint key, int cull, __global uchar *hits) {
     float dir_t[VOXAO_GRID_CELLS], dir_b[VOXAO_GRID_CELLS], dir_u[VOXAO_GRID_CELLS];
     float rho2_in_row[VOXAO_GRID_COLS], cos_r[VOXAO_GRID_ROWS], sin_r[VOXAO_GRID_ROWS];
     const float step = 2.0f * VOXAO_PI / VOXAO_GRID_COLS;
@@ -258,7 +261,7 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
     for (int c = 0; c < VOXAO_GRID_COLS; ++c) mask[c] = 0u;
     voxao_bvh_cells(nodes, tris, root, org, n, t, b, below, reach, min_elevation,
                     VOXAO_GRID_ROWS, dir_t, dir_b, dir_u, VOXAO_GRID_COLS, -VOXAO_PI, step,
-                    0.0f, near_world, mask);
+                    0.0f, near_world, cull & VOXAO_CULL_NEAR, mask);
     /* then the directions still open, level by level against the clustered meshes
      * (VOXAO_MID_LEVELS), each below its own start node */
     for (int level = 0; level < VOXAO_MID_LEVELS; ++level) {
@@ -269,7 +272,7 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
         voxao_bvh_cells(mid_nodes, mid_tris, root_l, org, n, t, b, below,
                         max(max(pad.x, pad.y), pad.z), min_elevation, VOXAO_GRID_ROWS,
                         dir_t, dir_b, dir_u, VOXAO_GRID_COLS, -VOXAO_PI, step, shell.x,
-                        shell.y, mask);
+                        shell.y, cull & VOXAO_CULL_SHELLS, mask);
     }
     const uint cell_bits = (1u << VOXAO_NEAR_GRID_ROWS) - 1u;
     for (int q = 0; q < VOXAO_BINS; ++q) {
@@ -282,6 +285,92 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
     }
 }
 #endif
+
+/* The squared distance from p to triangle (a, b, c): to the nearest point of its plane,
+ * edges or corners, by the Voronoi region p projects into (Ericson 2005, 5.1.5). */
+inline float voxao_point_triangle_dist2(float3 p, float3 a, float3 b, float3 c) {
+    const float3 ab = b - a, ac = c - a, ap = p - a, bp = p - b, cp = p - c;
+    const float d1 = voxao_dot(ab, ap), d2 = voxao_dot(ac, ap);
+    const float d3 = voxao_dot(ab, bp), d4 = voxao_dot(ac, bp);
+    const float d5 = voxao_dot(ab, cp), d6 = voxao_dot(ac, cp);
+    const float va = d3 * d6 - d5 * d4, vb = d5 * d2 - d1 * d6, vc = d1 * d4 - d3 * d2;
+    float3 q;
+    if (d1 <= 0.0f && d2 <= 0.0f) q = a;
+    else if (d3 >= 0.0f && d4 <= d3) q = b;
+    else if (d6 >= 0.0f && d5 <= d6) q = c;
+    else if (vc <= 0.0f && d1 >= 0.0f && d3 <= 0.0f) q = a + (d1 / (d1 - d3)) * ab;
+    else if (vb <= 0.0f && d2 >= 0.0f && d6 <= 0.0f) q = a + (d2 / (d2 - d6)) * ac;
+    else if (va <= 0.0f && d4 >= d3 && d5 >= d6)
+        q = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b);
+    else q = a + (vb / (va + vb + vc)) * ab + (vc / (va + vb + vc)) * ac;
+    const float3 d = p - q;
+    return voxao_dot(d, d);
+}
+
+/* Does the segment from p along seg (its whole length) cross triangle (a, b, c), or pass
+ * within a 1e-4 share of its edges (conservative: a near miss counts)? */
+inline int voxao_segment_meets_triangle(float3 p, float3 seg, float3 a, float3 b, float3 c) {
+    const float3 e1 = b - a, e2 = c - a, h = cross(seg, e2);
+    const float det = voxao_dot(e1, h);
+    if (det == 0.0f) return 0; /* parallel: passes over its plane (a cap's edge is a face's) */
+    const float inv = 1.0f / det;
+    const float3 s = p - a, q = cross(s, e1);
+    const float u = voxao_dot(s, h) * inv, v = voxao_dot(seg, q) * inv;
+    const float t = voxao_dot(e2, q) * inv, tol = 1e-4f;
+    return u >= -tol && v >= -tol && u + v <= 1.0f + tol && t >= -tol && t <= 1.0f + tol;
+}
+
+/* Which of the rays of the receiver whose rays start at org may pass over back faces
+ * (voxao_cl/culling.py): 0 none, VOXAO_CULL_NEAR the near rays', and with VOXAO_CULL_SHELLS
+ * the shells' too. n_caps < 0: none (the mesh not closed up to its holes, or the eye inside
+ * a solid). Else org must lie outside every solid: nothing lies between it and a point
+ * outside them all, by one ray against the triangles, and that segment crosses none of the
+ * caps that close the mesh's holes. The point is the eye (eye_reach.xyz) in images; for
+ * points (escape.w > 0: the radius of a ball about escape.xyz that holds the mesh), the one
+ * along the receiver's normal n beyond that ball (in a crease that ray is often blocked, and
+ * the receiver then tests every face). Then the rays' reach must keep clear of the caps: the
+ * near rays' near_world, the shells' eye_reach.w (the AO radius, padded for the clustered
+ * meshes' corners, whose holes move with them). caps[4 i .. 4 i + 2] are cap triangle i's
+ * corners, caps[4 i + 3] a ball (centre, radius) that holds it. All in the BVH's local
+ * frame. Why the ray, when the receiver is the eye's first hit: org stands eps_world off
+ * the surface, and in a crease tighter than that (the cow's, where two parts of the mesh
+ * cross) it stood inside the other part, and culled, one pixel came out 0.97 for the
+ * reference's 0.23. */
+inline int voxao_cull_receiver(__global const float4 *nodes, __global const float4 *tris,
+                               float3 org, float3 n, float near_world, float4 eye_reach,
+                               float4 escape, __global const float4 *caps, int n_caps) {
+    if (n_caps < 0) return 0;
+    /* points (escape.w > 0): along the normal until past the mesh's bounding ball */
+    const float3 to = escape.w > 0.0f ?
+                      org + (voxao_length(org - escape.xyz) + escape.w) * n : eye_reach.xyz;
+    const float3 seg = to - org;
+    const float seg2 = voxao_dot(seg, seg);
+    const float near_reach = 1.001f * near_world;
+    int cull = VOXAO_CULL_NEAR | VOXAO_CULL_SHELLS;
+    for (int i = 0; i < n_caps; ++i) {
+        const float4 ball = caps[4 * i + 3];
+        const float3 to_org = org - ball.xyz;
+        /* the segment's nearest point to the ball's centre */
+        const float s = seg2 > 0.0f ? voxao_minf(voxao_maxf(-voxao_dot(to_org, seg) / seg2,
+                                                            0.0f), 1.0f) : 0.0f;
+        const float3 gap = to_org + s * seg;
+        /* once the shells are out, only the near rays' reach is asked (at large radii
+         * every cap's ball lay within the shells' reach: the bunny at 80 voxels 1.28x) */
+        const float clear = ((cull & VOXAO_CULL_SHELLS) ? eye_reach.w : near_reach) + ball.w;
+        const int close = voxao_dot(to_org, to_org) <= clear * clear;
+        const int crossed = voxao_dot(gap, gap) <= ball.w * ball.w;
+        if (!close && !crossed) continue; /* far from the cap: the common case */
+        const float3 a = caps[4 * i].xyz, b = caps[4 * i + 1].xyz, c = caps[4 * i + 2].xyz;
+        if (crossed && voxao_segment_meets_triangle(org, seg, a, b, c)) return 0;
+        if (!close) continue;
+        const float dist2 = voxao_point_triangle_dist2(org, a, b, c);
+        if (!(dist2 > near_reach * near_reach)) return 0; /* NaN too (a degenerate cap) */
+        if (!(dist2 > eye_reach.w * eye_reach.w)) cull = VOXAO_CULL_NEAR;
+    }
+    const float len = voxao_sqrt(seg2);
+    return len > 0.0f && !voxao_bvh_any_from(nodes, tris, 0, org, seg / len, 0.0f, len) ?
+           cull : 0;
+}
 
 /* All rays of a receiver in one traversal (the CPU launch, one item per receiver) when they
  * fit the 64 bits of voxao_bvh_any_rays; 0 keeps one traversal per ray (the host builds GPU
@@ -300,9 +389,10 @@ inline void voxao_near_grid_hits(__global const float4 *nodes, __global const fl
  * near_world from the true surface point (BVH local frame: grid_local.xyz + grid_local.w *
  * pos_voxel, offset eps_world along n), stratified in the bin and rotated as
  * voxao_near_rotation of pixel_list[k] (pattern_width: the image's width, 0 for points);
- * writes the hits to near_hits[k * bins + q]. A kernel of its own, apart from the far-field
- * sum: PoCL vectorises the short loop of rays well and the long pyramid walk badly, and
- * together they ran several times slower than apart. */
+ * writes the hits to near_hits[k * bins + q]; caps, n_caps, eye_reach and escape: may its
+ * rays pass over back faces (voxao_cull_receiver)? A kernel of its own, apart from the
+ * far-field sum: PoCL vectorises the short loop of rays well and the long pyramid walk
+ * badly, and together they ran several times slower than apart. */
 #ifndef VOXAO_NEAR_START_NODE
 #define VOXAO_NEAR_START_NODE 1
 #endif
@@ -314,7 +404,10 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                               const int pattern_width, __global const uchar *traced,
                               __global const float4 *mid_nodes,
                               __global const float4 *mid_tris,
-                              __global const float4 *mid_levels, __global uchar *near_hits) {
+                              __global const float4 *mid_levels,
+                              __global const float4 *caps, const int n_caps,
+                              const float4 eye_reach, const float4 escape,
+                              __global uchar *near_hits) {
     const int k = get_global_id(0);
     if (k >= n_list) return;
     /* launched (n, bins): this item's bin; launched (n, 1): every bin of receiver k, so its
@@ -345,6 +438,8 @@ __kernel void voxao_near_rays(__global const float4 *pos_voxel, __global const f
                          max(max(reach.x, reach.y), reach.z), near_world, mid_nodes,
                          mid_tris, mid_levels, ru, rv,
                          voxao_hash(as_uint(ru) ^ voxao_hash(as_uint(rv))),
+                         voxao_cull_receiver(nodes, tris, org, n, near_world, eye_reach,
+                                             escape, caps, n_caps),
                          near_hits + (size_t)k * VOXAO_BINS);
     return;
 #endif

@@ -118,7 +118,7 @@ __kernel void cells_vs_single(__global const float4 *nodes, __global const float
     for (int c = 0; c < COLS; ++c) mask[c] = 0u;
     voxao_bvh_cells(nodes, tris, root, o, n, tx, bx, below, max(max(pad.x, pad.y), pad.z),
                     g[3 * ROWS * COLS], ROWS, dt, db, du, COLS, -3.14159265358979f,
-                    2.0f * 3.14159265358979f / COLS, tmin, reach, mask);
+                    2.0f * 3.14159265358979f / COLS, tmin, reach, CULL, mask);
     for (int c = 0; c < COLS; ++c)
         for (int r = 0; r < ROWS; ++r) {
             const int j = ROWS * COLS * i + c * ROWS + r, d = c * ROWS + r;
@@ -130,25 +130,32 @@ __kernel void cells_vs_single(__global const float4 *nodes, __global const float
 '''
 
 
-def grid_and_single(runtime, rows, cols, receivers, tmin_frac=0.0):
+def grid_and_single(runtime, rows, cols, receivers, tmin_frac=0.0, cull=False, floor=True,
+                    side=1.0):
     """(grid, single): int arrays (receivers * rows * cols,) of the hits of
     voxao_bvh_cells and of voxao_bvh_any along the same directions, from points on
-    two_spheres_over_a_bumpy_floor (offset as the hybrid's) out to 0.1 diagonals, from
-    tmin_frac of that on (the clustered mesh's pass beyond the near rays). Each
+    two_spheres_over_a_bumpy_floor (offset as the hybrid's; floor False: the two spheres
+    alone, closed, with outward normals) out to 0.1 diagonals, from tmin_frac of that on (the
+    clustered mesh's pass beyond the near rays); cull: the grid passes over back faces; side
+    -1: the points and their hemispheres on the faces' back sides (inside a sphere). Each
     direction lies anywhere in its cell (rho^2 and azimuth at random), as the hybrid's
     multi-jittered directions may."""
     import pyopencl as cl
     import pyopencl.array as cla
     from voxao_cl.bvh import BVH
+    from voxao_cl.mesh import Mesh
     from voxao_cl.runtime import spliced_source
     rng = np.random.default_rng(5)
     mesh = two_spheres_over_a_bumpy_floor(rng)
+    if not floor:  # the spheres' faces come first
+        mesh = Mesh(mesh.vertices, mesh.faces[:2 * len(sphere(0.5).faces)])
     bvh = BVH(mesh)
     kern = cl.Kernel(runtime.build(spliced_source('grid_test.cl', source=NEAR_GRID_KERNEL),
-                                   'grid_test.cl', ROWS=rows, COLS=cols), 'cells_vs_single')
+                                   'grid_test.cl', ROWS=rows, COLS=cols, CULL=int(cull)),
+                     'cells_vs_single')
     faces = rng.integers(0, len(mesh.faces), receivers)
     w = rng.dirichlet(np.ones(3), receivers)
-    normal = mesh.face_normals()[faces]
+    normal = side * mesh.face_normals()[faces]
     eps = 1e-5 * bvh.diagonal
     pos = (mesh.triangles[faces] * w[:, :, None]).sum(1) + eps * normal
     t = np.cross(normal, rng.normal(size=(receivers, 3)))

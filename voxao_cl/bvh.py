@@ -35,6 +35,7 @@ import weakref
 
 import numpy as np
 
+from . import culling
 from .errors import VoxaoError
 from .constants import BVH_STACK_SIZE, INT_TAG
 from .mesh import as_mesh
@@ -286,6 +287,13 @@ class BVH:
     def stacked_buffers(self, runtime) -> list:
         """The device buffers of every :meth:`clustered_stack` held on ``runtime``."""
         return [m for stack in self._stacks.get(runtime, {}).values() for m in stack[:2]]
+
+    @functools.cached_property
+    def closure(self) -> 'culling.Closure':
+        """The mesh's :class:`voxao_cl.culling.Closure`: may the hybrid's shells pass over
+        its back faces, and where are its holes (made on first use: about 150 ms for the
+        bunny's 69,451 triangles)."""
+        return culling.closure(self.mesh.vertices, self.mesh.faces)
 
     @functools.cached_property
     def surface_area(self) -> float:

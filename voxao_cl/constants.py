@@ -154,6 +154,14 @@ HYBRID_FAR_MESH_VOX = 3.0
 #: the default then 0.0034, neither 0.0019.
 HYBRID_DENOISE_PX = 0
 HYBRID_NEAR_CHECKER = False
+#: The hybrid's rays pass over back faces wherever that cannot change a ray's first hit
+#: (voxao_cl/culling.py; the cull_back_faces setting). Nine scenes at 512x512, three
+#: alternating repeats in one process (the fourteenth session,
+#: benchmarks/results/levers_fourteenth.*): the frame 0.82x (median; homer 0.69x, the demo
+#: 0.70x, the bunny 0.82x; suzanne, never culled, and the teapot, whose holes' caps lie
+#: within reach of most pixels, 1.06x), every RMSE the same to 0.0001; where the rays take
+#: the whole radius the images are the same to the bit.
+HYBRID_CULL_BACK_FACES = True
 
 # -- the element pyramid (cl/pyramid.cl, cl/ao.h) -------------------------------------------------
 #: Level-0 nodes are bricks of BRICK_VOX^3 voxels: 2-4x faster far field than 8^3 on the bunny

@@ -18,6 +18,7 @@ import numpy as np
 from .constants import (BIN_RINGS, BIN_SECTORS, FAR_BORROW_SHARE, FAR_OWN_HITS, FAR_SHARE_COS,
                         FAR_SHARE_DIST_VOX, FAR_SHARE_PLANE_VOX, HYBRID_AGGREGATE_FILL,
                         HYBRID_NEAR_RADIUS_VOX, HYBRID_WHOLE_RADIUS_TRIS)
+from . import culling
 from .ao import AOEstimator, run_in_chunks, sub_region, work_totals
 from .denoise import checker_plan_device, denoise_device
 from .runtime import event_ms
@@ -190,6 +191,56 @@ class HybridEstimator(AOEstimator):
         table.view(np.int32)[:, 2] = roots
         return nodes, tris, cla.to_device(rt.queue, table)
 
+    @functools.cached_property
+    def cull_caps(self):
+        """(max(C, 1) * 4, 4) float32 device array for cl/hybrid.cl voxao_cull_receiver: per
+        cap triangle of the mesh's holes (:attr:`voxao_cl.bvh.BVH.closure`), its corners in
+        the BVH's local frame, then a ball that holds it (centre, radius padded for
+        rounding)."""
+        table = np.zeros((1, 4, 4), np.float32)
+        caps = self.bvh.closure.caps if self.bvh.closure.ok else ()
+        if len(caps):
+            centre = caps.mean(axis=1)
+            table = np.zeros((len(caps), 4, 4), np.float32)
+            table[:, :3, :3] = self.bvh.to_local(caps)
+            table[:, 3, :3] = self.bvh.to_local(centre)
+            table[:, 3, 3] = np.linalg.norm(caps - centre[:, None], axis=2).max(axis=1) + \
+                1e-4 * self.bvh.diagonal
+        return cla.to_device(self.runtime.queue, table.reshape(-1, 4))
+
+    def cull_args(self, eye_world, points=False) -> tuple:
+        """voxao_near_rays' ``(caps, n_caps, eye_reach, escape)``: may the rays pass over back
+        faces (:mod:`voxao_cl.culling`)? With ``settings.cull_back_faces`` and a closure that
+        is ok; in images (``eye_world``, (3,)) only with the eye outside every solid (tested
+        once per eye), and each receiver asks whether the eye sees it; for ``points`` each
+        asks along its normal, to beyond the mesh (escape: the mesh's bounding ball in the
+        local frame). Else n_caps -1. eye_reach: the eye in the local frame, and the shells'
+        reach, padded by their largest cube's diagonal (a clustered mesh's corners move that
+        far, and its holes with them)."""
+        caps, zero = self.cull_caps, np.zeros(4, np.float32)
+        off = (caps, np.int32(-1), zero, zero)
+        if (eye_world is None and not points) or not (self.settings.cull_back_faces and
+                                                      self.bvh.closure.ok):
+            return off
+        escape = zero
+        if points:
+            escape = np.empty(4, np.float32)
+            escape[:3] = self.bvh.to_local(self.bvh.bounds_world.mean(axis=0))
+            escape[3] = 0.5 * 1.01 * self.bvh.diagonal
+        else:
+            eye = tuple(float(v) for v in np.asarray(eye_world, np.float64).reshape(3))
+            if getattr(self, '_eye_tested', (None,))[0] != eye:
+                self._eye_tested = (eye, culling.eye_outside(self.bvh.closure, eye))
+            if not self._eye_tested[1]:
+                return off
+        voxel = float(self.volume.grid.voxel_size)
+        cube = max([cube for cube, _, _ in self.far_levels] + [0.0])
+        eye_reach = np.zeros(4, np.float32)
+        if not points:
+            eye_reach[:3] = self.bvh.to_local(np.asarray(eye))
+        eye_reach[3] = (1.001 * self.rays_reach_vox + np.sqrt(3.0) * cube) * voxel
+        return caps, np.int32(len(self.bvh.closure.caps)), eye_reach, escape
+
     @property
     def kappa(self) -> float:
         """The far-field opening parameter in use (0 = exact, with ``skip=False``)."""
@@ -272,14 +323,15 @@ class HybridEstimator(AOEstimator):
         return NEAR_OFFSET * self.bvh.diagonal + NEAR_OFFSET_ULPS * eye_distance_world
 
     def run(self, pos_voxel, normal_list, n, pixel_list=None, eye_distance_world=0.0,
-            image_size=None, gbuffer=None):
+            image_size=None, gbuffer=None, eye_world=None):
         """Occlusion sums (n,) float32 (device array) and stats for n receivers on the true
         surface. pixel_list: (n,) int32 device array of pixel indices (the sample keys;
         default 0..n-1). image_size: (width, height) of the image in pixels, when the
         receivers are its pixels: then the far field is summed sparsely
         (``settings.far_stride``). gbuffer: the image's :class:`voxao_cl.gbuffer.GBuffer`
         (device buffers): with it, the near rays take the checkerboard (:meth:`checker`), and
-        the receivers it leaves to the denoise get NaN."""
+        the receivers it leaves to the denoise get NaN. eye_world: (3,) the eye of an image
+        (its rays may then pass over back faces, :meth:`cull_args`; points may without)."""
         rt, queue = self.runtime, self.runtime.queue
         self.check_storage()
         occlusion = cla.zeros(queue, max(n, 1), np.float32)
@@ -309,9 +361,11 @@ class HybridEstimator(AOEstimator):
             else (None, None, None)
         # the kernels read the plan only on the checkerboard; without it, any buffer will do
         plan = traced if checker else near_hits
+        cull = self.cull_args(eye_world if in_image else None, points=not in_image)
+        stats['cull_back_faces'] = bool(cull[1] >= 0)
         launch_near, launch = self._launchers(
             (pos_voxel, normal_list, pixel_list, near_hits, occlusion, work), defines,
-            eye_distance_world, stats, size[0] if in_image else 0, plan)
+            eye_distance_world, stats, size[0] if in_image else 0, plan, cull)
         if sparse:
             self._run_sparse(pos_voxel, normal_list, n, pixel_list, size, stride, occlusion,
                              work, stats, launch_near, near_hits, defines, receiver_at, plan)
@@ -343,12 +397,13 @@ class HybridEstimator(AOEstimator):
         stats['device_bytes_ao'] += traced.nbytes
         return receiver_at, traced, count
 
-    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width, traced):
+    def _launchers(self, buffers, defines, eye_distance_world, stats, pattern_width, traced,
+                   cull):
         """``(launch_near, launch)`` over receivers [k0, k0 + m) of the device ``buffers``
         (positions, normals, pixel list, near hits, occlusion, work counters; pattern_width:
         the image's width when the pixel list indexes one, else 0; traced: the
         checkerboard's (n,) uint8 plan, any buffer without it, as the kernel then never
-        reads it): the near rays
+        reads it; cull: :meth:`cull_args`): the near rays
         alone, or the near rays then the far field and combination, chained. Each waits for
         its chunk, adds its kernel times to ``stats`` and returns milliseconds."""
         rt = self.runtime
@@ -375,7 +430,8 @@ class HybridEstimator(AOEstimator):
             return rt.launch(near, (m, 1 if per_item else bins), (near_local, 1), pos, nrm,
                              np.int32(m), nodes, tris, pix, self.grid_local,
                              np.float32(self.near_world), eps, seed, np.int32(pattern_width),
-                             plan, mid_nodes, mid_tris, mid_levels.data, hits)
+                             plan, mid_nodes, mid_tris, mid_levels.data, cull[0].data,
+                             *cull[1:], hits)
 
         def launch_near(k0, m):
             e = enqueue_near(k0, m)
@@ -496,7 +552,7 @@ class HybridEstimator(AOEstimator):
         return self.run(receivers.pos_voxel, receivers.normal_list, receivers.count,
                         receivers.pixel_list, frame.max_eye_distance_world,
                         image_size=(frame.camera.width, frame.camera.height),
-                        gbuffer=frame.gbuffer)
+                        gbuffer=frame.gbuffer, eye_world=frame.camera.eye)
 
     def shade(self, frame):
         """As :meth:`AOEstimator.shade`, then the edge-aware smoothing of the near-field

@@ -61,6 +61,10 @@ class FrameStats(MutableMapping):
     * ``near_checker`` (bool), ``near_traced`` (int): did the frame take the checkerboard
       (``near_checker``), and the receivers that traced near rays and were shaded (the
       denoise filled the others; all of them without the checkerboard).
+    * ``cull_back_faces`` (bool): could the frame's rays pass over back faces
+      (:mod:`voxao_cl.culling`: the setting on, the mesh closed but for its capped holes,
+      the eye outside every solid); each pixel then culls only when nothing lies between it
+      and the eye.
     * ``near_ms``, ``far_ms`` (float): its two kernels; ``denoise_ms`` (float): the
       denoise kernel (cl/denoise.cl).
     * ``far_receivers`` (int), ``far_stride`` (int), ``plan_ms``, ``resolve_ms`` (float):
@@ -111,6 +115,7 @@ class FrameStats(MutableMapping):
     near_rays: int = None
     near_checker: bool = None
     near_traced: int = None
+    cull_back_faces: bool = None
     near_ms: float = None
     far_ms: float = None
     denoise_ms: float = None

@@ -13,7 +13,7 @@ import numpy as np
 from .constants import (BIN_RINGS, BIN_SECTORS, ELEMENT_NORMALS, FACE_OFFSET_VOX,
                         HYBRID_BIN_RINGS, HYBRID_BIN_SECTORS, HYBRID_ELEMENT_FOLD_AREA,
                         HYBRID_DENOISE_PX, HYBRID_ELEMENT_INSET_VOX, HYBRID_ELEMENT_NORMALS,
-                        HYBRID_FAR_STRIDE, HYBRID_NEAR_CHECKER,
+                        HYBRID_FAR_STRIDE, HYBRID_NEAR_CHECKER, HYBRID_CULL_BACK_FACES,
                         HYBRID_FAR_MESH_VOX, HYBRID_NEAR_GRID, LIFT_VOX)
 from .errors import VoxaoError
 from .estimators import REGISTRY, VOXEL, names
@@ -104,6 +104,11 @@ class AOSettings:
     directions the checkerboard and the denoise together took the nine benchmark scenes' mean
     RMSE from 0.0012 to 0.0020 for 0.70x the frame,
     :data:`voxao_cl.constants.HYBRID_NEAR_CHECKER`).
+    cull_back_faces: in images, the clustered meshes' shells pass over the faces turned away
+    from a receiver, when no ray's first hit beyond the near rays can be one of them: a mesh
+    closed up to a few holes, with outward normals, seen from outside, and the receiver clear
+    of its holes (:mod:`voxao_cl.culling`; default
+    :data:`voxao_cl.constants.HYBRID_CULL_BACK_FACES`, True). Never for points.
     far_stride: the hybrid's sparse far field in images: summed for the receivers on every
     far_stride-th pixel of every far_stride-th row (and for those that cannot borrow it), the
     others blend the bins of those of the four around them on their surface
@@ -138,6 +143,7 @@ class AOSettings:
     far_mesh_vox: float = None
     denoise_px: int = HYBRID_DENOISE_PX
     near_checker: bool = HYBRID_NEAR_CHECKER
+    cull_back_faces: bool = HYBRID_CULL_BACK_FACES
     seed: int = 0
     far_stride: int = HYBRID_FAR_STRIDE
 
@@ -224,9 +230,10 @@ class AOSettings:
             if not (isinstance(self.far_stride, (int, np.integer)) and 1 <= self.far_stride <= 8):
                 raise VoxaoError(f'far_stride must be a whole number from 1 to 8, got '
                                  f'{self.far_stride!r}')
-            if not isinstance(self.near_checker, (bool, np.bool_)):
-                raise VoxaoError(f'near_checker must be True or False, got '
-                                 f'{self.near_checker!r}')
+            for name in ('near_checker', 'cull_back_faces'):
+                if not isinstance(getattr(self, name), (bool, np.bool_)):
+                    raise VoxaoError(f'{name} must be True or False, got '
+                                     f'{getattr(self, name)!r}')
             self._check_near_grid()
             if self.far_mesh_vox is None:
                 object.__setattr__(self, 'far_mesh_vox', HYBRID_FAR_MESH_VOX)

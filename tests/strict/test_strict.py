@@ -286,6 +286,21 @@ def test_hybrid_far_mesh_shells(strict, reference):
         assert_rays_agree(res.visibility, want.visibility)
 
 
+def test_hybrid_back_face_culling(strict, reference):
+    """The rays past back faces (cl/hybrid.cl voxao_cull_receiver: the caps' balls, the
+    segment and distance tests against their triangles, the ray to the eye; cl/bvh.h
+    voxao_bvh_cells' cull_back), built for this device: a cup seen from above, with one hole
+    and its cap, within bounds (Oclgrind) and as the CPU driver renders."""
+    from culling_check import cup_camera, cup_mesh
+    from voxao_cl.scene import Scene
+    kw = dict(resolution=16, storage='buffer', denoise_px=0)
+    res = Scene(cup_mesh(), device=strict, **kw).render(cup_camera(10, 8))
+    assert res.stats['cull_back_faces'] and np.isfinite(res.visibility).sum() > 20
+    if reference is not None:
+        want = Scene(cup_mesh(), device=reference, **kw).render(cup_camera(10, 8))
+        assert_rays_agree(res.visibility, want.visibility)
+
+
 def test_element_normals_kernel(strict, reference):
     """The far-field elements turned to the mesh's normals (cl/element_normals.cl: two short
     rays each through the BVH), within bounds and as the CPU driver turns them."""
